@@ -271,3 +271,42 @@ class Plan:
                 "battery_after": self.battery_after.ravel().astype(np.int32),
             }
         )
+
+
+@dataclass
+class Allocation:
+    """Spectrum shares Σ_d φ(a,d,k,z) as sparse triplets (only share > 0 is stored).
+
+    ``share[i]`` is the fraction of zone ``zone[i]``'s spectrum given to area ``area[i]``
+    at step ``step[i]`` (the contract's ``allocation`` table).
+    """
+
+    step: np.ndarray
+    zone: np.ndarray
+    area: np.ndarray
+    share: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "Allocation":
+        z = np.zeros(0, dtype=np.int32)
+        return cls(z, z.copy(), z.copy(), np.zeros(0))
+
+    def throughput_mbps(self, instance: Instance) -> np.ndarray:
+        """float (A, K): Σ_z T(a,z)·share(a,k,z), the area's total throughput per step."""
+        out = np.zeros((instance.n_areas, instance.steps))
+        np.add.at(out, (self.area, self.step), instance.T_mbps[self.area, self.zone] * self.share)
+        return out
+
+    def to_frame(self, strategy: str) -> pd.DataFrame:
+        """The contract's ``allocation`` rows, sorted by (step, zone, area)."""
+        order = np.lexsort((self.area, self.zone, self.step))
+        n = len(order)
+        return pd.DataFrame(
+            {
+                "strategy": pd.Series([strategy] * n, dtype="string"),
+                "step": self.step[order].astype(np.int32),
+                "zone_id": self.zone[order].astype(np.int32),
+                "area_id": self.area[order].astype(np.int32),
+                "share": self.share[order].astype(np.float64),
+            }
+        )
