@@ -1,0 +1,369 @@
+"""Scenario settings: one TOML file holding every parameter, parsed into typed settings.
+
+A scenario file (``scenarios/default.toml``, ``scenarios/san-francisco.toml``) has a few
+top-level keys (``name``, ``crs``, ``data_dir``, ``output_root``) and one table per stage.
+Every value has the paper's default (Malandrino et al., "Reference scenario" and
+"Numerical results"): 500 areas, 100 zones, 7 recharge sites, zone links under 1000 m,
+20 UAVs, battery 20 steps, 150 steps of 10 minutes, H = 30, UAV altitude 50 m, user
+height 1.5 m, 1.8 GHz, 30 dBm, noise -121.45 dBm.
+
+An unknown key, a wrong type or an out-of-range value raises :class:`ConfigError` naming
+the file and the key (``radio.frequency_ghz``), in one line.
+
+Paths: ``data_dir`` and ``output_root`` are relative to the scenario file's folder (or
+absolute); input file names inside the stage tables are relative to ``data_dir`` and must
+stay inside it (no ``..`` escaping it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from pipeline.errors import ConfigError
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class SyntheticSettings(_Section):
+    """The embedded synthetic city (``uavcover generate``); used when ``enabled``."""
+
+    enabled: bool = False
+    seed: Annotated[int, Field(ge=0)] = 0
+    scale: Annotated[float, Field(gt=0, le=4, allow_inf_nan=False)] = 1.0
+
+
+class RegionSettings(_Section):
+    """The study region: a bbox (in ``bbox_crs``) or a polygon layer (relative to data_dir)."""
+
+    bbox: tuple[Finite, Finite, Finite, Finite] | None = None
+    bbox_crs: str = "EPSG:4326"
+    polygon: str | None = None
+
+    @model_validator(mode="after")
+    def _one_of(self) -> "RegionSettings":
+        if (self.bbox is None) == (self.polygon is None):
+            raise ValueError("give exactly one of 'bbox' or 'polygon'")
+        if self.bbox is not None and not (self.bbox[0] < self.bbox[2] and self.bbox[1] < self.bbox[3]):
+            raise ValueError("bbox must be [minx, miny, maxx, maxy] with min < max")
+        return self
+
+
+class HazardSettings(_Section):
+    """Stage 1: a flood layer (Hazus/FIT export), or FIT level 1 from a DEM."""
+
+    method: Literal["dem", "layer"] = "dem"
+    dem: str | None = None
+    flood_elevation_m: Finite | None = 3.0
+    water_surface: str | None = None
+    sea_level_m: Finite = 0.0
+    source_polygon: str | None = None
+    flood_layer: str | None = None
+    flood_layer_name: str | None = None
+    depth_column: str | None = None
+
+    @model_validator(mode="after")
+    def _inputs(self) -> "HazardSettings":
+        if self.method == "dem":
+            if self.dem is None:
+                raise ValueError("method 'dem' needs 'dem' (a ground-elevation raster)")
+            if self.flood_elevation_m is None and self.water_surface is None:
+                raise ValueError("method 'dem' needs 'flood_elevation_m' or 'water_surface'")
+        if self.method == "layer" and self.flood_layer is None:
+            raise ValueError("method 'layer' needs 'flood_layer'")
+        return self
+
+
+class PeopleSettings(_Section):
+    """Stage 2: census tracts and their population."""
+
+    tracts: str
+    layer: str | None = None
+    geoid_column: str = "GEOID"
+    population: str | None = None
+    population_column: str = "P001001"
+    population_geoid_column: str = "GEOID"
+    geoid_prefix: str = ""
+    geoid_width: Annotated[int, Field(ge=1, le=32)] | None = None
+
+
+class RoadsSettings(_Section):
+    """Stage 3: the drivable network and the safe destinations."""
+
+    path: str
+    layer: str | None = None
+    encoding: str | None = None
+    snap_tolerance_m: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 1.0
+    safe_margin_m: NonNegFloat = 2.0
+    min_distance_from_flood_m: NonNegFloat = 200.0
+    destinations: str | None = None
+
+
+class TrafficSettings(_Section):
+    """Stage 4: the evacuation (queue model or UXsim) or traffic brought in."""
+
+    engine: Literal["queue", "uxsim", "matsim", "counts"] = "queue"
+    persons_per_vehicle: Annotated[float, Field(ge=1, le=10, allow_inf_nan=False)] = 1.67
+    departure: Literal["alarm", "response_curve"] = "alarm"
+    mean_response_min: PositiveFloat = 30.0
+    dt_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
+    effective_vehicle_length_m: PositiveFloat = 7.5
+    flow_capacity_factor: PositiveFloat = 1.0
+    storage_capacity_factor: PositiveFloat = 1.0
+    uxsim_deltan: Annotated[int, Field(ge=1, le=50)] = 5
+    matsim_network: str | None = None
+    matsim_events: str | None = None
+    counts: str | None = None
+    seed: Annotated[int, Field(ge=0)] = 0
+
+    @model_validator(mode="after")
+    def _inputs(self) -> "TrafficSettings":
+        if self.engine == "matsim" and (self.matsim_network is None or self.matsim_events is None):
+            raise ValueError("engine 'matsim' needs 'matsim_network' and 'matsim_events'")
+        if self.engine == "counts" and self.counts is None:
+            raise ValueError("engine 'counts' needs 'counts' (a link-count table)")
+        return self
+
+
+class TimeSettings(_Section):
+    """Steps k = 0..K-1 of ``step_minutes`` each (paper: K = 150, 10 minutes)."""
+
+    steps: Annotated[int, Field(ge=1, le=10_000)] = 150
+    step_minutes: Annotated[float, Field(gt=0, le=1440, allow_inf_nan=False)] = 10.0
+
+
+class AreasSettings(_Section):
+    """k-means areas (paper: 500)."""
+
+    n_areas: Annotated[int, Field(ge=1, le=100_000)] = 500
+    seed: Annotated[int, Field(ge=0)] = 0
+
+
+class ZonesSettings(_Section):
+    """Zones where UAVs hover (paper: 100), recharge sites (7), links (< 1 km)."""
+
+    n_zones: Annotated[int, Field(ge=1, le=10_000)] = 100
+    n_recharge: Annotated[int, Field(ge=1, le=1000)] = 7
+    zone_link_max_m: PositiveFloat = 1000.0
+    altitude_m: PositiveFloat = 50.0
+    rule: Literal["kmeans", "grid"] = "kmeans"
+    recharge_sites: str | None = None
+    seed: Annotated[int, Field(ge=0)] = 0
+
+    @model_validator(mode="after")
+    def _sites(self) -> "ZonesSettings":
+        if self.n_recharge > self.n_zones:
+            raise ValueError(f"n_recharge ({self.n_recharge}) exceeds n_zones ({self.n_zones})")
+        return self
+
+
+class RadioSettings(_Section):
+    """ITU-R M.2135 UMi LOS path loss, SNR, LTE CQI and resource blocks: T(a,z)."""
+
+    ue_height_m: PositiveFloat = 1.5
+    frequency_ghz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.8
+    tx_power_dbm: Finite = 30.0
+    noise_dbm: Finite = -121.45
+    resource_blocks: Annotated[int, Field(ge=1, le=1000)] = 100
+    tx_power_per_rb: bool = True
+    noise_figure_db: NonNegFloat = 0.0
+    overhead_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
+    ber: Annotated[float, Field(gt=0, lt=0.2, allow_inf_nan=False)] = 5e-5
+    effective_heights: bool = False
+    breakpoint: bool = False
+    max_range_m: PositiveFloat | None = None
+    snr_table: str | None = None
+
+
+class FleetSettings(_Section):
+    """D UAVs, battery B steps, window H steps (paper: 20, 20, 30)."""
+
+    drones: Annotated[int, Field(ge=1, le=10_000)] = 20
+    battery_steps: Annotated[int, Field(ge=2, le=10_000)] = 20
+    window_steps: Annotated[int, Field(ge=1, le=10_000)] = 30
+
+
+class PlanningSettings(_Section):
+    """Stage 7: which strategies run and their limits."""
+
+    strategies: list[Literal["exact", "relaxed", "baseline"]] = ["relaxed", "baseline"]
+    time_limit_s: PositiveFloat = 600.0
+    enabled: bool = True
+
+
+class PublishSettings(_Section):
+    """Stage 8: what happens to the previous build, how long to wait for the lock."""
+
+    keep_history: bool = True
+    lock_timeout_s: NonNegFloat = 0.0
+
+
+class Scenario(_Section):
+    """A whole scenario: every parameter of a build."""
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
+    description: str = ""
+    crs: str = "EPSG:32610"
+    data_dir: str = "."
+    output_root: str = "../out"
+    synthetic: SyntheticSettings = SyntheticSettings()
+    region: RegionSettings
+    hazard: HazardSettings
+    people: PeopleSettings
+    roads: RoadsSettings
+    traffic: TrafficSettings = TrafficSettings()
+    time: TimeSettings = TimeSettings()
+    areas: AreasSettings = AreasSettings()
+    zones: ZonesSettings = ZonesSettings()
+    radio: RadioSettings = RadioSettings()
+    fleet: FleetSettings = FleetSettings()
+    planning: PlanningSettings = PlanningSettings()
+    publish: PublishSettings = PublishSettings()
+
+    @model_validator(mode="after")
+    def _fleet_time(self) -> "Scenario":
+        if self.fleet.window_steps > self.time.steps:
+            raise ValueError(
+                f"fleet.window_steps (H = {self.fleet.window_steps}) exceeds "
+                f"time.steps (K = {self.time.steps})"
+            )
+        return self
+
+    # ------------------------------------------------------------------ manifest helpers
+    def manifest_parameters(self) -> dict[str, Any]:
+        """The flat parameter names the contract requires under ``parameters``."""
+        return {
+            "steps": self.time.steps,
+            "step_minutes": self.time.step_minutes,
+            "drones": self.fleet.drones,
+            "battery_steps": self.fleet.battery_steps,
+            "window_steps": self.fleet.window_steps,
+            "zone_link_max_m": self.zones.zone_link_max_m,
+            "uav_altitude_m": self.zones.altitude_m,
+            "ue_height_m": self.radio.ue_height_m,
+            "frequency_ghz": self.radio.frequency_ghz,
+            "tx_power_dbm": self.radio.tx_power_dbm,
+            "noise_dbm": self.radio.noise_dbm,
+            "resource_blocks": self.radio.resource_blocks,
+            "n_areas": self.areas.n_areas,
+            "n_zones": self.zones.n_zones,
+            "n_recharge": self.zones.n_recharge,
+        }
+
+    def section_digest(self, *sections: str) -> str:
+        """sha256 of the named sections' settings (cache keys for the stages)."""
+        dump = {s: getattr(self, s).model_dump(mode="json") for s in sections}
+        if "crs" in sections or not sections:
+            dump["crs"] = self.crs
+        return hashlib.sha256(json.dumps(dump, sort_keys=True).encode()).hexdigest()
+
+
+class ScenarioFile(BaseModel):
+    """A parsed scenario with the folder its relative paths resolve against."""
+
+    model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
+
+    scenario: Scenario
+    path: Path
+    data_dir: Path
+    output_root: Path
+
+    def input_path(self, name: str | None, key: str) -> Path | None:
+        """Resolve an input file name against ``data_dir``; refuse names escaping it."""
+        if name is None:
+            return None
+        p = Path(name)
+        resolved = (p if p.is_absolute() else self.data_dir / p).resolve()
+        if not p.is_absolute():
+            try:
+                resolved.relative_to(self.data_dir.resolve())
+            except ValueError:
+                raise ConfigError(
+                    f"input path {name!r} leaves the data folder {self.data_dir} "
+                    "(give an absolute path or change data_dir)",
+                    path=self.path,
+                    field=key,
+                ) from None
+        return resolved
+
+
+def _loc(err: dict[str, Any]) -> str:
+    return ".".join(str(p) for p in err.get("loc", ()) if not isinstance(p, int)) or "<top>"
+
+
+def _describe(exc: ValidationError) -> tuple[str, str]:
+    err = exc.errors()[0]
+    key = _loc(err)
+    kind = err.get("type", "")
+    if kind == "extra_forbidden":
+        msg = "unknown key"
+    elif kind == "missing":
+        msg = "required key missing"
+    else:
+        msg = err.get("msg", "invalid value")
+        if "input" in err and not isinstance(err["input"], dict):
+            msg += f" (got {err['input']!r})"
+    more = len(exc.errors()) - 1
+    if more:
+        msg += f" [and {more} more problem(s)]"
+    return key, msg
+
+
+def load_scenario(
+    path: str | Path,
+    *,
+    data_dir: str | Path | None = None,
+    output_root: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> ScenarioFile:
+    """Read and validate a scenario TOML file.
+
+    ``data_dir``/``output_root`` override the file's (relative to the current directory,
+    as command-line options are). ``overrides`` is a nested dict merged over the file's
+    content before validation (e.g. ``{"fleet": {"drones": 10}}``).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("scenario file not found", path=path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text ({exc.reason})", path=path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", path=path) from None
+    if overrides:
+        raw = _merge(raw, overrides)
+    try:
+        scenario = Scenario.model_validate(raw)
+    except ValidationError as exc:
+        key, msg = _describe(exc)
+        raise ConfigError(msg, path=path, field=key) from None
+    base = path.resolve().parent
+    dd = Path(data_dir).resolve() if data_dir is not None else (base / scenario.data_dir).resolve()
+    out = (
+        Path(output_root).resolve()
+        if output_root is not None
+        else (base / scenario.output_root).resolve()
+    )
+    return ScenarioFile(scenario=scenario, path=path.resolve(), data_dir=dd, output_root=out)
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
