@@ -1,0 +1,32 @@
+# One command each for a fresh machine (see README "Quick start"):
+#   make run   - make .venv, install the pinned environment, generate the synthetic
+#                city and build + publish the default scenario to out/default/
+#   make test  - make .venv, install, run the default test suite (not the slow marks)
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+STAMP   = $(VENV)/.installed
+
+$(STAMP): pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
+	touch $(STAMP)
+
+.PHONY: install run test test-slow sf bench clean
+install: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/uavcover build scenarios/default.toml
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -n 2 -q
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow -q
+
+sf: $(STAMP)
+	$(BIN)/uavcover build scenarios/san-francisco.toml
+
+clean:
+	rm -rf out data/synthetic .pytest_cache
