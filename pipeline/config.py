@@ -53,8 +53,9 @@ class RegionSettings(_Section):
 
     @model_validator(mode="after")
     def _one_of(self) -> "RegionSettings":
-        if (self.bbox is None) == (self.polygon is None):
-            raise ValueError("give exactly one of 'bbox' or 'polygon'")
+        # neither: the data's own extent (the synthetic city's bbox from city.json)
+        if self.bbox is not None and self.polygon is not None:
+            raise ValueError("give only one of 'bbox' or 'polygon'")
         if self.bbox is not None and not (self.bbox[0] < self.bbox[2] and self.bbox[1] < self.bbox[3]):
             raise ValueError("bbox must be [minx, miny, maxx, maxy] with min < max")
         return self
@@ -115,8 +116,8 @@ class TrafficSettings(_Section):
 
     engine: Literal["queue", "uxsim", "matsim", "counts"] = "queue"
     persons_per_vehicle: Annotated[float, Field(ge=1, le=10, allow_inf_nan=False)] = 1.67
-    departure: Literal["alarm", "response_curve"] = "alarm"
-    mean_response_min: PositiveFloat = 30.0
+    departure: Literal["alarm", "rayleigh", "logistic"] = "alarm"
+    mean_response_min: PositiveFloat = 60.0
     dt_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.0
     effective_vehicle_length_m: PositiveFloat = 7.5
     flow_capacity_factor: PositiveFloat = 1.0
@@ -218,7 +219,7 @@ class Scenario(_Section):
     data_dir: str = "."
     output_root: str = "../out"
     synthetic: SyntheticSettings = SyntheticSettings()
-    region: RegionSettings
+    region: RegionSettings = RegionSettings()
     hazard: HazardSettings
     people: PeopleSettings
     roads: RoadsSettings
@@ -233,6 +234,8 @@ class Scenario(_Section):
 
     @model_validator(mode="after")
     def _fleet_time(self) -> "Scenario":
+        if self.region.bbox is None and self.region.polygon is None and not self.synthetic.enabled:
+            raise ValueError("[region] needs 'bbox' or 'polygon' (only a synthetic city has a default)")
         if self.fleet.window_steps > self.time.steps:
             raise ValueError(
                 f"fleet.window_steps (H = {self.fleet.window_steps}) exceeds "
