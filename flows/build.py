@@ -1,0 +1,171 @@
+"""The build of one scenario: run the stages in order, then publish, all at once.
+
+``execute_build`` is the one code path: it runs each stage of :mod:`flows.stages`
+through a *runner* (a plain call, or a Prefect task with caching: see
+:mod:`flows.prefect_flows`), assembles the manifest and publishes the tables with
+:func:`pipeline.publish.publish`.  ``run_build`` is what ``uavcover build`` calls.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import logging
+import platform
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from pipeline import __version__
+from pipeline.config import ScenarioFile, load_scenario
+from pipeline.publish import file_sha256, publish
+
+from flows import stages
+
+log = logging.getLogger("uavcover")
+
+#: a runner calls ``fn(*args)`` for stage ``name``; it may cache, log, show progress
+Runner = Callable[..., Any]
+
+STAGES = ("hazard", "people", "roads", "traffic", "areas", "zones", "radio", "plan", "publish")
+
+MAIN_PACKAGES = (
+    "numpy", "scipy", "pandas", "pyarrow", "geopandas", "shapely", "pyproj", "pyogrio", "rasterio",
+    "scikit-learn", "osmnx", "networkx", "lxml", "highspy", "cvxpy", "clarabel", "prefect", "uxsim",
+)
+
+
+def plain_runner(name: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """Run a stage directly."""
+    return fn(*args, **kwargs)
+
+
+def versions() -> dict[str, str]:
+    out = {"uavcover": __version__, "python": platform.python_version()}
+    for p in MAIN_PACKAGES:
+        try:
+            out[p] = md.version(p)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def _figures_line(figs: Mapping[str, Any]) -> str:
+    parts = []
+    for k, v in figs.items():
+        if isinstance(v, float):
+            parts.append(f"{k}={v:.4g}")
+        elif isinstance(v, int | str):
+            parts.append(f"{k}={v}")
+    return ", ".join(parts)
+
+
+def execute_build(sf: ScenarioFile, runner: Runner = plain_runner, *, on_stage=None) -> dict[str, Any]:
+    """Run every stage of ``sf`` through ``runner`` and publish; return a summary.
+
+    ``on_stage(name, seconds, figures)`` is called after each stage (progress display).
+    """
+    s = sf.scenario
+    timings: dict[str, float] = {}
+    figures: dict[str, Any] = {}
+
+    def run(name: str, fn: Callable[..., Any], *args: Any) -> Any:
+        t0 = time.perf_counter()
+        out = runner(name, fn, *args)
+        secs = time.perf_counter() - t0
+        timings[name] = round(secs, 3)
+        figs = getattr(out, "figures", {}) or {}
+        figures[name] = figs
+        log.info("stage %-8s %6.1f s  %s", name, secs, _figures_line(figs))
+        if on_stage is not None:
+            on_stage(name, secs, figs)
+        return out
+
+    synthetic = stages.ensure_synthetic_city(sf)
+    inputs = stages.input_files(sf)
+    hz = run("hazard", stages.stage_hazard, sf)
+    pe = run("people", stages.stage_people, sf, hz)
+    rd = run("roads", stages.stage_roads, sf, hz)
+    tr = run("traffic", stages.stage_traffic, sf, pe, hz, rd)
+    ar = run("areas", stages.stage_areas, sf, hz, rd, tr)
+    zo = run("zones", stages.stage_zones, sf, hz, ar)
+    ra = run("radio", stages.stage_radio, sf, ar, zo)
+    tables: dict[str, Any] = {
+        "flood": hz.flood,
+        "tracts": pe.tracts[["geoid", "geometry", "population", "flooded_fraction", "evacuees"]],
+        "roads": rd.links.assign(area_id=ar.link_area),
+        "areas": ar.areas,
+        "zones": zo.zones,
+        "zone_links": zo.zone_links,
+        "throughput": ra.throughput,
+        "vehicles": ar.vehicles,
+    }
+    if s.planning.enabled and s.planning.strategies:
+        pl = run("plan", stages.stage_plan, sf, ar, zo, ra)
+        tables.update(plans=pl.plans, allocation=pl.allocation, service=pl.service, metrics=pl.metrics)
+
+    manifest = {
+        "scenario": s.name,
+        "description": s.description,
+        "parameters": {**s.manifest_parameters(), "radio": ra.parameters},
+        "settings": s.model_dump(mode="json"),
+        "scenario_file": {"path": str(sf.path), "sha256": file_sha256(sf.path)},
+        "data_dir": str(sf.data_dir),
+        "inputs": {k: {"path": str(p), "sha256": file_sha256(p)} for k, p in inputs.items() if p.is_file()},
+        "synthetic": synthetic,
+        "versions": versions(),
+        "stage_seconds": timings,
+        "figures": figures,
+        "crs": s.crs,
+    }
+    t0 = time.perf_counter()
+    res = publish(
+        sf.output_root,
+        s.name,
+        tables,
+        manifest,
+        keep_history=s.publish.keep_history,
+        lock_timeout_s=s.publish.lock_timeout_s,
+    )
+    timings["publish"] = round(time.perf_counter() - t0, 3)
+    log.info("published %s (%d tables) in %.1f s", res.path, len(tables), timings["publish"])
+    if on_stage is not None:
+        on_stage("publish", timings["publish"], {"tables": len(tables)})
+    return {"path": str(res.path), "stage_seconds": timings, "figures": figures}
+
+
+def run_build(
+    scenario: str | Path,
+    *,
+    output_root: str | Path | None = None,
+    data_dir: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    quiet: bool = True,
+    use_prefect: bool = False,
+) -> dict[str, Any]:
+    """Load the scenario file and build it (through Prefect when ``use_prefect``)."""
+    sf = load_scenario(scenario, data_dir=data_dir, output_root=output_root, overrides=dict(overrides or {}))
+    _setup_logging(quiet)
+    if use_prefect:
+        try:
+            from flows.prefect_flows import build_scenario_flow
+        except ImportError:  # the Prefect wiring is optional for a plain build
+            build_scenario_flow = None
+        if build_scenario_flow is not None:
+            return build_scenario_flow(
+                str(scenario),
+                output_root=None if output_root is None else str(output_root),
+                data_dir=None if data_dir is None else str(data_dir),
+                overrides=dict(overrides or {}),
+                quiet=quiet,
+            )
+    return execute_build(sf)
+
+
+def _setup_logging(quiet: bool) -> None:
+    if not log.handlers:
+        h = logging.StreamHandler()
+        h.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s", "%H:%M:%S"))
+        log.addHandler(h)
+    log.setLevel(logging.INFO)
+    log.propagate = False

@@ -1,0 +1,519 @@
+"""The build's stages as plain functions of (scenario, upstream results).
+
+This is the only place that reads settings and hands them, as plain keyword arguments,
+to the ``pipeline`` stage functions; ``flows.build`` wraps each stage in a Prefect task
+(cached by its inputs).  Every stage returns a small dataclass whose ``figures`` dict is
+what the build logs and records in the manifest.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import geopandas as gpd
+import numpy as np
+import pandas as pd
+import shapely
+
+from pipeline.config import ScenarioFile
+from pipeline.errors import ConfigError, InputError
+
+log = logging.getLogger("uavcover")
+
+
+# --------------------------------------------------------------------------- results
+@dataclass
+class HazardOut:
+    region: Any
+    flood: gpd.GeoDataFrame
+    water: gpd.GeoDataFrame
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class PeopleOut:
+    tracts: gpd.GeoDataFrame
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RoadsOut:
+    links: gpd.GeoDataFrame
+    nodes: gpd.GeoDataFrame
+    destinations: np.ndarray
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class TrafficOut:
+    link_vehicles: np.ndarray  # float64 [L, K], rows in links order
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class AreasOut:
+    areas: gpd.GeoDataFrame
+    link_area: np.ndarray  # int32 [L]
+    vehicles: pd.DataFrame
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ZonesOut:
+    zones: gpd.GeoDataFrame
+    zone_links: pd.DataFrame
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RadioOut:
+    throughput: pd.DataFrame
+    parameters: dict[str, Any]
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class PlanOut:
+    plans: pd.DataFrame
+    allocation: pd.DataFrame
+    service: pd.DataFrame
+    metrics: pd.DataFrame
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- inputs
+def input_files(sf: ScenarioFile) -> dict[str, Path]:
+    """Every input file the scenario names, by setting key (resolved, checked to stay in data_dir)."""
+    s = sf.scenario
+    keys = {
+        "region.polygon": s.region.polygon,
+        "hazard.dem": s.hazard.dem if s.hazard.method == "dem" else None,
+        "hazard.water_surface": s.hazard.water_surface if s.hazard.method == "dem" else None,
+        "hazard.source_polygon": s.hazard.source_polygon,
+        "hazard.flood_layer": s.hazard.flood_layer if s.hazard.method == "layer" else None,
+        "people.tracts": s.people.tracts,
+        "people.population": s.people.population,
+        "roads.path": s.roads.path,
+        "roads.destinations": s.roads.destinations,
+        "traffic.matsim_network": s.traffic.matsim_network if s.traffic.engine == "matsim" else None,
+        "traffic.matsim_events": s.traffic.matsim_events if s.traffic.engine == "matsim" else None,
+        "traffic.counts": s.traffic.counts if s.traffic.engine == "counts" else None,
+        "zones.recharge_sites": s.zones.recharge_sites,
+        "radio.snr_table": s.radio.snr_table,
+    }
+    out: dict[str, Path] = {}
+    for key, name in keys.items():
+        p = sf.input_path(name, key)
+        if p is None:
+            continue
+        if not p.exists():
+            raise InputError(f"input file not found (setting {key})", path=p, field=key)
+        out[key] = p
+    return out
+
+
+def ensure_synthetic_city(sf: ScenarioFile) -> dict[str, Any]:
+    """Generate the synthetic city into data_dir when enabled and missing or stale."""
+    syn = sf.scenario.synthetic
+    if not syn.enabled:
+        return {}
+    meta = sf.data_dir / "city.json"
+    if meta.is_file():
+        try:
+            m = json.loads(meta.read_text())
+            if m.get("seed") == syn.seed and float(m.get("scale", -1)) == float(syn.scale):
+                return {"generated": False, "data_dir": str(sf.data_dir)}
+        except ValueError:
+            pass
+    from pipeline.synthetic import generate_city
+
+    t0 = time.perf_counter()
+    files = generate_city(sf.data_dir, seed=syn.seed, scale=syn.scale)
+    log.info("generated the synthetic city in %s (%.1f s)", sf.data_dir, time.perf_counter() - t0)
+    return {"generated": True, **{k: v for k, v in files.summary().items() if not isinstance(v, str)}}
+
+
+def _region(sf: ScenarioFile) -> Any:
+    from pipeline.region import study_region
+
+    r = sf.scenario.region
+    if r.bbox is not None:
+        return study_region(bbox=r.bbox, bbox_crs=r.bbox_crs, crs=sf.scenario.crs)
+    if r.polygon is not None:
+        return study_region(polygon_path=sf.input_path(r.polygon, "region.polygon"), crs=sf.scenario.crs)
+    meta = sf.data_dir / "city.json"
+    if not meta.is_file():
+        raise ConfigError("[region] gives no bbox and the data folder has no city.json", path=sf.path, field="region")
+    m = json.loads(meta.read_text())
+    return study_region(bbox=m["bbox_m"], bbox_crs=m["crs"], crs=sf.scenario.crs)
+
+
+# --------------------------------------------------------------------------- stages
+def stage_hazard(sf: ScenarioFile) -> HazardOut:
+    """Stage 1: the flood extent (and the open water), clipped to the study region."""
+    from pipeline import hazard
+
+    s, h = sf.scenario, sf.scenario.hazard
+    region = _region(sf)
+    if h.method == "dem":
+        src = None
+        if h.source_polygon:
+            from pipeline.io_vector import polygons_only, read_vector, to_projected
+
+            p = sf.input_path(h.source_polygon, "hazard.source_polygon")
+            g = polygons_only(to_projected(read_vector(p, what="flood source"), s.crs, p), p, "flood source")
+            src = shapely.union_all(g.geometry.to_numpy())
+        res = hazard.flood_from_dem(
+            sf.input_path(h.dem, "hazard.dem"),
+            crs=s.crs,
+            region=region,
+            flood_elevation_m=h.flood_elevation_m if h.water_surface is None else None,
+            water_surface_path=sf.input_path(h.water_surface, "hazard.water_surface"),
+            sea_level_m=h.sea_level_m,
+            source_polygon=src,
+        )
+        flood, water = res.flood, res.water
+        figures = {
+            "flooded_area_km2": res.flooded_area_m2 / 1e6,
+            "region_area_km2": res.region_area_m2 / 1e6,
+            "flooded_share_of_region": res.region_share,
+            "flooded_share_of_land": res.land_share,
+            "dem_resolution_m": res.resolution_m,
+            "dem_void_cells": res.void_cells,
+            "flood_polygons": len(flood),
+        }
+    else:
+        flood = hazard.read_flood_layer(
+            sf.input_path(h.flood_layer, "hazard.flood_layer"),
+            crs=s.crs,
+            region=region,
+            layer=h.flood_layer_name,
+            depth_column=h.depth_column,
+        )
+        water = gpd.GeoDataFrame(geometry=[], crs=s.crs)
+        figures = {
+            "flooded_area_km2": float(flood.area.sum()) / 1e6,
+            "region_area_km2": region.area / 1e6,
+            "flooded_share_of_region": float(flood.area.sum()) / region.area,
+            "flood_polygons": len(flood),
+        }
+    if len(flood) == 0:
+        raise InputError("the flood does not reach the study region: nothing to evacuate", field="hazard")
+    return HazardOut(region=region, flood=flood, water=water, figures=figures)
+
+
+def stage_people(sf: ScenarioFile, hz: HazardOut) -> PeopleOut:
+    """Stage 2: tracts, population, flooded share and evacuees."""
+    from pipeline import population
+
+    s, p = sf.scenario, sf.scenario.people
+    res = population.load_tracts(
+        sf.input_path(p.tracts, "people.tracts"),
+        crs=s.crs,
+        geoid_column=p.geoid_column,
+        population_path=sf.input_path(p.population, "people.population"),
+        population_column=p.population_column,
+        population_geoid_column=p.population_geoid_column,
+        geoid_prefix=p.geoid_prefix,
+        geoid_width=p.geoid_width,
+        layer=p.layer,
+        region=hz.region,
+    )
+    tracts = population.evacuees(res.tracts, hz.flood, hz.water if len(hz.water) else None)
+    rep = res.report
+    figures = {
+        "tracts": len(tracts),
+        "population": int(tracts["population"].sum()),
+        "evacuees": float(tracts["evacuees"].sum()),
+        "tracts_flooded": int((tracts["flooded_fraction"] > 0).sum()),
+        "tracts_without_population": len(rep.get("tracts_without_population", [])),
+        "population_rows_without_tract": len(rep.get("population_without_tract", [])),
+    }
+    return PeopleOut(tracts=tracts, figures=figures)
+
+
+def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
+    """Stage 3: drivable links (largest strongly connected component) and safe destinations."""
+    from pipeline import roads
+
+    s, r = sf.scenario, sf.scenario.roads
+    net = roads.load_roads(
+        sf.input_path(r.path, "roads.path"),
+        crs=s.crs,
+        region=hz.region,
+        snap_tolerance_m=r.snap_tolerance_m,
+        encoding=r.encoding,
+        layer=r.layer,
+    )
+    elev = None
+    flood_elev = None
+    if s.hazard.method == "dem" and s.hazard.flood_elevation_m is not None:
+        from pipeline.hazard import sample_elevation_m
+
+        elev = sample_elevation_m(
+            sf.input_path(s.hazard.dem, "hazard.dem"),
+            net.nodes["x_m"].to_numpy(),
+            net.nodes["y_m"].to_numpy(),
+            s.crs,
+        )
+        flood_elev = s.hazard.flood_elevation_m
+    points = None
+    if r.destinations:
+        from pipeline.io_vector import read_vector, to_projected
+
+        dp = sf.input_path(r.destinations, "roads.destinations")
+        points = to_projected(read_vector(dp, what="destinations"), s.crs, dp)
+    dest = roads.safe_destinations(
+        net.nodes,
+        flood=hz.flood,
+        node_elevation_m=elev,
+        flood_elevation_m=flood_elev,
+        margin_m=r.safe_margin_m,
+        min_distance_from_flood_m=r.min_distance_from_flood_m,
+        points=points,
+    )
+    figures = {
+        "links": len(net.links),
+        "nodes": len(net.nodes),
+        "road_length_km": float(net.links["length_m"].sum()) / 1e3,
+        "safe_destinations": int(len(dest)),
+        **{f"report_{k}": v for k, v in net.report.items() if isinstance(v, int | float)},
+    }
+    return RoadsOut(links=net.links, nodes=net.nodes, destinations=np.asarray(dest), figures=figures)
+
+
+def _link_origins(links: gpd.GeoDataFrame, tracts: gpd.GeoDataFrame, flood: gpd.GeoDataFrame) -> np.ndarray:
+    """int[L]: the tract whose flooded part holds each link's midpoint, else -1."""
+    mid = shapely.line_interpolate_point(links.geometry.values, 0.5, normalized=True)
+    flooded = gpd.overlay(
+        tracts[["geometry"]].assign(tract=np.arange(len(tracts))),
+        gpd.GeoDataFrame(geometry=[shapely.union_all(flood.geometry.values)], crs=flood.crs),
+        how="intersection",
+        keep_geom_type=True,
+    )
+    out = np.full(len(links), -1, dtype=np.int64)
+    if len(flooded) == 0:
+        return out
+    pts = gpd.GeoDataFrame(geometry=mid, crs=links.crs)
+    hit = gpd.sjoin(pts, flooded, how="inner", predicate="within")
+    hit = hit[~hit.index.duplicated(keep="first")]
+    out[hit.index.to_numpy()] = hit["tract"].to_numpy()
+    return out
+
+
+def stage_traffic(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut, progress=None) -> TrafficOut:
+    """Stage 4: the evacuation on the network → time-average vehicles per link per step."""
+    from pipeline import demand as dm
+    from pipeline.roads import link_arrays
+    from pipeline.traffic import Network
+
+    s, t = sf.scenario, sf.scenario.traffic
+    step_s = s.time.step_minutes * 60.0
+    horizon_s = s.time.steps * step_s
+    if t.engine in ("matsim", "counts"):
+        return _imported_traffic(sf, rd, step_s)
+    arr = link_arrays(rd.links, rd.nodes["node_id"].to_numpy())
+    net = Network(
+        u=arr["u_index"],
+        v=arr["v_index"],
+        length_m=arr["length_m"],
+        freespeed_mps=arr["freespeed_mps"],
+        lanes=arr["lanes"],
+        capacity_veh_per_h=arr["capacity_veh_per_h"],
+        n_nodes=len(arr["node_id"]),
+    )
+    dest_index = np.searchsorted(arr["node_id"], rd.destinations)
+    tree = dm.routing_tree(net, dest_index)
+    origin_tract = _link_origins(rd.links, pe.tracts, hz.flood)
+    persons, unplaced = dm.persons_per_link(pe.tracts["evacuees"].to_numpy(), origin_tract, arr["length_m"])
+    nz = np.flatnonzero(persons > 0)
+    demand = dm.build_demand(
+        nz,
+        persons[nz],
+        net,
+        tree,
+        persons_per_vehicle=t.persons_per_vehicle,
+        departure=t.departure,
+        response_mean_s=t.mean_response_min * 60.0,
+        seed=t.seed,
+    )
+    if t.engine == "queue":
+        from pipeline.queue_sim import simulate_queue
+
+        res = simulate_queue(
+            net,
+            demand,
+            horizon_s=horizon_s,
+            record_step_s=step_s,
+            dt_s=t.dt_s,
+            effective_vehicle_length_m=t.effective_vehicle_length_m,
+            flow_capacity_factor=t.flow_capacity_factor,
+            storage_capacity_factor=t.storage_capacity_factor,
+            seed=t.seed,
+            progress=progress,
+        )
+    else:
+        from pipeline.uxsim_engine import simulate_uxsim
+
+        res = simulate_uxsim(net, demand, horizon_s=horizon_s, record_step_s=step_s, deltan=t.uxsim_deltan)
+    res.check_conservation()
+    figures = {
+        "engine": t.engine,
+        "persons_placed": float(persons.sum()),
+        "persons_unplaced": float(unplaced.sum()),
+        "vehicles": int(demand.n_vehicles),
+        "vehicles_excluded_unreachable": int(demand.report.get("excluded_vehicles", 0)),
+        "arrived_at_end": int(res.arrived[-1]),
+        "on_network_at_end": int(res.on_network[-1]),
+        "waiting_at_end": int(res.waiting[-1]),
+        "vehicle_hours": res.vehicle_hours(),
+        "max_occupancy_ratio": float(np.nanmax(res.max_occupancy_ratio)) if len(res.max_occupancy_ratio) else 0.0,
+        "max_outflow_ratio": float(np.nanmax(res.max_outflow_ratio)) if len(res.max_outflow_ratio) else 0.0,
+        "wall_s": float(res.report.get("wall_s", float("nan"))),
+    }
+    return TrafficOut(link_vehicles=res.link_vehicles, figures=figures)
+
+
+def _imported_traffic(sf: ScenarioFile, rd: RoadsOut, step_s: float) -> TrafficOut:
+    """Traffic brought in: a link-count table keyed by our link ids."""
+    from pipeline.link_counts import align_counts, read_link_counts
+
+    t = sf.scenario.traffic
+    if t.engine == "matsim":
+        raise ConfigError(
+            "engine 'matsim' needs the roads to be the MATSim network; convert the events to a "
+            "counts table with `uavcover matsim-counts` and use engine 'counts' keyed by roads.link_id",
+            path=sf.path,
+            field="traffic.engine",
+        )
+    path = sf.input_path(t.counts, "traffic.counts")
+    counts = read_link_counts(path, step_s=step_s)
+    lv = align_counts(counts, rd.links["link_id"].to_numpy(), n_steps=sf.scenario.time.steps)
+    return TrafficOut(link_vehicles=lv, figures={"engine": "counts", "vehicle_hours": float(lv.sum() * step_s / 3600)})
+
+
+def stage_areas(sf: ScenarioFile, hz: HazardOut, rd: RoadsOut, tr: TrafficOut) -> AreasOut:
+    """Stage 5a: k-means areas over the links, their polygons, N(a,k)."""
+    from pipeline import areas
+
+    s = sf.scenario
+    mid = shapely.line_interpolate_point(rd.links.geometry.values, 0.5, normalized=True)
+    xy = np.column_stack([shapely.get_x(mid), shapely.get_y(mid)])
+    length = rd.links["length_m"].to_numpy()
+    labels = areas.kmeans_areas(xy, length, s.areas.n_areas, seed=s.areas.seed)
+    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=s.crs)
+    link_area = areas.link_area_ids(xy, labels, polys)
+    veh = areas.vehicles_per_area(tr.link_vehicles, link_area, s.areas.n_areas)
+    n_by_area = veh.groupby("area_id")["vehicles"].sum()
+    figures = {
+        "areas": len(polys),
+        "mean_area_km2": float(polys.area.mean()) / 1e6,
+        "areas_with_vehicles": int((n_by_area > 0).sum()),
+        "peak_vehicles": float(veh.groupby("step")["vehicles"].sum().max()),
+    }
+    return AreasOut(areas=polys, link_area=np.asarray(link_area, dtype=np.int32), vehicles=veh, figures=figures)
+
+
+def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
+    """Stage 5b: zones, recharge sites on dry land, zone links L."""
+    from pipeline import zones as zn
+
+    s, z = sf.scenario, sf.scenario.zones
+    axy = ar.areas[["x_m", "y_m"]].to_numpy()
+    weight = ar.vehicles.groupby("area_id")["vehicles"].sum().reindex(ar.areas["area_id"], fill_value=0).to_numpy()
+    zones = zn.place_zones(
+        axy, weight, z.n_zones, seed=z.seed, altitude_m=z.altitude_m, rule=z.rule, region=hz.region, crs=s.crs
+    )
+    zxy = zones[["x_m", "y_m"]].to_numpy()
+    pts = shapely.points(zxy)
+    wet = shapely.union_all(np.r_[hz.flood.geometry.values, hz.water.geometry.values]) if len(hz.water) else shapely.union_all(hz.flood.geometry.values)
+    dry = ~shapely.contains(wet, pts) if wet is not None and not wet.is_empty else np.ones(len(zxy), bool)
+    given = None
+    if z.recharge_sites:
+        from pipeline.io_vector import read_vector, to_projected
+
+        p = sf.input_path(z.recharge_sites, "zones.recharge_sites")
+        g = to_projected(read_vector(p, what="recharge sites"), s.crs, p)
+        given = np.column_stack([g.geometry.x, g.geometry.y])
+    is_rech, rep = zn.choose_recharge_sites(
+        zxy,
+        z.n_recharge,
+        dry_mask=dry,
+        battery_steps=s.fleet.battery_steps,
+        zone_link_max_m=z.zone_link_max_m,
+        given_sites_xy=given,
+    )
+    zones = zones.assign(is_recharge=np.asarray(is_rech, dtype=bool))
+    links = zn.zone_links(zxy, z.zone_link_max_m)
+    _, comp = zn.zone_graph_components(len(zones), links)
+    figures = {
+        "zones": len(zones),
+        "recharge_sites": int(np.sum(is_rech)),
+        "zone_links": len(links),
+        "zone_graph_components": comp["n_components"],
+        "unusable_zones": len(rep.unusable_zones),
+        "max_earliest_reach_steps": rep.max_e,
+        "dry_zones": int(dry.sum()),
+    }
+    if rep.unusable_zones:
+        log.warning("%d zones cannot be reached and left within the battery: %s", len(rep.unusable_zones), rep.unusable_zones[:20])
+    return ZonesOut(zones=zones, zone_links=links, figures=figures)
+
+
+def stage_radio(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut) -> RadioOut:
+    """Stage 6: T(a,z) for every pair with T > 0."""
+    from pipeline import radio
+
+    s, r = sf.scenario, sf.scenario.radio
+    kw = dict(
+        ue_height_m=r.ue_height_m,
+        frequency_ghz=r.frequency_ghz,
+        tx_power_dbm=r.tx_power_dbm,
+        noise_dbm=r.noise_dbm,
+        resource_blocks=r.resource_blocks,
+        tx_power_per_rb=r.tx_power_per_rb,
+        noise_figure_db=r.noise_figure_db,
+        effective_heights=r.effective_heights,
+        breakpoint=r.breakpoint,
+        max_range_m=r.max_range_m,
+        ber=r.ber,
+        overhead_fraction=r.overhead_fraction,
+    )
+    table = radio.load_snr_table(sf.input_path(r.snr_table, "radio.snr_table")) if r.snr_table else None
+    zxyz = zo.zones[["x_m", "y_m", "altitude_m"]].to_numpy()
+    thr = radio.throughput_table(ar.areas[["x_m", "y_m"]].to_numpy(), zxyz, snr_table=table, **kw)
+    params = radio.radio_parameters(uav_altitude_m=s.zones.altitude_m, snr_table=table, **kw)
+    figures = {
+        "pairs_with_T": len(thr),
+        "pairs_total": len(ar.areas) * len(zo.zones),
+        "T_max_mbps": float(thr["throughput_mbps"].max()) if len(thr) else 0.0,
+        "T_mean_mbps": float(thr["throughput_mbps"].mean()) if len(thr) else 0.0,
+    }
+    return RadioOut(throughput=thr, parameters=params, figures=figures)
+
+
+def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> PlanOut:
+    """Stage 7: every strategy's plan, spectrum allocation, service and metrics."""
+    from pipeline.planning.instance import Instance
+    from pipeline.planning.run import run_strategies
+
+    s = sf.scenario
+    inst = Instance.from_tables(
+        zo.zones,
+        zo.zone_links,
+        ra.throughput,
+        ar.vehicles,
+        drones=s.fleet.drones,
+        battery_steps=s.fleet.battery_steps,
+        window_steps=s.fleet.window_steps,
+        n_areas=len(ar.areas),
+        steps=s.time.steps,
+    )
+    out = run_strategies(inst, s.planning.strategies, time_limit_s=s.planning.time_limit_s)
+    return PlanOut(plans=out.plans, allocation=out.allocation, service=out.service, metrics=out.metrics,
+                   figures=out.figures)
