@@ -67,7 +67,7 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("report", help="render the figures and a Markdown summary beside a build")
     r.add_argument("dataset", type=Path)
-    r.add_argument("--out", type=Path, default=None, help="folder (default DATASET/report)")
+    r.add_argument("--out", type=Path, default=None, help="folder (default: <dataset parent>/<name>-report)")
     return p
 
 

@@ -1,0 +1,763 @@
+"""Figures and a Markdown summary that reproduce the paper's results from a published build.
+
+Reference: Malandrino et al., "Planning UAV Activities for Efficient User Coverage in
+Disaster Areas", Sections "Reference scenario" and "Numerical results" (figures
+"areas and zones", "spent time", "mission duration", "total throughput", "per-area
+throughput under the baseline" and "red/green change map", and Jain's index 0.34 / 0.40).
+
+This module reads ONLY what a build publishes (the Parquet tables and ``manifest.json`` of
+``../shared/CONTRACT.md``): it imports no planner or stage code, so that notebooks and
+downstream users can use it on any build (the default city, San Francisco, a sweep
+variant).  Every figure is a function ``fig_xxx(build, ...) -> Figure`` where ``build``
+is the mapping returned by :func:`read_build` (table name -> DataFrame, plus
+``"manifest"`` -> dict); the notebooks call the same functions.
+
+:func:`render_report` renders every figure to PNG and writes ``summary.md``.  Figures are
+made without pyplot (``matplotlib.figure.Figure``): no global state, always rendered by
+matplotlib's Agg backend when saved (headless), displayed inline by Jupyter when a cell
+returns one (after ``%matplotlib inline``).  It never writes into the published dataset folder: the default output
+folder is ``<dataset parent>/<dataset name>-report/``.
+
+Definitions used here (the contract's, see also ``pipeline.planning.metrics``):
+
+* a **mission** is a maximal run of consecutive non-recharge steps of one UAV in
+  ``plans`` (runs cut by the horizon count, with the steps they have inside it);
+* a recharge at step k **replenishes** ``B - battery before k`` battery units (the
+  battery before step 0 is B);
+* the per-area throughput of a strategy is ``x_a = Σ_k throughput_mbps(a,k)``
+  (Mbit/s summed over steps), the quantity of Jain's index.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import geopandas as gpd
+import matplotlib as mpl
+import matplotlib.colors as mcolors
+import numpy as np
+import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from pipeline.errors import InputError, SchemaError  # the project's error types only
+from schemas import validate
+
+#: published tables (contract) and whether each is GeoParquet
+TABLE_NAMES: dict[str, bool] = {
+    "flood": True,
+    "tracts": True,
+    "roads": True,
+    "areas": True,
+    "zones": True,
+    "zone_links": False,
+    "throughput": False,
+    "vehicles": False,
+    "plans": False,
+    "allocation": False,
+    "service": False,
+    "metrics": False,
+}
+MANIFEST = "manifest.json"
+ACTIONS = ("cover", "travel", "recharge")
+#: display order and labels of the strategies (the paper's "Base" and "Relax")
+STRATEGY_ORDER = ("baseline", "relaxed", "exact")
+STRATEGY_LABEL = {"baseline": "Base", "relaxed": "Relax", "exact": "Exact"}
+STRATEGY_COLOR = {"baseline": "#1f77b4", "relaxed": "#ff7f0e", "exact": "#2ca02c"}
+
+#: the paper's reference-scenario figures ("Reference scenario", "Numerical results")
+PAPER = {
+    "people_affected": 172_000,
+    "drones": 20,
+    "battery_steps": 20,
+    "window_steps": 30,
+    "steps": 150,
+    "step_minutes": 10,
+    "areas": 500,
+    "zones": 100,
+    "recharge_sites": 7,
+    "zone_link_max_m": 1000,
+    "jain_index": {"baseline": 0.34, "relaxed": 0.40},
+}
+
+#: (figure file stem, figure function name), in the order of the report
+FIGURES: tuple[tuple[str, str], ...] = (
+    ("scenario_map", "fig_scenario_map"),
+    ("areas", "fig_areas"),
+    ("zones", "fig_zones"),
+    ("vehicles", "fig_vehicles"),
+    ("spent_time", "fig_spent_time"),
+    ("missions", "fig_missions"),
+    ("total_throughput", "fig_total_throughput"),
+    ("area_throughput_baseline", "fig_area_throughput_map"),
+    ("throughput_change", "fig_throughput_change_map"),
+    ("jain_index", "fig_jain"),
+    ("per_vehicle_avg", "fig_per_vehicle_avg"),
+)
+
+
+# ============================================================================ reading
+def read_build(dataset_dir: str | os.PathLike[str], *, check: bool = True) -> dict[str, Any]:
+    """Read a published build: every contract table present, plus its manifest.
+
+    Parameters
+    ----------
+    dataset_dir:
+        A published build folder (``<output root>/<scenario>/``), holding
+        ``manifest.json`` and the tables' ``<table>.parquet`` files.
+    check:
+        Validate each table against the contract (``schemas.validate``).
+
+    Returns
+    -------
+    dict
+        ``{table name: DataFrame (GeoDataFrame for geometric tables), ...,
+        "manifest": dict}``; tables a build did not publish are absent.
+
+    Raises
+    ------
+    InputError
+        The folder or its manifest is missing or unreadable.
+    SchemaError
+        A table is unreadable or breaks the contract (``path=`` names its file).
+    """
+    folder = Path(dataset_dir)
+    if not folder.is_dir():
+        raise InputError("dataset folder not found: expected a published build", path=folder)
+    mpath = folder / MANIFEST
+    if not mpath.is_file():
+        present = sorted(p.name for p in folder.iterdir())[:10]
+        raise InputError(f"manifest.json missing: not a published build; files present: {present}", path=folder)
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"manifest.json unreadable ({exc})", path=mpath) from None
+    if not isinstance(manifest, dict):
+        raise InputError("manifest.json is not a JSON object", path=mpath)
+    build: dict[str, Any] = {"manifest": manifest}
+    for name, geometric in TABLE_NAMES.items():
+        path = folder / f"{name}.parquet"
+        if not path.is_file():
+            continue
+        try:
+            df = gpd.read_parquet(path) if geometric else pd.read_parquet(path)
+        except Exception as exc:  # corrupt file: say which
+            raise SchemaError(f"unreadable Parquet ({type(exc).__name__}: {exc})", path=path, field=name) from None
+        if check:
+            try:
+                validate(name, df)
+            except SchemaError as exc:
+                exc.path = str(path)
+                raise
+        build[name] = df
+    return build
+
+
+def _table(build: Mapping[str, Any], name: str, columns: Sequence[str] = ()) -> pd.DataFrame:
+    """The table ``name`` of a build, with ``columns``; InputError naming what is there."""
+    if name not in build:
+        have = sorted(k for k in build if k != "manifest")
+        raise InputError(f"table {name!r} is not in this build; tables present: {have}", field=name)
+    df = build[name]
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise InputError(f"columns {missing} missing; columns present: {list(df.columns)}", field=name)
+    return df
+
+
+def scenario_name(build: Mapping[str, Any]) -> str:
+    """The scenario's name (``manifest.json: scenario``), or ``"?"`` when absent."""
+    return str(build.get("manifest", {}).get("scenario", "?"))
+
+
+def parameter(build: Mapping[str, Any], key: str, default: Any = None) -> Any:
+    """``manifest.json: parameters[key]`` (``default`` when absent)."""
+    return build.get("manifest", {}).get("parameters", {}).get(key, default)
+
+
+def strategies(build: Mapping[str, Any]) -> list[str]:
+    """The strategies in ``plans`` (or ``service``), in the order baseline, relaxed, exact, others."""
+    name = "plans" if "plans" in build else "service"
+    found = set(_table(build, name, ["strategy"])["strategy"].astype(str))
+    known = [s for s in STRATEGY_ORDER if s in found]
+    return known + sorted(found - set(known))
+
+
+def optimised_strategy(build: Mapping[str, Any]) -> str:
+    """The optimised strategy to compare with the baseline: ``exact`` if present, else ``relaxed``."""
+    found = strategies(build)
+    for s in ("exact", "relaxed"):
+        if s in found:
+            return s
+    raise InputError(f"no optimised strategy (exact or relaxed); strategies present: {found}", field="plans.strategy")
+
+
+def _step_hours(build: Mapping[str, Any]) -> float:
+    """Length of one step in hours (``parameters.step_minutes``; the paper: 10 min)."""
+    minutes = parameter(build, "step_minutes")
+    if minutes is None:
+        raise InputError("manifest.json lacks parameters.step_minutes", field="parameters.step_minutes")
+    return float(minutes) / 60.0
+
+
+def _battery_steps(build: Mapping[str, Any]) -> int:
+    """B (``parameters.battery_steps``); else the largest ``battery_after`` in plans."""
+    b = parameter(build, "battery_steps")
+    if b is not None:
+        return int(b)
+    return int(_table(build, "plans", ["battery_after"])["battery_after"].max())
+
+
+def _label(strategy: str) -> str:
+    return STRATEGY_LABEL.get(strategy, strategy)
+
+
+def _color(strategy: str, i: int) -> str:
+    return STRATEGY_COLOR.get(strategy, f"C{i + 3}")
+
+
+def _subplots(nrows: int = 1, ncols: int = 1, **kw: Any) -> tuple[Figure, Any]:
+    """A new Figure and its axes, without pyplot: no global figure state, rendered by Agg
+    on ``savefig`` (headless), and displayed inline by Jupyter when returned in a cell."""
+    fig = Figure(figsize=kw.pop("figsize", None), layout=kw.pop("layout", "constrained"))
+    return fig, fig.subplots(nrows, ncols, **kw)
+
+
+# ============================================================================ derived quantities
+def action_shares(plans: pd.DataFrame) -> pd.DataFrame:
+    """Fraction of UAV-steps spent in each action, per strategy.
+
+    Returns a DataFrame indexed by ``strategy`` with columns ``cover``, ``travel``,
+    ``recharge`` (each row sums to 1).
+    """
+    counts = pd.crosstab(plans["strategy"].astype(str), plans["action"].astype(str))
+    counts = counts.reindex(columns=list(ACTIONS), fill_value=0)
+    return counts.div(counts.sum(axis=1), axis=0).astype(float)
+
+
+def _sorted_plans(plans: pd.DataFrame) -> pd.DataFrame:
+    cols = ["strategy", "drone", "step", "action", "battery_after"]
+    p = plans[cols].copy()
+    p["strategy"] = p["strategy"].astype(str)
+    p["action"] = p["action"].astype(str)
+    return p.sort_values(["strategy", "drone", "step"], kind="stable").reset_index(drop=True)
+
+
+def recharge_units(plans: pd.DataFrame, battery_steps: int) -> pd.DataFrame:
+    """Battery units replenished by every recharge: ``B - battery before the step``.
+
+    The battery before a drone's first step is B (contract: every UAV starts full).
+    Returns one row per recharge action: ``strategy``, ``drone``, ``step``, ``units``.
+    """
+    p = _sorted_plans(plans)
+    first = (p["strategy"] != p["strategy"].shift()) | (p["drone"] != p["drone"].shift())
+    before = p["battery_after"].shift().where(~first, battery_steps).to_numpy(dtype=float)
+    rec = (p["action"] == "recharge").to_numpy()
+    out = p.loc[rec, ["strategy", "drone", "step"]].reset_index(drop=True)
+    out["units"] = battery_steps - before[rec]
+    return out
+
+
+def mission_durations(plans: pd.DataFrame) -> pd.DataFrame:
+    """Every mission: a maximal run of consecutive non-recharge steps of one UAV.
+
+    Runs cut by the horizon (the one starting at step 0, the one still going at K-1)
+    count with the steps they have inside it.  Returns one row per mission, sorted by
+    (strategy, drone, start_step): ``strategy``, ``drone``, ``start_step``, ``steps``.
+    """
+    p = _sorted_plans(plans)
+    flying = (p["action"] != "recharge").to_numpy()
+    new_uav = ((p["strategy"] != p["strategy"].shift()) | (p["drone"] != p["drone"].shift())).to_numpy()
+    prev_flying = np.r_[False, flying[:-1]]
+    start = flying & (new_uav | ~prev_flying)
+    run_id = np.cumsum(start) - 1
+    ids = run_id[flying]
+    steps = np.bincount(ids, minlength=int(start.sum())) if ids.size else np.zeros(0, dtype=int)
+    starts = p.loc[start, ["strategy", "drone", "step"]].reset_index(drop=True)
+    return pd.DataFrame(
+        {
+            "strategy": starts["strategy"].astype("string"),
+            "drone": starts["drone"].astype(np.int32),
+            "start_step": starts["step"].astype(np.int32),
+            "steps": steps.astype(np.int32),
+        }
+    )
+
+
+def area_throughput(service: pd.DataFrame, strategy: str) -> pd.Series:
+    """x_a = Σ_k throughput_mbps(a,k) of one strategy (Mbit/s summed over steps), by area_id."""
+    s = service[service["strategy"].astype(str) == strategy]
+    if s.empty:
+        raise InputError(f"no service rows for strategy {strategy!r}", field="service.strategy")
+    return s.groupby("area_id")["throughput_mbps"].sum().sort_index()
+
+
+def jain_index(x: np.ndarray) -> float:
+    """Jain's fairness index J = (Σ x)² / (n · Σ x²) (R. Jain et al. 1984); 1 when all x = 0."""
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return float("nan")
+    sq = float(np.sum(x * x))
+    return 1.0 if sq == 0.0 else float(np.sum(x) ** 2 / (x.size * sq))
+
+
+def metrics_wide(metrics: pd.DataFrame) -> pd.DataFrame:
+    """``metrics.parquet`` as a table: one row per metric, one column per strategy."""
+    m = metrics.assign(strategy=metrics["strategy"].astype(str), metric=metrics["metric"].astype(str))
+    wide = m.pivot(index="metric", columns="strategy", values="value")
+    order = [s for s in STRATEGY_ORDER if s in wide.columns] + sorted(set(wide.columns) - set(STRATEGY_ORDER))
+    first = list(dict.fromkeys(m["metric"]))  # the order the build wrote them
+    return wide.reindex(index=first, columns=order)
+
+
+# ============================================================================ map furniture
+def nice_length_m(span_m: float) -> float:
+    """A round scale-bar length (1, 2 or 5 × 10^n m) of at most about a fifth of ``span_m``."""
+    if not np.isfinite(span_m) or span_m <= 0:
+        return 1.0
+    target = span_m / 5.0
+    exp = math.floor(math.log10(target))
+    for m in (5.0, 2.0, 1.0):
+        if m * 10**exp <= target:
+            return m * 10**exp
+    return 10**exp
+
+
+def add_scale_bar(ax: Axes, *, location: tuple[float, float] = (0.05, 0.05)) -> float:
+    """Draw a scale bar (projected CRS, metres) with a km/m label; return its length in m."""
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    length = nice_length_m(abs(x1 - x0))
+    bx = x0 + location[0] * (x1 - x0)
+    by = y0 + location[1] * (y1 - y0)
+    ax.plot([bx, bx + length], [by, by], color="black", linewidth=3, solid_capstyle="butt", zorder=10)
+    label = f"{length / 1000:g} km" if length >= 1000 else f"{length:g} m"
+    ax.text(bx + length / 2, by + 0.015 * (y1 - y0), label, ha="center", va="bottom", fontsize=8, zorder=10,
+            bbox={"facecolor": "white", "alpha": 0.6, "edgecolor": "none", "pad": 1})
+    return length
+
+
+def add_north_arrow(ax: Axes, *, location: tuple[float, float] = (0.93, 0.86)) -> None:
+    """Draw a north arrow (grid north of the projected CRS) with an "N" in axes coordinates."""
+    x, y = location
+    ax.annotate("N", xy=(x, y + 0.1), xytext=(x, y), xycoords="axes fraction", textcoords="axes fraction",
+                ha="center", va="center", fontsize=10, fontweight="bold", zorder=10,
+                arrowprops={"facecolor": "black", "width": 3, "headwidth": 9, "headlength": 8})
+
+
+def _map_axes(ax: Axes, crs: Any) -> None:
+    ax.set_aspect("equal")
+    name = getattr(crs, "name", None) or str(crs)
+    ax.set_xlabel(f"x (m), {name}", fontsize=8)
+    ax.set_ylabel("y (m)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.ticklabel_format(useOffset=False, style="plain")
+    add_scale_bar(ax)
+    add_north_arrow(ax)
+
+
+def _plot_lines(ax: Axes, gdf: gpd.GeoDataFrame, **kw: Any) -> None:
+    """LineStrings as one LineCollection (fast for tens of thousands of links)."""
+    if gdf.empty:
+        return
+    xy = gdf.geometry.reset_index(drop=True).get_coordinates()
+    pts, idx = xy[["x", "y"]].to_numpy(), xy.index.to_numpy()
+    splits = np.flatnonzero(np.diff(idx)) + 1
+    segs = np.split(pts, splits)
+    ax.add_collection(LineCollection(segs, **kw))
+
+
+def _frame(ax: Axes, *gdfs: gpd.GeoDataFrame) -> None:
+    """Set the axes limits to the union of the layers' bounds, with a 3 % margin."""
+    b = np.array([g.total_bounds for g in gdfs if g is not None and not g.empty])
+    if b.size == 0:
+        return
+    x0, y0 = b[:, 0].min(), b[:, 1].min()
+    x1, y1 = b[:, 2].max(), b[:, 3].max()
+    mx, my = 0.03 * max(x1 - x0, 1.0), 0.03 * max(y1 - y0, 1.0)
+    ax.set_xlim(x0 - mx, x1 + mx)
+    ax.set_ylim(y0 - my, y1 + my)
+
+
+# ============================================================================ 1. scenario
+def fig_scenario_map(build: Mapping[str, Any]) -> Figure:
+    """Flood extent over the tracts coloured by evacuees, with the road network."""
+    tracts = _table(build, "tracts", ["geometry", "evacuees"])
+    flood = _table(build, "flood", ["geometry"])
+    roads = _table(build, "roads", ["geometry"])
+    fig, ax = _subplots(figsize=(8, 7), layout="constrained")
+    tracts.plot(ax=ax, column="evacuees", cmap="cividis", edgecolor="white", linewidth=0.3,
+                legend=True, legend_kwds={"label": "evacuees per tract", "shrink": 0.7})
+    _plot_lines(ax, roads, colors="0.25", linewidths=0.4, alpha=0.7)
+    flood.plot(ax=ax, facecolor=(0.0, 0.75, 1.0, 0.25), edgecolor="#00bfff", hatch="///", linewidth=1.2)
+    _frame(ax, roads, flood)
+    ax.legend(handles=[Patch(facecolor=(0.0, 0.75, 1.0, 0.25), edgecolor="#00bfff", hatch="///",
+                                         label="flood extent"),
+                       Line2D([], [], color="0.25", lw=0.8, label="roads")], loc="upper left", fontsize=8)
+    total = float(tracts["evacuees"].sum())
+    ax.set_title(f"{scenario_name(build)}: flood extent, evacuees by tract ({total:,.0f} in all), roads")
+    _map_axes(ax, tracts.crs)
+    return fig
+
+
+def fig_areas(build: Mapping[str, Any]) -> Figure:
+    """The areas a (paper: "Areas ... different colors correspond to different areas")."""
+    areas = _table(build, "areas", ["area_id", "geometry"])
+    roads = _table(build, "roads", ["geometry", "area_id"])
+    fig, ax = _subplots(figsize=(8, 7), layout="constrained")
+    cmap = mpl.colormaps.get_cmap("tab20")
+    colors = cmap(areas["area_id"].to_numpy() % cmap.N)
+    areas.plot(ax=ax, color=colors, edgecolor="white", linewidth=0.4, alpha=0.55)
+    rc = cmap(roads["area_id"].to_numpy() % cmap.N)
+    _plot_lines(ax, roads, colors=rc, linewidths=0.7)
+    _frame(ax, areas, roads)
+    ax.set_title(f"{scenario_name(build)}: {len(areas)} areas (colour = area) and their road links")
+    _map_axes(ax, areas.crs)
+    return fig
+
+
+def fig_zones(build: Mapping[str, Any]) -> Figure:
+    """Zones and zone links (paper figure "zones").
+
+    Blue dots: zones; blue segments: links in L between zones; red dots: recharge sites;
+    red segments: links from a recharge site to the zones reachable in one step.
+    """
+    zones = _table(build, "zones", ["zone_id", "x_m", "y_m", "is_recharge"])
+    links = _table(build, "zone_links", ["from_zone", "to_zone"])
+    areas = build.get("areas")
+    xy = zones.sort_values("zone_id")[["x_m", "y_m"]].to_numpy(dtype=float)
+    rech = zones.sort_values("zone_id")["is_recharge"].to_numpy(dtype=bool)
+    f = links["from_zone"].to_numpy(dtype=int)
+    t = links["to_zone"].to_numpy(dtype=int)
+    undirected = f < t  # both directions are listed: draw each pair once
+    from_site = rech[f] | rech[t]
+    fig, ax = _subplots(figsize=(8, 7), layout="constrained")
+    if areas is not None:
+        areas.plot(ax=ax, facecolor="0.93", edgecolor="0.8", linewidth=0.3)
+    blue = undirected & ~from_site
+    red = undirected & from_site
+    ax.add_collection(LineCollection(np.stack([xy[f[blue]], xy[t[blue]]], axis=1), colors="tab:blue",
+                                     linewidths=0.6, alpha=0.6, label="zone links"))
+    ax.add_collection(LineCollection(np.stack([xy[f[red]], xy[t[red]]], axis=1), colors="tab:red",
+                                     linewidths=0.9, alpha=0.8, label="links from recharge sites"))
+    ax.scatter(xy[~rech, 0], xy[~rech, 1], s=18, color="tab:blue", zorder=5, label=f"zones ({(~rech).sum()})")
+    ax.scatter(xy[rech, 0], xy[rech, 1], s=50, color="tab:red", edgecolor="black", zorder=6,
+               label=f"recharge sites ({rech.sum()})")
+    _frame(ax, zones, *([areas] if areas is not None else []))
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(f"{scenario_name(build)}: {len(zones)} zones, {int(undirected.sum())} zone links, "
+                 f"{int(rech.sum())} recharge sites")
+    _map_axes(ax, zones.crs)
+    return fig
+
+
+def fig_vehicles(build: Mapping[str, Any]) -> Figure:
+    """Vehicles in the areas over time: Σ_a N(a,k) against the step, in hours."""
+    veh = _table(build, "vehicles", ["step", "vehicles"])
+    total = veh.groupby("step")["vehicles"].sum().sort_index()
+    hours = total.index.to_numpy(dtype=float) * _step_hours(build)
+    fig, ax = _subplots(figsize=(7, 4), layout="constrained")
+    ax.plot(hours, total.to_numpy(), color="tab:purple", lw=1.6)
+    ax.fill_between(hours, total.to_numpy(), color="tab:purple", alpha=0.15)
+    ax.set_xlabel("time since the start (h)")
+    ax.set_ylabel("Σ_a N(a,k): vehicles in the areas")
+    ax.set_title(f"{scenario_name(build)}: vehicles over time (peak {total.max():,.0f})")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+# ============================================================================ 2. UAV activity
+def fig_spent_time(build: Mapping[str, Any]) -> Figure:
+    """Share of UAV-steps in cover / travel / recharge per strategy (paper Fig. "spent time").
+
+    The numbers over the recharge bars are the mean battery units replenished per recharge.
+    """
+    plans = _table(build, "plans", ["strategy", "drone", "step", "action", "battery_after"])
+    strats = strategies(build)
+    shares = action_shares(plans).reindex(strats)
+    units = recharge_units(plans, _battery_steps(build)).groupby("strategy")["units"].mean()
+    fig, ax = _subplots(figsize=(7, 4.2), layout="constrained")
+    width = 0.8 / len(strats)
+    x = np.arange(len(ACTIONS))
+    for i, s in enumerate(strats):
+        pos = x - 0.4 + width * (i + 0.5)
+        bars = ax.bar(pos, shares.loc[s].to_numpy(), width, color=_color(s, i), label=_label(s))
+        if s in units.index and np.isfinite(units[s]):
+            rb = bars[ACTIONS.index("recharge")]
+            ax.text(rb.get_x() + rb.get_width() / 2, rb.get_height() + 0.01, f"{units[s]:.1f}",
+                    ha="center", va="bottom", fontsize=9)
+    ax.set_xticks(x, list(ACTIONS))
+    ax.set_ylabel("fraction of UAV-steps")
+    ax.set_ylim(0, min(1.0, float(np.nanmax(shares.to_numpy())) + 0.12))
+    ax.legend()
+    ax.set_title(f"{scenario_name(build)}: actions by strategy (over recharge: mean units replenished)")
+    ax.grid(axis="y", alpha=0.3)
+    return fig
+
+
+def _ecdf(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points of the empirical CDF for a ``where="post"`` step plot, starting at 0."""
+    v = np.sort(np.asarray(values, dtype=float))
+    return np.r_[v[:1], v], np.r_[0.0, np.arange(1, v.size + 1) / max(v.size, 1)]
+
+
+def _linestyle(i: int) -> str:
+    """Solid, dashed, dotted: strategies stay distinguishable where their curves overlap."""
+    return ("-", "--", ":", "-.")[i % 4]
+
+
+def fig_missions(build: Mapping[str, Any]) -> Figure:
+    """Number of missions and the CDF of mission durations per strategy (paper Fig. "mission duration")."""
+    plans = _table(build, "plans", ["strategy", "drone", "step", "action", "battery_after"])
+    strats = strategies(build)
+    m = mission_durations(plans)
+    fig, (ax0, ax1) = _subplots(1, 2, figsize=(10, 4), layout="constrained", width_ratios=(1, 2))
+    counts = m.groupby(m["strategy"].astype(str)).size().reindex(strats, fill_value=0)
+    ax0.bar([_label(s) for s in strats], counts.to_numpy(), color=[_color(s, i) for i, s in enumerate(strats)])
+    for i, c in enumerate(counts.to_numpy()):
+        ax0.text(i, c, f"{c}", ha="center", va="bottom", fontsize=9)
+    ax0.set_ylabel("number of missions")
+    ax0.set_ylim(0, max(1, int(counts.max())) * 1.15)
+    ax0.set_title("missions")
+    minutes = float(parameter(build, "step_minutes", 1.0))
+    for i, s in enumerate(strats):
+        d = m.loc[m["strategy"].astype(str) == s, "steps"].to_numpy()
+        if d.size:
+            v, p = _ecdf(d)
+            ax1.step(v, p, where="post", color=_color(s, i), lw=1.8, ls=_linestyle(i),
+                     label=f"{_label(s)} (mean {d.mean():.1f} steps)")
+    ax1.xaxis.set_major_locator(mpl.ticker.MaxNLocator(integer=True))
+    ax1.set_xlabel(f"mission duration (steps of {minutes:g} min)")
+    ax1.set_ylabel("CDF")
+    ax1.set_ylim(0, 1.02)
+    ax1.grid(alpha=0.3)
+    ax1.legend(loc="lower right")
+    ax1.set_title("mission duration")
+    fig.suptitle(f"{scenario_name(build)}: UAV missions by strategy")
+    return fig
+
+
+# ============================================================================ 3. coverage
+def fig_total_throughput(build: Mapping[str, Any]) -> Figure:
+    """Total throughput Σ_a throughput_mbps(a,k) per step, per strategy (paper Fig. "thp")."""
+    service = _table(build, "service", ["strategy", "step", "throughput_mbps"])
+    h = _step_hours(build)
+    fig, ax = _subplots(figsize=(7, 4), layout="constrained")
+    for i, s in enumerate(strategies(build)):
+        tot = service[service["strategy"].astype(str) == s].groupby("step")["throughput_mbps"].sum().sort_index()
+        ax.plot(tot.index.to_numpy() * h, tot.to_numpy(), color=_color(s, i), lw=1.5, ls=_linestyle(i),
+                label=f"{_label(s)} (mean {tot.mean():,.0f} Mbit/s)")
+    ax.set_xlabel("time since the start (h)")
+    ax.set_ylabel("total throughput (Mbit/s)")
+    ax.set_title(f"{scenario_name(build)}: total throughput per step")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return fig
+
+
+def fig_area_throughput_map(build: Mapping[str, Any], strategy: str = "baseline") -> Figure:
+    """Per-area throughput x_a = Σ_k throughput(a,k) under ``strategy`` (paper: lighter = higher)."""
+    areas = _table(build, "areas", ["area_id", "geometry"])
+    service = _table(build, "service", ["strategy", "area_id", "step", "throughput_mbps"])
+    x = area_throughput(service, strategy)
+    gdf = areas.assign(x_mbps=areas["area_id"].map(x).fillna(0.0).astype(float))
+    fig, ax = _subplots(figsize=(8, 7), layout="constrained")
+    gdf.plot(ax=ax, column="x_mbps", cmap="viridis", edgecolor="0.5", linewidth=0.2, legend=True,
+             legend_kwds={"label": "Σ_k throughput (Mbit/s × steps)", "shrink": 0.7})
+    _frame(ax, gdf)
+    ax.set_title(f"{scenario_name(build)}: per-area throughput, strategy {strategy} ({_label(strategy)})")
+    _map_axes(ax, areas.crs)
+    return fig
+
+
+def fig_throughput_change_map(build: Mapping[str, Any], strategy: str | None = None,
+                              reference: str = "baseline") -> Figure:
+    """Change of per-area throughput from ``reference`` to ``strategy`` (paper red/green map).
+
+    ``strategy`` defaults to :func:`optimised_strategy` (exact if present, else relaxed).
+    RdYlGn, centred at 0: red = worse, green = better.
+    """
+    strategy = strategy or optimised_strategy(build)
+    areas = _table(build, "areas", ["area_id", "geometry"])
+    service = _table(build, "service", ["strategy", "area_id", "step", "throughput_mbps"])
+    delta = area_throughput(service, strategy).sub(area_throughput(service, reference), fill_value=0.0)
+    gdf = areas.assign(delta_mbps=areas["area_id"].map(delta).fillna(0.0).astype(float))
+    lim = float(np.abs(gdf["delta_mbps"]).max()) or 1.0
+    norm = mcolors.TwoSlopeNorm(vmin=-lim, vcenter=0.0, vmax=lim)
+    fig, ax = _subplots(figsize=(8, 7), layout="constrained")
+    gdf.plot(ax=ax, column="delta_mbps", cmap="RdYlGn", norm=norm, edgecolor="0.5", linewidth=0.2)
+    fig.colorbar(mpl.cm.ScalarMappable(norm=norm, cmap="RdYlGn"), ax=ax, shrink=0.7,
+                 label=f"Δ Σ_k throughput, {strategy} − {reference} (Mbit/s × steps)")
+    better = int((gdf["delta_mbps"] > 0).sum())
+    worse = int((gdf["delta_mbps"] < 0).sum())
+    _frame(ax, gdf)
+    ax.set_title(f"{scenario_name(build)}: {reference} → {strategy}: {better} areas better, {worse} worse")
+    _map_axes(ax, areas.crs)
+    return fig
+
+
+def fig_jain(build: Mapping[str, Any]) -> Figure:
+    """Jain's index per strategy (``metrics.parquet``) beside the paper's 0.34 / 0.40."""
+    metrics = _table(build, "metrics", ["strategy", "metric", "value"])
+    m = metrics[metrics["metric"].astype(str) == "jain_index"]
+    got = dict(zip(m["strategy"].astype(str), m["value"].to_numpy(dtype=float)))
+    strats = [s for s in strategies(build) if s in got] + sorted(set(got) - set(strategies(build)))
+    x = np.arange(len(strats))
+    fig, ax = _subplots(figsize=(6, 4), layout="constrained")
+    ax.bar(x - 0.2, [got[s] for s in strats], 0.4, color=[_color(s, i) for i, s in enumerate(strats)],
+           label=f"this build ({scenario_name(build)})")
+    paper = [PAPER["jain_index"].get(s, np.nan) for s in strats]
+    ax.bar(x + 0.2, paper, 0.4, color="white", edgecolor="black", hatch="//", label="paper")
+    for xi, v in zip(x, [got[s] for s in strats]):
+        ax.text(xi - 0.2, v, f"{v:.2f}", ha="center", va="bottom", fontsize=9)
+    for xi, v in zip(x, paper):
+        if np.isfinite(v):
+            ax.text(xi + 0.2, v, f"{v:.2f}", ha="center", va="bottom", fontsize=9)
+    ax.set_xticks(x, [_label(s) for s in strats])
+    ax.set_ylim(0, 1.1)
+    ax.set_ylabel("Jain's fairness index")
+    ax.legend(loc="upper left")
+    ax.set_title(f"{scenario_name(build)}: Jain's index of per-area throughput")
+    return fig
+
+
+def fig_per_vehicle_avg(build: Mapping[str, Any]) -> Figure:
+    """Distribution (CDF) of μ̄(a,k), the per-vehicle average throughput, per strategy.
+
+    Over the (area, step) pairs where μ̄ is defined (``per_vehicle_avg_mbps`` not null).
+    """
+    service = _table(build, "service", ["strategy", "per_vehicle_avg_mbps"])
+    H = parameter(build, "window_steps", "?")
+    fig, ax = _subplots(figsize=(7, 4), layout="constrained")
+    for i, s in enumerate(strategies(build)):
+        v = service.loc[service["strategy"].astype(str) == s, "per_vehicle_avg_mbps"]
+        v = v.to_numpy(dtype=float, na_value=np.nan)
+        v = v[np.isfinite(v)]
+        if v.size:
+            xs, ps = _ecdf(v)
+            ax.step(xs, ps, where="post", color=_color(s, i), lw=1.6, ls=_linestyle(i),
+                    label=f"{_label(s)} (median {np.median(v):.3g}, min {v.min():.3g} Mbit/s)")
+    ax.set_xscale("symlog", linthresh=0.01)
+    ax.set_xlabel("μ̄(a,k): per-vehicle average throughput (Mbit/s)")
+    ax.set_ylabel("CDF over (area, step) with vehicles")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"{scenario_name(build)}: distribution of μ̄ (window H = {H} steps)")
+    return fig
+
+
+# ============================================================================ report
+def default_report_dir(dataset_dir: str | os.PathLike[str]) -> Path:
+    """``<dataset parent>/<dataset name>-report/``: beside the build, never inside it."""
+    d = Path(dataset_dir).resolve()
+    return d.parent / f"{d.name}-report"
+
+
+def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:
+    """Save ``fig`` as PNG (rendered by matplotlib's Agg) and return the path."""
+    path = Path(path)
+    fig.savefig(path, dpi=dpi, format="png")
+    return path
+
+
+def render_figures(build: Mapping[str, Any], out_dir: str | os.PathLike[str],
+                   names: Sequence[str] | None = None) -> list[Path]:
+    """Render the figures ``names`` (stems of :data:`FIGURES`; default all) to ``out_dir/<stem>.png``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    funcs = dict(FIGURES)
+    unknown = sorted(set(names or ()) - set(funcs))
+    if unknown:
+        raise InputError(f"unknown figures {unknown}; figures: {list(funcs)}", field="names")
+    paths = []
+    for stem in names or list(funcs):
+        fig = globals()[funcs[stem]](build)
+        paths.append(save_figure(fig, out / f"{stem}.png"))
+    return paths
+
+
+def _fmt(v: Any) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    if isinstance(v, float | np.floating):
+        return f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.4g}"
+    return f"{v:,}" if isinstance(v, int | np.integer) else str(v)
+
+
+def summary_markdown(build: Mapping[str, Any], figures: Sequence[str | os.PathLike[str]] = ()) -> str:
+    """The Markdown summary: scenario, sizes, metrics per strategy beside the paper's numbers."""
+    man = build.get("manifest", {})
+    lines = [f"# uavcover report: scenario `{scenario_name(build)}`", ""]
+    lines += [f"- contract version: {man.get('contract_version', '?')}",
+              f"- published (UTC): {man.get('published_utc', '?')}", ""]
+    zones = build.get("zones")
+    tracts = build.get("tracts")
+    links = build.get("zone_links")
+    affected = (float((tracts["population"] * tracts["flooded_fraction"]).sum()) if tracts is not None else None)
+    rows = [
+        ("people in flooded part of tracts", affected, PAPER["people_affected"]),
+        ("evacuees", float(tracts["evacuees"].sum()) if tracts is not None else None, None),
+        ("areas A", len(build["areas"]) if "areas" in build else None, PAPER["areas"]),
+        ("zones Z", len(zones) if zones is not None else None, PAPER["zones"]),
+        ("recharge sites (R)", int(zones["is_recharge"].sum()) if zones is not None else None,
+         PAPER["recharge_sites"]),
+        ("zone links L (both directions)", len(links) if links is not None else None, None),
+        ("zone link max (m)", parameter(build, "zone_link_max_m"), PAPER["zone_link_max_m"]),
+        ("steps K", parameter(build, "steps"), PAPER["steps"]),
+        ("step (min)", parameter(build, "step_minutes"), PAPER["step_minutes"]),
+        ("UAVs D", parameter(build, "drones"), PAPER["drones"]),
+        ("battery B (steps)", parameter(build, "battery_steps"), PAPER["battery_steps"]),
+        ("window H (steps)", parameter(build, "window_steps"), PAPER["window_steps"]),
+        ("road links", len(build["roads"]) if "roads" in build else None, None),
+    ]
+    lines += ["## Scenario", "", "| quantity | this build | paper |", "| --- | ---: | ---: |"]
+    lines += [f"| {q} | {_fmt(v)} | {_fmt(p)} |" for q, v, p in rows]
+    lines += ["", "## Metrics per strategy (`metrics.parquet`)", ""]
+    if "metrics" in build:
+        wide = metrics_wide(build["metrics"])
+        cols = list(wide.columns)
+        lines += ["| metric | " + " | ".join(cols) + " | paper |",
+                  "| --- | " + " | ".join("---:" for _ in cols) + " | --- |"]
+        for metric, row in wide.iterrows():
+            paper = ""
+            if metric == "jain_index":
+                paper = ", ".join(f"{k} {v:.2f}" for k, v in PAPER["jain_index"].items())
+            lines.append(f"| {metric} | " + " | ".join(_fmt(float(row[c])) for c in cols) + f" | {paper} |")
+    else:
+        lines.append("(no metrics table in this build)")
+    if figures:
+        lines += ["", "## Figures", ""]
+        lines += [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+    return "\n".join(lines) + "\n"
+
+
+def render_report(dataset_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None) -> Path:
+    """Render every figure to PNG and write ``summary.md``; return the output folder.
+
+    The output folder is ``out_dir`` if given, else ``<dataset parent>/<dataset name>-report/``
+    (a published build is never modified: an ``out_dir`` inside the build is refused).
+    Figures: ``<stem>.png`` for each stem of :data:`FIGURES`; the summary: scenario,
+    sizes and the per-strategy metrics beside the paper's numbers.
+    """
+    dataset = Path(dataset_dir).resolve()
+    out = default_report_dir(dataset) if out_dir is None else Path(out_dir).resolve()
+    if out == dataset or dataset in out.parents:
+        raise InputError("report folder is inside the published build; a build must not be modified: "
+                         "choose --out elsewhere", path=out, field="out")
+    build = read_build(dataset)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"report folder cannot be created ({exc.strerror})", path=out, field="out") from None
+    paths = render_figures(build, out)
+    (out / "summary.md").write_text(summary_markdown(build, paths), encoding="utf-8")
+    return out
