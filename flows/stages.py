@@ -228,6 +228,7 @@ def stage_people(sf: ScenarioFile, hz: HazardOut) -> PeopleOut:
     rep = res.report
     figures = {
         "tracts": len(tracts),
+        "tracts_joined": int(res.joined),
         "population": int(tracts["population"].sum()),
         "evacuees": float(tracts["evacuees"].sum()),
         "tracts_flooded": int((tracts["flooded_fraction"] > 0).sum()),
