@@ -1,0 +1,148 @@
+"""The spectrum-allocation LP on fixed flights (paper eqs. 6-10 with γ given).
+
+With the flights fixed, c(k,z) UAVs cover zone z at step k, and the shares
+s(a,k,z) = Σ_d φ(a,d,k,z) solve
+
+    max t   s.t.  μ̄(a,k) ≥ t            on the servable (a,k)        (eq. 10)
+                  Σ_a s(a,k,z) ≤ min(1, c(k,z))                       (eqs. 6-7 summed)
+                  μ(a,k) = Σ_z T(a,z) s(a,k,z) / N(a,k)              (eq. 8)
+
+and then, lexicographically, max Σ T(a,z)·s(a,k,z) subject to t ≥ t* − tol, so that
+capacity the bottleneck does not need still serves vehicles.  Variables exist only for
+covered (k,z), pairs with T(a,z) > 0 and steps with N(a,k) > 0 (a share given to an
+area without vehicles serves nobody), for areas that enter the objective.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.errors import InstanceError, SolverError
+from pipeline.planning import highs
+from pipeline.planning.flow_model import FlowModel, _window_counts, build_model
+from pipeline.planning.instance import Allocation, Instance, Plan
+
+
+@dataclass
+class AllocationResult:
+    """``allocation`` (shares > 0), ``objective`` (min μ̄ over servable pairs, Mbit/s per
+    vehicle, recomputed from the returned shares), ``total_throughput_mbps``
+    (Σ_{a,k,z} T·share), ``solve_seconds`` (both stages), ``size`` (LP rows/cols/nnz),
+    ``status`` (HiGHS status of the last stage)."""
+
+    allocation: Allocation
+    objective: float
+    total_throughput_mbps: float
+    solve_seconds: float
+    size: dict
+    status: str
+    stage1_objective: float = float("nan")
+    info: dict = field(default_factory=dict)
+
+
+def per_vehicle_avg_mbps(instance: Instance, throughput_mbps: np.ndarray) -> np.ndarray:
+    """μ̄(a,k) (contract): mean of μ(a,h) over h ∈ [k−H+1, k] with N(a,h) > 0; nan if none.
+
+    ``throughput_mbps`` is Σ_z T(a,z)·share(a,k,z), float (A, K).
+    """
+    N, H = instance.N, instance.window_steps
+    mu = np.divide(throughput_mbps, N, out=np.zeros_like(throughput_mbps), where=N > 0)
+    c = np.cumsum(mu, axis=1)
+    sh = np.zeros_like(c)
+    sh[:, H:] = c[:, :-H]
+    n = _window_counts(instance)
+    return np.divide(c - sh, n, out=np.full_like(c, np.nan), where=n > 0)
+
+
+def min_avg_per_vehicle_mbps(instance: Instance, allocation: Allocation) -> float:
+    """The paper's objective: min of μ̄(a,k) over the servable (a,k) (0 if none)."""
+    srv = instance.servable()
+    if not srv.any():
+        return 0.0
+    mubar = per_vehicle_avg_mbps(instance, allocation.throughput_mbps(instance))
+    return float(np.min(mubar[srv]))
+
+
+def shares_from_solution(model: FlowModel, x: np.ndarray, capacity: np.ndarray | None = None) -> Allocation:
+    """Allocation triplets from a solved model, shares > 1e-9, clipped so each (k,z)
+    sum ≤ its capacity (scaled down where solver tolerance overshoots)."""
+    s = np.clip(model.block(x, "s"), 0.0, 1.0)
+    keep = s > 1e-9
+    k, z, a, s = model.s_k[keep], model.s_z[keep], model.s_a[keep], s[keep]
+    if len(s):
+        K = int(k.max()) + 1
+        Z = int(z.max()) + 1
+        tot = np.zeros((K, Z))
+        np.add.at(tot, (k, z), s)
+        cap = np.ones((K, Z)) if capacity is None else np.minimum(1.0, capacity[:K, :Z])
+        scale = np.where(tot > cap, cap / np.maximum(tot, 1e-300), 1.0)
+        s = s * scale[k, z]
+    return Allocation(
+        step=k.astype(np.int32), zone=z.astype(np.int32), area=a.astype(np.int32), share=s.astype(np.float64)
+    )
+
+
+def allocate_spectrum(
+    instance: Instance,
+    plan: Plan,
+    *,
+    lexicographic: bool = True,
+    time_limit_s: float | None = None,
+    solver: str = "choose",
+    tolerance: float = 1e-7,
+) -> AllocationResult:
+    """Max-min spectrum allocation on the flights of ``plan`` (see the module docstring).
+
+    Returns an :class:`AllocationResult`; raises :class:`InstanceError` when the plan's
+    shape does not match the instance and :class:`SolverError` when HiGHS fails.
+    """
+    K, Z = instance.steps, instance.n_zones
+    if plan.steps != K:
+        raise InstanceError(f"plan has {plan.steps} steps, instance K = {K}", field="plan.action")
+    if plan.action.size and (plan.zone.min() < 0 or plan.zone.max() >= Z):
+        raise InstanceError(f"plan names a zone outside 0..{Z - 1}", field="plan.zone_id")
+    cover = plan.coverage_count(Z).astype(float)
+    cap = np.minimum(1.0, cover)
+    model = build_model(instance, fixed_capacity=cap)
+    t_col = model.t_col
+    r1 = highs.solve(
+        model.c, model.A, model.row_lo, model.row_hi, model.col_lo, model.col_hi,
+        solver=solver, time_limit_s=time_limit_s,
+    )
+    if r1.x is None:
+        raise SolverError(f"allocation LP: {r1.status}", field="allocation")
+    seconds = r1.solve_seconds
+    t_star = float(r1.x[t_col])
+    w = np.zeros((instance.n_areas, K))
+    if r1.row_dual is not None and model.servable_pairs:
+        srv_a, srv_k = np.nonzero(instance.servable())
+        w[srv_a, srv_k] = np.abs(r1.row_dual[len(r1.row_dual) - len(srv_a) :])
+    x, status = r1.x, r1.status
+    if lexicographic and len(model.s_a):
+        c2 = np.zeros_like(model.c)
+        lo, hi = model.cols["s"]
+        c2[lo:hi] = model.s_T
+        col_lo = model.col_lo.copy()
+        col_lo[t_col] = min(t_star - tolerance * max(1.0, abs(t_star)), model.col_hi[t_col])
+        remaining = None if time_limit_s is None else max(1.0, time_limit_s - seconds)
+        r2 = highs.solve(
+            c2, model.A, model.row_lo, model.row_hi, col_lo, model.col_hi,
+            solver=solver, time_limit_s=remaining,
+        )
+        seconds += r2.solve_seconds
+        if r2.x is not None:
+            x, status = r2.x, r2.status
+    alloc = shares_from_solution(model, x, cap)
+    total = float(np.sum(instance.T_mbps[alloc.area, alloc.zone] * alloc.share))
+    return AllocationResult(
+        allocation=alloc,
+        objective=min_avg_per_vehicle_mbps(instance, alloc),
+        total_throughput_mbps=total,
+        solve_seconds=seconds,
+        size=model.size,
+        status=status,
+        stage1_objective=t_star,
+        info={"algorithm": r1.algorithm, "window_duals": w},
+    )

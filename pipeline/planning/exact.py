@@ -1,0 +1,257 @@
+"""The paper's MILP (eqs. 1-10) solved exactly.
+
+Two formulations of the same problem:
+
+* ``formulation="flow"`` (default): the aggregated fleet flow of
+  :mod:`pipeline.planning.flow_model` with integral arc flows.  Identical UAVs aggregate
+  exactly and any integral flow decomposes into D flight paths, so its optimum is the
+  paper's optimum; it is far smaller and has no UAV symmetry.
+* ``formulation="paper"``: the paper-literal model with per-UAV binaries γ, τ, ρ and
+  per-UAV shares φ (eqs. 1-10 as written, the contract's start convention as a virtual
+  recharge at step −1 at a site the solver picks), built with cvxpy
+  (:func:`paper_literal_model`).  Meant for tiny instances, to show both agree.
+
+Either way the flights are then fixed and the spectrum re-allocated by
+:func:`~pipeline.planning.allocation.allocate_spectrum` (max-min, then total).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.errors import InstanceError, SolverError
+from pipeline.planning import highs
+from pipeline.planning.allocation import allocate_spectrum
+from pipeline.planning.flow_model import build_model, decompose_flow
+from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Allocation, Instance, Plan
+
+
+@dataclass
+class PlanResult:
+    """What a planner returns.
+
+    ``objective``: min μ̄ over the servable pairs of (plan, allocation), Mbit/s per
+    vehicle; ``upper_bound``: a proven bound on the optimum (MILP dual bound or LP
+    relaxation); ``gap`` = 1 − objective/upper_bound (0 when both are 0);
+    ``status``: solver status string; ``proven_optimal``: the gap is closed;
+    ``report``: LP size, method, repair counts, timings.
+    """
+
+    plan: Plan
+    allocation: Allocation
+    objective: float
+    upper_bound: float
+    gap: float
+    solve_seconds: float
+    status: str
+    proven_optimal: bool = False
+    total_throughput_mbps: float = float("nan")
+    report: dict = field(default_factory=dict)
+
+
+def relative_gap(objective: float, upper_bound: float) -> float:
+    """1 − objective/upper_bound (0 when the bound is ≤ 0 and the objective matches)."""
+    if not np.isfinite(upper_bound):
+        return float("nan")
+    if upper_bound <= 1e-12:
+        return 0.0
+    return float(max(0.0, 1.0 - objective / upper_bound))
+
+
+def plan_exact(
+    instance: Instance,
+    *,
+    time_limit_s: float = 60,
+    mip_gap: float = 1e-6,
+    formulation: str = "flow",
+    verbose: bool = False,
+) -> PlanResult:
+    """Solve the MILP; returns a :class:`PlanResult` (raises :class:`SolverError` if the
+    solver ends without any feasible plan)."""
+    if formulation not in ("flow", "paper"):
+        raise InstanceError(f"formulation={formulation!r}; expected 'flow' or 'paper'", field="formulation")
+    t0 = time.perf_counter()
+    if formulation == "paper":
+        plan, status, ub, secs, size = _solve_paper(instance, time_limit_s=time_limit_s, mip_gap=mip_gap, verbose=verbose)
+        report = {"method": "exact-paper-cvxpy", "size": size, "milp_seconds": secs}
+    else:
+        model = build_model(instance, integral=True)
+        build_s = time.perf_counter() - t0
+        r = highs.solve(
+            model.c, model.A, model.row_lo, model.row_hi, model.col_lo, model.col_hi,
+            integrality=model.integrality, time_limit_s=time_limit_s, mip_gap=mip_gap, verbose=verbose,
+        )
+        if r.x is None:
+            raise SolverError(f"MILP ended without a feasible plan: {r.status}", field="exact")
+        arcs = model.block(r.x, "arc")
+        plan = decompose_flow(model.network, arcs, instance.drones)
+        status, ub, secs = r.status, r.dual_bound, r.solve_seconds
+        report = {
+            "method": "exact-flow-milp",
+            "size": model.size,
+            "build_seconds": build_s,
+            "milp_seconds": secs,
+            "milp_objective": r.objective,
+            "mip_gap": r.gap,
+        }
+    alloc = allocate_spectrum(instance, plan)
+    objective = alloc.objective
+    ub = max(float(ub), objective)  # the dual bound is never below a feasible value
+    gap = relative_gap(objective, ub)
+    return PlanResult(
+        plan=plan,
+        allocation=alloc.allocation,
+        objective=objective,
+        upper_bound=ub,
+        gap=gap,
+        solve_seconds=time.perf_counter() - t0,
+        status=status,
+        proven_optimal=(status == "Optimal" and gap <= max(mip_gap, 1e-6) * 10),
+        total_throughput_mbps=alloc.total_throughput_mbps,
+        report=report,
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# the paper-literal per-UAV model (cvxpy)
+# ---------------------------------------------------------------------------------------
+def paper_literal_model(instance: Instance):
+    """The paper's MILP, eqs. (1)-(10), per UAV, as a ``cvxpy.Problem``.
+
+    Returns ``(problem, variables)`` where ``variables`` holds lists (one per UAV) of
+    ``gamma`` (K, Z), ``tau`` (K, L), ``rho`` (K, |R|), ``start`` (|R|,) (the virtual
+    recharge at step −1 that puts the UAV at a site with a full battery) and ``phi``
+    (K, P) over the P pairs (a,z) with T > 0, plus ``t``.  The min of eq. (10) runs over
+    the servable pairs with the contract's window mean (9).
+    """
+    import cvxpy as cp
+
+    A_, K, Z = instance.n_areas, instance.steps, instance.n_zones
+    D, B, H = instance.drones, instance.battery_steps, instance.window_steps
+    T, N = instance.T_mbps, instance.N
+    Lk = instance.links.astype(np.int64)
+    nL = len(Lk)
+    R = instance.recharge_zones.astype(np.int64)
+    nR = len(R)
+    pa, pz = np.nonzero(T > 0)
+    P = len(pa)
+    # incidence matrices
+    inc_to = sp.csr_matrix((np.ones(nL), (np.arange(nL), Lk[:, 1])), shape=(nL, Z))  # τ → arrival zone
+    inc_from = sp.csr_matrix((np.ones(nL), (np.arange(nL), Lk[:, 0])), shape=(nL, Z))  # τ → start zone
+    r_to_z = sp.csr_matrix((np.ones(nR), (np.arange(nR), R)), shape=(nR, Z))
+    p_to_z = sp.csr_matrix((np.ones(P), (np.arange(P), pz)), shape=(P, Z))
+    p_to_a = sp.csr_matrix((T[pa, pz], (np.arange(P), pa)), shape=(P, A_))
+
+    gamma = [cp.Variable((K, Z), boolean=True, name=f"gamma{d}") for d in range(D)]
+    tau = [cp.Variable((K, nL), boolean=True, name=f"tau{d}") for d in range(D)] if nL else [None] * D
+    rho = [cp.Variable((K, nR), boolean=True, name=f"rho{d}") for d in range(D)]
+    start = [cp.Variable(nR, boolean=True, name=f"start{d}") for d in range(D)]
+    phi = [cp.Variable((K, max(P, 1)), nonneg=True, name=f"phi{d}") for d in range(D)]
+    t = cp.Variable(name="t")
+    cons = []
+    for d in range(D):
+        g, r, s0, f = gamma[d], rho[d], start[d], phi[d]
+        tv = tau[d]
+        acts = cp.sum(g, axis=1) + cp.sum(r, axis=1) + (cp.sum(tv, axis=1) if nL else 0)
+        cons += [acts == 1, cp.sum(s0) == 1]  # eq. (1); start at one site
+        # presence at the end of step k−1 at zone z (k = 0: the virtual recharge)
+        arrive = g + r @ r_to_z + (tv @ inc_to if nL else 0)  # (K, Z), end of step k
+        prev = cp.vstack([cp.reshape(s0 @ r_to_z, (1, Z), order="C"), arrive[:-1, :]]) if K > 1 else cp.reshape(
+            s0 @ r_to_z, (1, Z), order="C"
+        )
+        cons.append(g <= prev)  # eq. (2)
+        cons.append(r <= prev[:, R])  # eq. (3)
+        if nL:
+            cons.append(tv <= prev[:, Lk[:, 0]])  # eq. (4)
+        # eq. (5): a recharge among steps k−B..k (step −1 = the start) for every k ≥ B
+        rs = cp.sum(r, axis=1)
+        for k in range(B, K):
+            cons.append(cp.sum(rs[k - B : k + 1]) >= 1)
+        # eq. (6): Σ_a φ(a,d,k,z) ≤ γ(d,k,z)
+        if P:
+            cons.append(f @ p_to_z <= g)
+    if P:
+        cons.append(sum(phi[d] for d in range(D)) @ p_to_z <= 1)  # eq. (7)
+        thr = sum(phi[d] for d in range(D)) @ p_to_a  # (K, A): Σ_z T Σ_d φ
+    srv = instance.servable()
+    srv_a, srv_k = np.nonzero(srv)
+    if len(srv_a) and P:
+        invN = np.divide(1.0, N, out=np.zeros_like(N), where=N > 0).T  # (K, A)
+        mu = cp.multiply(thr, invN)  # eq. (8)
+        mu_vec = cp.reshape(mu, (K * A_,), order="C")  # index k*A + a
+        # eq. (9) with the contract's mean over the window's steps with N > 0
+        rows, cols, vals = [], [], []
+        n = np.zeros(len(srv_a))
+        for j in range(H):
+            h = srv_k - j
+            ok = h >= 0
+            ok[ok] = N[srv_a[ok], h[ok]] > 0
+            n += ok
+            rows.append(np.flatnonzero(ok))
+            cols.append(h[ok] * A_ + srv_a[ok])
+        rows = np.concatenate(rows)
+        cols = np.concatenate(cols)
+        vals = 1.0 / n[rows]
+        W = sp.csr_matrix((vals, (rows, cols)), shape=(len(srv_a), K * A_))
+        cons.append(W @ mu_vec >= t)  # eq. (10): t = min μ̄
+        objective = cp.Maximize(t)
+    else:
+        cons.append(t == 0)
+        objective = cp.Maximize(t)
+    prob = cp.Problem(objective, cons)
+    variables = {"gamma": gamma, "tau": tau, "rho": rho, "start": start, "phi": phi, "t": t}
+    return prob, variables
+
+
+def _solve_paper(instance: Instance, *, time_limit_s: float, mip_gap: float, verbose: bool):
+    import cvxpy as cp
+
+    prob, v = paper_literal_model(instance)
+    t0 = time.perf_counter()
+    prob.solve(solver=cp.HIGHS, verbose=verbose, time_limit=float(time_limit_s), mip_rel_gap=float(mip_gap))
+    secs = time.perf_counter() - t0
+    if v["gamma"][0].value is None:
+        raise SolverError(f"paper-literal MILP ended without a feasible plan: {prob.status}", field="exact")
+    plan = plan_from_binaries(instance, v)
+    status = "Optimal" if prob.status == cp.OPTIMAL else str(prob.status)
+    ub = float(prob.value) if prob.status == cp.OPTIMAL else float("inf")
+    size = {
+        "variables": int(sum(x.size for x in prob.variables())),
+        "constraints": int(sum(c.size for c in prob.constraints)),
+    }
+    return plan, status, ub, secs, size
+
+
+def plan_from_binaries(instance: Instance, v: dict) -> Plan:
+    """A :class:`Plan` from the per-UAV binaries of :func:`paper_literal_model`."""
+    D, K, B = instance.drones, instance.steps, instance.battery_steps
+    R = instance.recharge_zones
+    Lk = instance.links
+    action = np.zeros((D, K), dtype=np.int8)
+    zone = np.zeros((D, K), dtype=np.int64)
+    to_zone = np.zeros((D, K), dtype=np.int64)
+    battery = np.zeros((D, K), dtype=np.int64)
+    for d in range(D):
+        g = np.rint(v["gamma"][d].value)
+        r = np.rint(v["rho"][d].value)
+        tv = np.rint(v["tau"][d].value) if v["tau"][d] is not None else np.zeros((K, 0))
+        b = B
+        for k in range(K):
+            if g[k].max(initial=0) > 0.5:
+                z = int(np.argmax(g[k]))
+                action[d, k], zone[d, k], to_zone[d, k] = COVER, z, z
+                b -= 1
+            elif r[k].max(initial=0) > 0.5:
+                z = int(R[np.argmax(r[k])])
+                action[d, k], zone[d, k], to_zone[d, k] = RECHARGE, z, z
+                b = B
+            else:
+                li = int(np.argmax(tv[k]))
+                action[d, k], zone[d, k], to_zone[d, k] = TRAVEL, int(Lk[li, 0]), int(Lk[li, 1])
+                b -= 1
+            battery[d, k] = b
+    return Plan(action=action, zone=zone, to_zone=to_zone, battery_after=battery)

@@ -1,0 +1,204 @@
+"""A thin highspy wrapper: load a scipy-sparse LP/MILP, set options, solve, report.
+
+``solve(...)`` takes the model as plain arrays (a scipy sparse constraint matrix, row and
+column bounds, costs, optional integrality) and returns a :class:`HighsResult` naming the
+status, the algorithm HiGHS actually ran (from its iteration counters), the primal and
+dual values, the MILP dual bound and gap, and the wall time.  No model objects leak out.
+
+Reference: Huangfu & Hall, "Parallelizing the dual revised simplex method",
+Math. Prog. Comp. 10 (2018); HiGHS documentation (options ``solver``, ``time_limit``,
+``mip_rel_gap``, ``run_crossover``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import highspy
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.errors import SolverError
+
+#: Values accepted for ``solver`` (HiGHS option of the same name).
+SOLVERS = ("choose", "simplex", "ipm", "pdlp")
+
+_INF = highspy.kHighsInf
+
+
+@dataclass
+class HighsResult:
+    """What one HiGHS run returned.
+
+    ``status`` is HiGHS' model status string (``"Optimal"``, ``"Time limit reached"``...);
+    ``x`` the column values (None when no primal solution exists), ``row_dual`` the row
+    duals (None when unavailable), ``objective`` the primal objective (nan without a
+    solution), ``dual_bound`` the best proven bound (the objective for a solved LP, the
+    MILP dual bound for a MILP), ``gap`` HiGHS' relative MILP gap (0 for an optimal LP),
+    ``algorithm`` which algorithm ran (``"simplex"``, ``"ipm"``, ``"ipm+crossover"``,
+    ``"pdlp"``, ``"mip"``), ``solve_seconds`` wall time of ``run()``.
+    """
+
+    status: str
+    x: np.ndarray | None
+    row_dual: np.ndarray | None
+    col_dual: np.ndarray | None
+    objective: float
+    dual_bound: float
+    gap: float
+    algorithm: str
+    solve_seconds: float
+    n_rows: int
+    n_cols: int
+    nnz: int
+    iterations: dict = field(default_factory=dict)
+
+    @property
+    def optimal(self) -> bool:
+        return self.status == "Optimal"
+
+    @property
+    def has_solution(self) -> bool:
+        return self.x is not None
+
+
+def _algorithm(info, is_mip: bool) -> tuple[str, dict]:
+    it = {
+        "simplex": int(info.simplex_iteration_count),
+        "ipm": int(info.ipm_iteration_count),
+        "crossover": int(info.crossover_iteration_count),
+        "pdlp": int(info.pdlp_iteration_count),
+        "mip_nodes": int(info.mip_node_count),
+    }
+    if is_mip:
+        return "mip", it
+    if it["pdlp"] > 0:
+        return "pdlp", it
+    if it["ipm"] > 0:
+        return ("ipm+crossover" if it["crossover"] > 0 else "ipm"), it
+    return "simplex", it
+
+
+def solve(
+    c: np.ndarray,
+    A: sp.spmatrix,
+    row_lo: np.ndarray,
+    row_hi: np.ndarray,
+    col_lo: np.ndarray,
+    col_hi: np.ndarray,
+    *,
+    integrality: np.ndarray | None = None,
+    maximize: bool = True,
+    solver: str = "choose",
+    time_limit_s: float | None = None,
+    mip_gap: float | None = None,
+    run_crossover: bool | None = None,
+    presolve: bool = True,
+    threads: int | None = None,
+    primal_tol: float | None = None,
+    dual_tol: float | None = None,
+    ipm_tol: float | None = None,
+    pdlp_gap_tol: float | None = None,
+    verbose: bool = False,
+) -> HighsResult:
+    """Solve ``max/min c·x  s.t.  row_lo <= A x <= row_hi,  col_lo <= x <= col_hi``.
+
+    ``integrality`` (bool or 0/1 array per column) makes the marked columns integer
+    (a MILP).  ``±inf`` bounds are passed to HiGHS as its infinity.  Raises
+    :class:`SolverError` for an unknown ``solver`` or inconsistent sizes.
+    """
+    if solver not in SOLVERS:
+        raise SolverError(f"unknown solver {solver!r}; expected one of {SOLVERS}", field="solver")
+    A = sp.csc_matrix(A)
+    m, n = A.shape
+    for name, arr, size in (
+        ("c", c, n),
+        ("col_lo", col_lo, n),
+        ("col_hi", col_hi, n),
+        ("row_lo", row_lo, m),
+        ("row_hi", row_hi, m),
+    ):
+        if np.shape(arr) != (size,):
+            raise SolverError(f"{name} has shape {np.shape(arr)}, expected ({size},)", field=name)
+    A.sort_indices()
+    lp = highspy.HighsLp()
+    lp.num_col_ = n
+    lp.num_row_ = m
+    lp.col_cost_ = np.asarray(c, dtype=np.float64)
+    lp.col_lower_ = np.nan_to_num(np.asarray(col_lo, dtype=np.float64), neginf=-_INF, posinf=_INF)
+    lp.col_upper_ = np.nan_to_num(np.asarray(col_hi, dtype=np.float64), neginf=-_INF, posinf=_INF)
+    lp.row_lower_ = np.nan_to_num(np.asarray(row_lo, dtype=np.float64), neginf=-_INF, posinf=_INF)
+    lp.row_upper_ = np.nan_to_num(np.asarray(row_hi, dtype=np.float64), neginf=-_INF, posinf=_INF)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = A.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = A.indices.astype(np.int32)
+    lp.a_matrix_.value_ = A.data.astype(np.float64)
+    lp.a_matrix_.num_col_ = n
+    lp.a_matrix_.num_row_ = m
+    lp.sense_ = highspy.ObjSense.kMaximize if maximize else highspy.ObjSense.kMinimize
+    is_mip = integrality is not None and bool(np.any(integrality))
+    if is_mip:
+        lp.integrality_ = [
+            highspy.HighsVarType.kInteger if v else highspy.HighsVarType.kContinuous
+            for v in np.asarray(integrality, dtype=bool)
+        ]
+
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", bool(verbose))
+    if not is_mip:
+        h.setOptionValue("solver", solver)
+    if time_limit_s is not None:
+        h.setOptionValue("time_limit", float(time_limit_s))
+    if mip_gap is not None:
+        h.setOptionValue("mip_rel_gap", float(mip_gap))
+    if run_crossover is not None:
+        h.setOptionValue("run_crossover", "on" if run_crossover else "off")
+    if not presolve:
+        h.setOptionValue("presolve", "off")
+    if threads is not None:
+        h.setOptionValue("threads", int(threads))
+    if primal_tol is not None:
+        h.setOptionValue("primal_feasibility_tolerance", float(primal_tol))
+    if dual_tol is not None:
+        h.setOptionValue("dual_feasibility_tolerance", float(dual_tol))
+    if ipm_tol is not None:
+        h.setOptionValue("ipm_optimality_tolerance", float(ipm_tol))
+    if pdlp_gap_tol is not None:
+        h.setOptionValue("pdlp_optimality_tolerance", float(pdlp_gap_tol))
+    h.passModel(lp)
+    t0 = time.perf_counter()
+    h.run()
+    seconds = time.perf_counter() - t0
+    status = h.modelStatusToString(h.getModelStatus())
+    info = h.getInfo()
+    sol = h.getSolution()
+    algorithm, iters = _algorithm(info, is_mip)
+    has_primal = bool(sol.value_valid) and int(info.primal_solution_status) >= 1
+    x = np.asarray(sol.col_value, dtype=np.float64) if has_primal else None
+    row_dual = col_dual = None
+    if not is_mip and bool(sol.dual_valid):
+        row_dual = np.asarray(sol.row_dual, dtype=np.float64)
+        col_dual = np.asarray(sol.col_dual, dtype=np.float64)
+    objective = float(info.objective_function_value) if has_primal else float("nan")
+    if is_mip:
+        dual_bound = float(info.mip_dual_bound)
+        gap = float(info.mip_gap)
+    else:
+        dual_bound = objective if status == "Optimal" else float("nan")
+        gap = 0.0 if status == "Optimal" else float("nan")
+    return HighsResult(
+        status=status,
+        x=x,
+        row_dual=row_dual,
+        col_dual=col_dual,
+        objective=objective,
+        dual_bound=dual_bound,
+        gap=gap,
+        algorithm=algorithm,
+        solve_seconds=seconds,
+        n_rows=m,
+        n_cols=n,
+        nnz=int(A.nnz),
+        iterations=iters,
+    )
