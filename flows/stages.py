@@ -307,17 +307,22 @@ def _link_origins(links: gpd.GeoDataFrame, tracts: gpd.GeoDataFrame, flood: gpd.
     return out
 
 
-def stage_traffic(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut, progress=None) -> TrafficOut:
-    """Stage 4: the evacuation on the network → time-average vehicles per link per step."""
+@dataclass
+class TrafficInput:
+    """The network and the demand handed to a traffic engine."""
+
+    network: Any
+    demand: Any
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+def traffic_input(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut) -> TrafficInput:
+    """Evacuees on the flooded links of their tract, as vehicles routed to safe destinations."""
     from pipeline import demand as dm
     from pipeline.roads import link_arrays
     from pipeline.traffic import Network
 
-    s, t = sf.scenario, sf.scenario.traffic
-    step_s = s.time.step_minutes * 60.0
-    horizon_s = s.time.steps * step_s
-    if t.engine in ("matsim", "counts"):
-        return _imported_traffic(sf, rd, step_s)
+    t = sf.scenario.traffic
     arr = link_arrays(rd.links, rd.nodes["node_id"].to_numpy())
     net = Network(
         u=arr["u_index"],
@@ -343,12 +348,27 @@ def stage_traffic(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut, 
         response_mean_s=t.mean_response_min * 60.0,
         seed=t.seed,
     )
-    if t.engine == "queue":
+    figures = {
+        "persons_placed": float(persons.sum()),
+        "persons_unplaced": float(unplaced.sum()),
+        "vehicles": int(demand.n_vehicles),
+        "vehicles_excluded_unreachable": int(demand.report.get("excluded_vehicles", 0)),
+    }
+    return TrafficInput(network=net, demand=demand, figures=figures)
+
+
+def run_engine(sf: ScenarioFile, ti: TrafficInput, engine: str | None = None, progress=None) -> Any:
+    """Run the scenario's traffic engine (or ``engine``) on ``ti``; check conservation."""
+    s, t = sf.scenario, sf.scenario.traffic
+    engine = engine or t.engine
+    step_s = s.time.step_minutes * 60.0
+    horizon_s = s.time.steps * step_s
+    if engine == "queue":
         from pipeline.queue_sim import simulate_queue
 
         res = simulate_queue(
-            net,
-            demand,
+            ti.network,
+            ti.demand,
             horizon_s=horizon_s,
             record_step_s=step_s,
             dt_s=t.dt_s,
@@ -358,17 +378,29 @@ def stage_traffic(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut, 
             seed=t.seed,
             progress=progress,
         )
-    else:
+    elif engine == "uxsim":
         from pipeline.uxsim_engine import simulate_uxsim
 
-        res = simulate_uxsim(net, demand, horizon_s=horizon_s, record_step_s=step_s, deltan=t.uxsim_deltan)
+        res = simulate_uxsim(
+            ti.network, ti.demand, horizon_s=horizon_s, record_step_s=step_s, deltan=t.uxsim_deltan,
+            effective_vehicle_length_m=t.effective_vehicle_length_m, seed=t.seed, progress=progress,
+        )
+    else:
+        raise ConfigError(f"unknown traffic engine {engine!r}", path=sf.path, field="traffic.engine")
     res.check_conservation()
+    return res
+
+
+def stage_traffic(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut, progress=None) -> TrafficOut:
+    """Stage 4: the evacuation on the network → time-average vehicles per link per step."""
+    s, t = sf.scenario, sf.scenario.traffic
+    if t.engine in ("matsim", "counts"):
+        return _imported_traffic(sf, rd, s.time.step_minutes * 60.0)
+    ti = traffic_input(sf, pe, hz, rd)
+    res = run_engine(sf, ti, progress=progress)
     figures = {
         "engine": t.engine,
-        "persons_placed": float(persons.sum()),
-        "persons_unplaced": float(unplaced.sum()),
-        "vehicles": int(demand.n_vehicles),
-        "vehicles_excluded_unreachable": int(demand.report.get("excluded_vehicles", 0)),
+        **ti.figures,
         "arrived_at_end": int(res.arrived[-1]),
         "on_network_at_end": int(res.on_network[-1]),
         "waiting_at_end": int(res.waiting[-1]),
@@ -377,6 +409,9 @@ def stage_traffic(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut, 
         "max_outflow_ratio": float(np.nanmax(res.max_outflow_ratio)) if len(res.max_outflow_ratio) else 0.0,
         "wall_s": float(res.report.get("wall_s", float("nan"))),
     }
+    for key in ("platoons", "vehicles_simulated", "rounding_difference"):
+        if key in res.report:
+            figures[f"uxsim_{key}"] = res.report[key]
     return TrafficOut(link_vehicles=res.link_vehicles, figures=figures)
 
 
