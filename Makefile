@@ -20,7 +20,7 @@ run: $(STAMP)
 	$(BIN)/uavcover build scenarios/default.toml
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow -q

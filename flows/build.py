@@ -119,7 +119,9 @@ def execute_build(sf: ScenarioFile, runner: Runner = plain_runner, *, on_stage=N
         "crs": s.crs,
     }
     t0 = time.perf_counter()
-    res = publish(
+    res = runner(  # the publish stage goes through the runner too (Prefect: the 'publish' subflow)
+        "publish",
+        publish,
         sf.output_root,
         s.name,
         tables,

@@ -70,3 +70,7 @@ def small_build(tmp_path_factory: pytest.TempPathFactory) -> Path:
     sf = load_scenario(write_small_scenario(folder))
     result = execute_build(sf)
     return Path(result["path"])
+
+
+# the real-Prefect-server fixture, shared by test_prefect_server.py and test_sweep.py
+from conftest_prefect import prefect_server  # noqa: E402,F401

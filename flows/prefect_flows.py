@@ -1,0 +1,463 @@
+"""The build as Prefect 3 flows: one flow per stage, a parent ``build-scenario`` flow, caching by inputs.
+
+Layout (what the Prefect UI shows for one build)::
+
+    build-scenario                      parent flow (scenario path, output root, overrides)
+      ├─ hazard   └─ hazard-stage       one subflow per stage, each running ONE cached task
+      ├─ people   └─ people-stage
+      ├─ roads    └─ roads-stage
+      ├─ traffic  └─ traffic-stage
+      ├─ areas    └─ areas-stage        ("areas-and-zones": two subflows, two keys, so that a
+      ├─ zones    └─ zones-stage         change of battery re-runs zones but not areas)
+      ├─ radio    └─ radio-stage
+      ├─ plan     └─ plan-stage
+      └─ publish  └─ publish-dataset    never cached (it writes the dataset)
+
+The stage bodies are :mod:`flows.stages`; the one code path is
+:func:`flows.build.execute_build`, which calls each stage through a *runner*:
+:class:`PrefectRunner` here sends it to its subflow.  Stage flows are subflows (Prefect
+flows cannot be cached themselves), so the caching sits on the task inside each.
+
+Cache keys (:func:`stage_keys`) are built from INPUTS only: the sha256 of the content of
+the input files the stage reads, the settings that matter to the stage (e.g. zones:
+``[zones]`` and ``fleet.battery_steps``, which chooses the recharge sites; not
+``fleet.drones``), the keys of the upstream stages, and a hash of the stage's source code
+(the stage function in :mod:`flows.stages` and the ``pipeline`` modules it calls).  No
+file paths, names or times: re-running an unchanged scenario reuses every stage, and
+changing only ``fleet.drones`` re-runs only ``plan`` and ``publish``.  No
+``result_storage_key`` (it would override the cache key and stop source edits from
+invalidating).
+
+Results are pickled on local disk under ``PREFECT_RESULTS_LOCAL_STORAGE_PATH`` (default
+``<output_root>/.prefect-results``).  Retries: none for the stages (deterministic: the
+same inputs fail the same way); the publish task retries twice (5 s apart) only when
+another build holds the scenario's publish lock.
+
+Big values (GeoDataFrames, arrays) never become flow parameters: between flows a stage
+result travels as a :class:`StageResult` whose public fields (stage, key, cached) are
+what the API records, the value riding in a private attribute in memory.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Offline, quiet defaults: set before prefect is imported (its settings are read at import).
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+os.environ.setdefault("DO_NOT_TRACK", "1")
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
+os.environ.setdefault("PREFECT_UI_ENABLED", "false")
+
+import contextlib  # noqa: E402
+import hashlib  # noqa: E402
+import importlib  # noqa: E402
+import inspect  # noqa: E402
+import json  # noqa: E402
+import re  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Iterator, Mapping  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+from prefect import flow, get_run_logger, task  # noqa: E402
+from prefect.artifacts import create_markdown_artifact, create_table_artifact  # noqa: E402
+from prefect.cache_policies import NO_CACHE  # noqa: E402
+from pydantic import BaseModel, PrivateAttr  # noqa: E402
+
+from pipeline.config import ScenarioFile, load_scenario  # noqa: E402
+from pipeline.errors import PublishError  # noqa: E402
+from pipeline.publish import file_sha256  # noqa: E402
+
+from flows import stages  # noqa: E402
+from flows.build import _figures_line, execute_build  # noqa: E402
+from flows.progress import PlainDisplay, make_display  # noqa: E402
+
+#: bump to invalidate every cached stage (e.g. after a change of pickled result layout)
+CACHE_VERSION = "1"
+
+#: stage -> (stage function, upstream stages, settings that matter, input-file setting keys, pipeline modules)
+STAGE_SPECS: dict[str, dict[str, Any]] = {
+    "hazard": dict(
+        fn=stages.stage_hazard,
+        helpers=(stages._region,),
+        upstream=(),
+        settings=("crs", "region", "hazard"),
+        files=("region.polygon", "hazard.dem", "hazard.water_surface", "hazard.source_polygon", "hazard.flood_layer"),
+        modules=("pipeline.hazard", "pipeline.region", "pipeline.io_vector"),
+    ),
+    "people": dict(
+        fn=stages.stage_people,
+        helpers=(),
+        upstream=("hazard",),
+        settings=("people",),
+        files=("people.tracts", "people.population"),
+        modules=("pipeline.population", "pipeline.io_vector"),
+    ),
+    "roads": dict(
+        fn=stages.stage_roads,
+        helpers=(),
+        upstream=("hazard",),
+        settings=("roads",),
+        files=("roads.path", "roads.destinations"),
+        modules=("pipeline.roads", "pipeline.road_defaults", "pipeline.safe_xml", "pipeline.io_vector"),
+    ),
+    "traffic": dict(
+        fn=stages.stage_traffic,
+        helpers=(stages._link_origins, stages._imported_traffic),
+        upstream=("people", "hazard", "roads"),
+        settings=("traffic", "time"),
+        files=("traffic.matsim_network", "traffic.matsim_events", "traffic.counts"),
+        modules=("pipeline.demand", "pipeline.traffic", "pipeline.queue_sim", "pipeline.uxsim_engine",
+                 "pipeline.link_counts", "pipeline.roads"),
+    ),
+    "areas": dict(
+        fn=stages.stage_areas,
+        helpers=(),
+        upstream=("hazard", "roads", "traffic"),
+        settings=("areas", "time"),
+        files=(),
+        modules=("pipeline.areas",),
+    ),
+    "zones": dict(
+        fn=stages.stage_zones,
+        helpers=(),
+        upstream=("hazard", "areas"),
+        settings=("zones", "fleet.battery_steps"),
+        files=("zones.recharge_sites",),
+        modules=("pipeline.zones", "pipeline.planning.instance"),
+    ),
+    "radio": dict(
+        fn=stages.stage_radio,
+        helpers=(),
+        upstream=("areas", "zones"),
+        settings=("radio",),
+        files=("radio.snr_table",),
+        modules=("pipeline.radio",),
+    ),
+    "plan": dict(
+        fn=stages.stage_plan,
+        helpers=(),
+        upstream=("areas", "zones", "radio"),
+        settings=("fleet", "planning", "time"),
+        files=(),
+        modules=("pipeline.planning",),
+    ),
+}
+
+#: the stages shown and run, in order
+STAGE_NAMES = (*STAGE_SPECS, "publish")
+
+
+# --------------------------------------------------------------------------- cache keys
+def _sha256(text: str | bytes) -> str:
+    return hashlib.sha256(text.encode() if isinstance(text, str) else text).hexdigest()
+
+
+def _module_files(name: str) -> list[Path]:
+    """The source files of a module, or of every module of a package (sorted)."""
+    mod = importlib.import_module(name)
+    path = Path(inspect.getfile(mod))
+    if path.name == "__init__.py":
+        return sorted(path.parent.rglob("*.py"))
+    return [path]
+
+
+def stage_code_digest(stage: str) -> str:
+    """sha256 of the stage's source: its function (and helpers) in flows.stages and its pipeline modules."""
+    spec = STAGE_SPECS[stage]
+    h = hashlib.sha256()
+    for fn in (spec["fn"], *spec["helpers"]):
+        h.update(inspect.getsource(fn).encode())
+    for m in spec["modules"]:
+        for p in _module_files(m):
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def stage_settings(sf: ScenarioFile, stage: str) -> dict[str, Any]:
+    """The settings that matter to ``stage``, as JSON values (``section`` or ``section.key``)."""
+    s = sf.scenario.model_dump(mode="json")
+    out: dict[str, Any] = {}
+    for item in STAGE_SPECS[stage]["settings"]:
+        node: Any = s
+        for part in item.split("."):
+            node = node[part]
+        out[item] = node
+    return out
+
+
+def stage_keys(sf: ScenarioFile, files: Mapping[str, Path] | None = None) -> dict[str, str]:
+    """The cache key of every cached stage of ``sf``: inputs' content, settings, upstream keys, code.
+
+    ``files`` is :func:`flows.stages.input_files` (computed when not given; the input files
+    must exist, so call it after the synthetic city is generated).
+    """
+    files = stages.input_files(sf) if files is None else files
+    hashes = {k: file_sha256(p) for k, p in files.items() if p.is_file()}
+    keys: dict[str, str] = {}
+    for stage, spec in STAGE_SPECS.items():
+        doc: dict[str, Any] = {
+            "cache_version": CACHE_VERSION,
+            "stage": stage,
+            "settings": stage_settings(sf, stage),
+            "inputs": {k: hashes[k] for k in spec["files"] if k in hashes},
+            "upstream": {u: keys[u] for u in spec["upstream"]},
+            "code": stage_code_digest(stage),
+        }
+        if stage == "hazard" and sf.scenario.region.bbox is None and sf.scenario.region.polygon is None:
+            meta = sf.data_dir / "city.json"  # the region is the synthetic city's extent
+            doc["inputs"]["city.json"] = file_sha256(meta) if meta.is_file() else None
+        keys[stage] = _sha256(json.dumps(doc, sort_keys=True))
+    return keys
+
+
+def _cache_key_fn(context: Any, parameters: Mapping[str, Any]) -> str:
+    """Prefect cache key of a stage task: the precomputed input key (see :func:`stage_keys`)."""
+    return f"uavcover-{parameters['stage']}-{parameters['key']}"
+
+
+# --------------------------------------------------------------------------- handles
+class StageResult(BaseModel):
+    """A stage's result passed between flows: the API records stage, key, cached; the value stays in memory."""
+
+    stage: str
+    key: str
+    cached: bool = False
+    seconds: float = 0.0
+    _value: Any = PrivateAttr(default=None)
+
+    @property
+    def value(self) -> Any:
+        return self._value
+
+
+def _handle(stage: str, key: str, value: Any, *, cached: bool = False, seconds: float = 0.0) -> StageResult:
+    h = StageResult(stage=stage, key=key, cached=cached, seconds=round(seconds, 3))
+    h._value = value
+    return h
+
+
+#: progress callbacks by stage, set by the runner for the duration of a build (in-process)
+_PROGRESS: dict[str, Callable[[float], None]] = {}
+#: the display of the build in progress (set by :func:`build_scenario_flow`)
+_DISPLAY: list[PlainDisplay] = []
+
+
+# --------------------------------------------------------------------------- tasks and flows
+@task(
+    name="stage",
+    cache_key_fn=_cache_key_fn,
+    persist_result=True,
+    retries=0,  # deterministic: a retry fails the same way
+    log_prints=False,
+)
+def stage_task(stage: str, key: str, sf: ScenarioFile, upstream: list[StageResult]) -> Any:
+    """Run one stage of :mod:`flows.stages` on the upstream stages' values (cached by ``key``)."""
+    fn = STAGE_SPECS[stage]["fn"]
+    args = [sf, *(u.value for u in upstream)]
+    cb = _PROGRESS.get(stage)
+    if cb is not None and "progress" in inspect.signature(fn).parameters:
+        return fn(*args, progress=cb)
+    return fn(*args)
+
+
+def _run_stage_flow(stage: str, sf: ScenarioFile, key: str, upstream: list[StageResult]) -> StageResult:
+    logger = get_run_logger()
+    t0 = time.perf_counter()
+    state = stage_task.with_options(name=f"{stage}-stage")(stage, key, sf, upstream, return_state=True)
+    value = state.result()
+    cached = state.name == "Cached"
+    secs = time.perf_counter() - t0
+    figs = getattr(value, "figures", {}) or {}
+    logger.info("%s %s in %.1f s (key %s): %s", stage, "cached" if cached else "computed", secs, key[:12],
+                _figures_line(figs) or json.dumps(figs, default=str)[:500])
+    return _handle(stage, key, value, cached=cached, seconds=secs)
+
+
+def _make_stage_flow(stage: str) -> Any:
+    def body(sf: ScenarioFile, key: str, upstream: list[StageResult]) -> StageResult:
+        return _run_stage_flow(stage, sf, key, upstream)
+
+    body.__name__ = f"{stage}_flow"
+    body.__doc__ = f"Stage flow '{stage}': runs the cached task {stage}-stage (see flows.stages.stage_{stage})."
+    return flow(name=stage, validate_parameters=False, persist_result=False, retries=0, log_prints=False)(body)
+
+
+STAGE_FLOWS: dict[str, Any] = {name: _make_stage_flow(name) for name in STAGE_SPECS}
+
+
+def _lock_held(task: Any, task_run: Any, state: Any) -> bool:
+    """Retry the publish only when another build holds the scenario's lock."""
+    try:
+        state.result()
+    except PublishError as exc:
+        return "holds the lock" in str(exc)
+    except Exception:
+        return False
+    return False
+
+
+@task(name="publish-dataset", cache_policy=NO_CACHE, persist_result=False, retries=2, retry_delay_seconds=5,
+      retry_condition_fn=_lock_held)
+def publish_task(payload: StageResult) -> Any:
+    """Stage, validate, hash and atomically publish the tables (never cached: it writes the dataset)."""
+    fn, args, kwargs = payload.value
+    return fn(*args, **kwargs)
+
+
+@flow(name="publish", validate_parameters=False, persist_result=False, retries=0, log_prints=False)
+def publish_flow(dataset: str, output_root: str, payload: StageResult) -> StageResult:
+    """Stage flow 'publish': write ``output_root/dataset`` (see :func:`pipeline.publish.publish`)."""
+    t0 = time.perf_counter()
+    res = publish_task(payload)
+    get_run_logger().info("published %s in %.1f s", getattr(res, "path", res), time.perf_counter() - t0)
+    return _handle("publish", payload.key, res, seconds=time.perf_counter() - t0)
+
+
+class PrefectRunner:
+    """An :data:`flows.build.Runner` that sends each stage to its Prefect subflow.
+
+    Keys are computed at the first stage (after the synthetic city exists); upstream values
+    are recognised by identity and passed on as their :class:`StageResult` handles.
+    ``cached`` lists the stages served from the cache, ``handles`` every stage's handle.
+    """
+
+    def __init__(self, sf: ScenarioFile, display: PlainDisplay | None = None) -> None:
+        self.sf = sf
+        self.display = display or PlainDisplay(STAGE_NAMES)
+        self.keys: dict[str, str] | None = None
+        self.handles: dict[str, StageResult] = {}
+        self._by_id: dict[int, StageResult] = {}
+
+    @property
+    def cached(self) -> list[str]:
+        return [s for s, h in self.handles.items() if h.cached]
+
+    def __call__(self, name: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        if self.keys is None:
+            self.keys = stage_keys(self.sf)
+        self.display.start(name)
+        if name == "publish":
+            payload = _handle("publish", self.keys.get("plan", self.keys["radio"]), (fn, args, kwargs))
+            h = publish_flow(str(self.sf.scenario.name), str(self.sf.output_root), payload)
+        else:
+            if name not in STAGE_FLOWS:
+                raise KeyError(f"no Prefect flow for stage {name!r}; stages: {list(STAGE_FLOWS)}")
+            upstream = [self._by_id[id(a)] for a in args[1:]]
+            if [u.stage for u in upstream] != list(STAGE_SPECS[name]["upstream"]):
+                raise RuntimeError(f"stage {name}: upstream {[u.stage for u in upstream]} does not match "
+                                   f"its cache key's {STAGE_SPECS[name]['upstream']}")
+            if name == "traffic":
+                _PROGRESS["traffic"] = lambda f: self.display.progress("traffic", f)
+            try:
+                h = STAGE_FLOWS[name](self.sf, self.keys[name], upstream)
+            finally:
+                _PROGRESS.pop("traffic", None)
+        self.handles[name] = h
+        self._by_id[id(h.value)] = h
+        self.display.done(name, h.seconds, getattr(h.value, "figures", {}) or {}, cached=h.cached)
+        return h.value
+
+
+def _artifact_key(text: str) -> str:
+    return re.sub(r"[^a-z0-9-]+", "-", text.lower()).strip("-")[:60] or "build"
+
+
+def _publish_artifacts(name: str, runner: PrefectRunner, summary: Mapping[str, Any]) -> None:
+    rows = []
+    for stage, h in runner.handles.items():
+        figs = getattr(h.value, "figures", {}) or {}
+        rows.append({"stage": stage, "seconds": h.seconds, "cached": h.cached, "key": h.key[:12],
+                     "figures": _figures_line(figs)[:300]})
+    create_table_artifact(rows, key=_artifact_key(f"{name}-stages"), description=f"Stages of build {name}")
+    lines = [f"# Build `{name}`", "", f"Published: `{summary['path']}`", "",
+             f"Stages from cache: {', '.join(runner.cached) or 'none'}", ""]
+    plan = runner.handles.get("plan")
+    if plan is not None and hasattr(plan.value, "metrics"):
+        m = plan.value.metrics
+        wide = m.pivot(index="metric", columns="strategy", values="value")
+        lines += ["| metric | " + " | ".join(map(str, wide.columns)) + " |",
+                  "|---|" + "---|" * len(wide.columns)]
+        for metric, row in wide.iterrows():
+            lines.append(f"| {metric} | " + " | ".join(f"{v:.6g}" for v in row.to_numpy()) + " |")
+    create_markdown_artifact("\n".join(lines), key=_artifact_key(f"{name}-metrics"),
+                             description=f"Metrics of build {name}")
+
+
+@flow(name="build-scenario", validate_parameters=True, persist_result=False, retries=0, log_prints=False)
+def build_scenario(
+    scenario: str,
+    output_root: str | None = None,
+    data_dir: str | None = None,
+    overrides: dict[str, Any] | None = None,
+    quiet: bool = True,
+) -> dict[str, Any]:
+    """Build one scenario file: every stage flow, then publish; return the build summary.
+
+    Parameters are plain (a deployment carries them): the scenario TOML path, the output
+    root and data folder (default: the file's own), ``--set`` style overrides as a nested
+    dict.  Returns ``{"path", "stage_seconds", "figures", "cached", "keys"}``.
+    """
+    sf = load_scenario(scenario, data_dir=data_dir, output_root=output_root, overrides=dict(overrides or {}))
+    display = _DISPLAY[-1] if _DISPLAY else PlainDisplay(STAGE_NAMES)
+    runner = PrefectRunner(sf, display)
+    summary = execute_build(sf, runner)
+    summary["cached"] = runner.cached
+    summary["keys"] = dict(runner.keys or {})
+    get_run_logger().info("build %s: %d stages from cache (%s)", sf.scenario.name, len(runner.cached),
+                          ", ".join(runner.cached) or "none")
+    _publish_artifacts(sf.scenario.name, runner, summary)
+    return summary
+
+
+# --------------------------------------------------------------------------- CLI entry
+def results_dir(output_root: str | Path) -> Path:
+    """Where stage results are persisted: ``PREFECT_RESULTS_LOCAL_STORAGE_PATH`` or ``<output_root>/.prefect-results``."""
+    env = os.environ.get("PREFECT_RESULTS_LOCAL_STORAGE_PATH")
+    return Path(env) if env else Path(output_root) / ".prefect-results"
+
+
+@contextlib.contextmanager
+def _quiet_prefect_console(live: bool) -> Iterator[None]:
+    import logging
+
+    names = ("prefect", "prefect.flow_runs", "prefect.task_runs", "uavcover")
+    old = {n: logging.getLogger(n).level for n in names}
+    try:
+        if live:
+            for n in names:
+                logging.getLogger(n).setLevel(logging.WARNING)
+        yield
+    finally:
+        for n, lv in old.items():
+            logging.getLogger(n).setLevel(lv)
+
+
+def build_scenario_flow(
+    scenario: str,
+    *,
+    output_root: str | None = None,
+    data_dir: str | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    quiet: bool = True,
+) -> dict[str, Any]:
+    """What ``uavcover build`` calls: run :func:`build_scenario` with the results path set and a display.
+
+    Uses ``PREFECT_API_URL`` when set, else Prefect's ephemeral API.  Stage results go to
+    :func:`results_dir`.  With ``quiet=False`` on a terminal: the rich live display.
+    """
+    from prefect.settings import PREFECT_RESULTS_LOCAL_STORAGE_PATH, temporary_settings
+
+    sf = load_scenario(scenario, data_dir=data_dir, output_root=output_root, overrides=dict(overrides or {}))
+    store = results_dir(sf.output_root)
+    display = make_display(live=not quiet, stages=STAGE_NAMES)
+    with display, _quiet_prefect_console(display.live), \
+            temporary_settings({PREFECT_RESULTS_LOCAL_STORAGE_PATH: str(store)}):
+        display.note("starting Prefect" + ("" if os.environ.get("PREFECT_API_URL") else " (ephemeral API)"))
+        _DISPLAY.append(display)
+        try:
+            return build_scenario(scenario, output_root=output_root, data_dir=data_dir,
+                                  overrides=dict(overrides or {}), quiet=quiet)
+        finally:
+            _DISPLAY.pop()
