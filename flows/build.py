@@ -144,16 +144,24 @@ def run_build(
     overrides: Mapping[str, Any] | None = None,
     quiet: bool = True,
     use_prefect: bool = False,
+    verbose: bool = False,
 ) -> dict[str, Any]:
     """Load the scenario file and build it (through Prefect when ``use_prefect``)."""
     sf = load_scenario(scenario, data_dir=data_dir, output_root=output_root, overrides=dict(overrides or {}))
     _setup_logging(quiet)
+    # fail fast on missing inputs, before a Prefect server is started for nothing
+    stages.ensure_synthetic_city(sf)
+    stages.input_files(sf)
     if use_prefect:
         try:
             from flows.prefect_flows import build_scenario_flow
         except ImportError:  # the Prefect wiring is optional for a plain build
             build_scenario_flow = None
         if build_scenario_flow is not None:
+            from flows.prefect_flows import user_errors_without_traceback
+
+            if not verbose:
+                user_errors_without_traceback()
             return build_scenario_flow(
                 str(scenario),
                 output_root=None if output_root is None else str(output_root),

@@ -418,6 +418,33 @@ def results_dir(output_root: str | Path) -> Path:
     return Path(env) if env else Path(output_root) / ".prefect-results"
 
 
+class _NoUserErrorTraceback:
+    """Logging filter: a user mistake (UavcoverError) is logged without its traceback.
+
+    Prefect logs a failing flow or task run's exception with its traceback; for a user
+    error the CLI's one line says everything (``--verbose`` keeps the traceback).
+    """
+
+    def filter(self, record) -> bool:  # noqa: A003 - logging's name
+        from pipeline.errors import UavcoverError
+
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, UavcoverError):
+            record.exc_info = None
+            record.exc_text = None
+        return True
+
+
+def user_errors_without_traceback() -> None:
+    """Install :class:`_NoUserErrorTraceback` on Prefect's run loggers (idempotent)."""
+    import logging
+
+    for name in ("prefect.flow_runs", "prefect.task_runs", "prefect.flow_engine", "prefect.task_engine"):
+        lg = logging.getLogger(name)
+        if not any(isinstance(f, _NoUserErrorTraceback) for f in lg.filters):
+            lg.addFilter(_NoUserErrorTraceback())
+
+
 @contextlib.contextmanager
 def _quiet_prefect_console(live: bool) -> Iterator[None]:
     import logging

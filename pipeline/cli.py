@@ -111,6 +111,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
         overrides=_parse_set(args.set),
         quiet=args.quiet or not sys.stderr.isatty(),
         use_prefect=not args.no_prefect,
+        verbose=args.verbose,
     )
     print(f"published {result['path']}")
     return 0
