@@ -10,6 +10,7 @@ default one with the CLI (``--watch``), and checks the published dataset passes
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import time
 
@@ -50,7 +51,10 @@ def test_served_deployment_builds_a_valid_dataset(prefect_server, tmp_path):
 
     r = _cli(prefect_server, "deployment", "inspect", "build-scenario/default")
     assert r.returncode == 0, r.stderr
-    assert str(scenario.resolve()) in r.stdout  # the deployment carries the scenario path
+    # the deployment carries the scenario path (rich wraps long strings at the terminal
+    # width, even inside a string: compare with all whitespace removed)
+    unfolded = re.sub(r"\s+", "", r.stdout)
+    assert str(scenario.resolve()) in unfolded, r.stdout
 
     run = _cli(prefect_server, "deployment", "run", "build-scenario/default", "--watch",
                "--watch-timeout", "150", timeout=170)
