@@ -157,7 +157,7 @@ class ZonesSettings(_Section):
     n_zones: Annotated[int, Field(ge=1, le=10_000)] = 100
     n_recharge: Annotated[int, Field(ge=1, le=1000)] = 7
     zone_link_max_m: PositiveFloat = 1000.0
-    altitude_m: PositiveFloat = 50.0
+    altitude_m: Annotated[float, Field(gt=0, le=5000, allow_inf_nan=False)] = 50.0  # m above ground
     rule: Literal["kmeans", "grid"] = "kmeans"
     recharge_sites: str | None = None
     seed: Annotated[int, Field(ge=0)] = 0
@@ -172,13 +172,14 @@ class ZonesSettings(_Section):
 class RadioSettings(_Section):
     """ITU-R M.2135 UMi LOS path loss, SNR, LTE CQI and resource blocks: T(a,z)."""
 
-    ue_height_m: PositiveFloat = 1.5
+    ue_height_m: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 1.5
     frequency_ghz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.8
-    tx_power_dbm: Finite = 30.0
-    noise_dbm: Finite = -121.45
+    # physical bounds: 1 µW .. 1 kW transmitters, thermal noise far below 0 dBm (1 mW)
+    tx_power_dbm: Annotated[float, Field(ge=-30, le=60, allow_inf_nan=False)] = 30.0
+    noise_dbm: Annotated[float, Field(ge=-250, le=0, allow_inf_nan=False)] = -121.45
     resource_blocks: Annotated[int, Field(ge=1, le=1000)] = 100
     tx_power_per_rb: bool = True
-    noise_figure_db: NonNegFloat = 0.0
+    noise_figure_db: Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)] = 0.0
     overhead_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
     ber: Annotated[float, Field(gt=0, lt=0.2, allow_inf_nan=False)] = 5e-5
     effective_heights: bool = False

@@ -34,6 +34,7 @@ import geopandas as gpd
 import numpy as np
 import pandas as pd
 import rasterio
+import rasterio.errors
 import rasterio.features
 import rasterio.warp
 import rasterio.windows
@@ -366,7 +367,12 @@ def _read_to_grid(
         )
         full = rasterio.windows.Window(0, 0, src.width, src.height)
         window = window.intersection(full)
-        data = src.read(1, window=window, masked=True)
+        try:
+            data = src.read(1, window=window, masked=True)
+        except rasterio.errors.RasterioError as exc:  # truncated or corrupt pixel data
+            raise InputError(
+                f"{what} pixel data unreadable (truncated or corrupt file): {exc}", path=path, field="band 1"
+            ) from None
         source = np.ma.filled(data.astype("float64"), np.nan)
         dest = np.full((height, width), np.nan, dtype="float64")
         rasterio.warp.reproject(
@@ -383,7 +389,9 @@ def _read_to_grid(
     return _Grid(ground_m=dest, transform=transform, crs=crs, resolution_m=res)
 
 
-def fill_voids_nearest(ground_m: np.ndarray) -> tuple[np.ndarray, int]:
+def fill_voids_nearest(
+    ground_m: np.ndarray, *, path: str | PathLike[str] | None = None
+) -> tuple[np.ndarray, int]:
     """Fill NaN cells (DEM voids) with the value of the nearest valid cell (Euclidean).
 
     This is how voids are treated before the connectivity test: a void takes the ground
@@ -398,7 +406,11 @@ def fill_voids_nearest(ground_m: np.ndarray) -> tuple[np.ndarray, int]:
     if n_void == 0:
         return ground_m, 0
     if n_void == void.size:
-        raise InputError("DEM holds no valid elevation over the study region", field="elevation")
+        raise InputError(
+            "DEM holds no valid elevation over the study region (every cell is nodata or NaN)",
+            path=path,
+            field="elevation",
+        )
     idx = ndimage.distance_transform_edt(void, return_distances=False, return_indices=True)
     return ground_m[tuple(idx)], n_void
 
@@ -519,7 +531,7 @@ def flood_from_dem(
     grid = _read_to_grid(
         dem_path, crs=target, region=region, margin_m=margin_m, resolution_m=resolution_m, what="DEM"
     )
-    ground_m, void_cells = fill_voids_nearest(grid.ground_m)
+    ground_m, void_cells = fill_voids_nearest(grid.ground_m, path=dem_path)
 
     if water_surface_path is not None:
         ws_grid = _read_to_grid(
@@ -549,6 +561,16 @@ def flood_from_dem(
     else:
         source = sea_mask(ground_m, sea_level_m)
 
+    if np.all(ground_m < water_surface_m):  # a unit slip (mm, feet) or the wrong datum
+        what = (f"flood_elevation_m = {flood_elevation_m:g} m" if flood_elevation_m is not None
+                else "the water surface raster")
+        raise InputError(
+            f"{what} is above the highest ground of the DEM around the region "
+            f"({float(np.max(ground_m)):.1f} m): everything would flood; check the unit "
+            "(metres, same vertical datum as the DEM)",
+            path=dem_path,
+            field="flood_elevation_m",
+        )
     flooded = connected_flood_mask(ground_m, water_surface_m, source)
     depth_m = np.where(flooded, np.broadcast_to(water_surface_m, ground_m.shape) - ground_m, np.nan)
 

@@ -28,6 +28,7 @@ import shapely
 from pyproj import CRS
 from pyproj.exceptions import CRSError
 
+from pipeline.archive import check_archive
 from pipeline.errors import InputError
 
 __all__ = ["read_vector", "to_projected", "require_columns", "polygons_only", "gdal_path"]
@@ -62,7 +63,14 @@ def _local_file(path: str | PathLike[str]) -> Path | None:
 
 
 def list_layers(path: str | PathLike[str]) -> list[str]:
-    """Names of the layers in a vector file (InputError if it cannot be opened)."""
+    """Names of the layers in a vector file (InputError if it cannot be opened).
+
+    A local ``.zip`` is first checked by :func:`pipeline.archive.check_archive` (declared
+    sizes and ratios: a zip bomb is refused before GDAL inflates anything).
+    """
+    local = _local_file(path)
+    if local is not None and local.suffix.lower() == ".zip" and local.is_file():
+        check_archive(local)
     try:
         return [str(name) for name in pyogrio.list_layers(gdal_path(path))[:, 0]]
     except Exception as exc:  # pyogrio.errors.DataSourceError and GDAL's own errors

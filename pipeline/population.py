@@ -101,6 +101,10 @@ def _ids_as_text(values: pd.Series, *, path: object, column: str, width: int | N
     return text.astype("string")
 
 
+#: largest population accepted for one census unit (China's most populous province: 1.3e8)
+MAX_UNIT_POPULATION = 1e9
+
+
 def _population_values(values: pd.Series, *, path: object, column: str) -> np.ndarray:
     """Population counts as int64; InputError if missing, non-integer or negative."""
     raw = values.astype("string").str.strip() if not pd.api.types.is_numeric_dtype(values) else values
@@ -117,6 +121,15 @@ def _population_values(values: pd.Series, *, path: object, column: str) -> np.nd
         examples = values[(num < 0).to_numpy()].astype(str).head(_SHOW).tolist()
         raise InputError(
             f"population must be >= 0; {int((num < 0).sum())} negative value(s), e.g. {examples}",
+            path=path,
+            field=column,
+        )
+    huge = num > MAX_UNIT_POPULATION
+    if huge.any():  # would overflow int64 or is a unit slip: no census unit holds 1e9 people
+        examples = values[huge.to_numpy()].astype(str).head(_SHOW).tolist()
+        raise InputError(
+            f"population must be <= {MAX_UNIT_POPULATION:.0e} per unit; {int(huge.sum())} implausibly "
+            f"large value(s), e.g. {examples}",
             path=path,
             field=column,
         )

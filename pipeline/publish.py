@@ -12,9 +12,11 @@ then swaps the staging folder into ``ROOT/<name>``:
   is absent (never a partial build).
 
 The previous build is then moved to ``ROOT/.history/<name>/<published time>`` (setting
-``publish.keep_history``) or deleted.  A file lock (``ROOT/.locks/<name>.lock``) stops two
-builds of the same scenario from publishing over each other: the second waits up to
-``lock_timeout_s`` and then refuses with a clear message.
+``publish.keep_history``) or deleted.  A file lock (``ROOT/.locks/<name>.lock``), held
+from the first staged byte to the swap, stops two builds of the same scenario from
+publishing over each other: the second waits up to ``lock_timeout_s`` and then refuses
+with a clear message.  Each publish first removes the staging folders of killed builds
+(:func:`clean_stale_staging`: a folder whose pid is dead).
 """
 
 from __future__ import annotations
@@ -161,12 +163,25 @@ class PublishResult:
     previous: Path | None
 
 
+#: the per-scenario locks this process holds (re-entrant: a build that already holds the
+#: lock, e.g. around all its stages, can publish without waiting on itself)
+_held: dict[str, FileLock] = {}
+
+
 @contextlib.contextmanager
 def scenario_lock(root: Path, name: str, timeout_s: float = 0.0) -> Iterator[None]:
-    """Hold the per-scenario publish lock; refuse clearly if another build holds it."""
-    locks = root / ".locks"
+    """Hold the per-scenario publish lock; refuse clearly if another build holds it.
+
+    The lock is ``ROOT/.locks/<name>.lock`` (an OS file lock: released by the kernel when
+    its holder dies, so a killed build never leaves a stale lock).  Re-entrant within one
+    process.
+    """
+    locks = Path(root) / ".locks"
     locks.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(str(locks / f"{name}.lock"))
+    key = str((locks / f"{name}.lock").resolve())
+    lock = _held.get(key)
+    if lock is None:
+        lock = _held[key] = FileLock(key, thread_local=False)
     try:
         lock.acquire(timeout=timeout_s)
     except Timeout:
@@ -179,6 +194,80 @@ def scenario_lock(root: Path, name: str, timeout_s: float = 0.0) -> Iterator[Non
         yield
     finally:
         lock.release()
+
+
+def _pid_alive(pid: int) -> bool:
+    """True if a process ``pid`` exists (signal 0 probes without sending anything)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def _staging_owner(entry: Path, name: str) -> int | None:
+    """The pid in a staging folder's name ``<name>-<pid>-<n>[.old]`` (None if not ours)."""
+    stem = entry.name[: -len(".old")] if entry.name.endswith(".old") else entry.name
+    if not stem.startswith(name + "-"):
+        return None
+    parts = stem[len(name) + 1:].split("-")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        return None
+    return int(parts[0])
+
+
+def clean_stale_staging(root: str | Path, name: str, *, keep_history: bool = True) -> list[Path]:
+    """Remove the staging leftovers of killed builds of scenario ``name``; return them.
+
+    A folder ``ROOT/.staging/<name>-<pid>-<n>`` whose process is gone is a build that was
+    killed before (or while) swapping: it is deleted.  Two leftovers are builds that were
+    published, and are put back instead:
+
+    * killed between the two renames of the non-atomic fallback swap (``ROOT/<name>``
+      absent, the previous build left at ``<staging>.old``): moved back into place;
+    * killed after the atomic exchange but before the history move (a complete folder
+      whose ``published_utc`` is older than the current build's): moved to ``.history``
+      (when ``keep_history``).
+
+    Folders of live processes (a concurrent build) are left alone.
+    """
+    root = Path(root)
+    staging_parent = root / ".staging"
+    target = root / name
+    removed: list[Path] = []
+    if not staging_parent.is_dir():
+        return removed
+    for entry in sorted(staging_parent.iterdir()):
+        pid = _staging_owner(entry, name)
+        if pid is None or pid == os.getpid() or _pid_alive(pid):
+            continue
+        if entry.name.endswith(".old") and not target.exists() and (entry / MANIFEST).is_file():
+            os.rename(entry, target)  # restore the previous build
+            continue
+        if keep_history and _was_published_before(entry, target):
+            hist = root / ".history" / name
+            hist.mkdir(parents=True, exist_ok=True)
+            kept = hist / _previous_stamp(entry)
+            if not kept.exists():
+                os.rename(entry, kept)
+                continue
+        shutil.rmtree(entry, ignore_errors=True)
+        removed.append(entry)
+    return removed
+
+
+def _was_published_before(folder: Path, target: Path) -> bool:
+    """True if ``folder`` holds a whole build stamped strictly before the one at ``target``."""
+    try:
+        old = json.loads((folder / MANIFEST).read_text()).get("published_utc")
+        new = json.loads((target / MANIFEST).read_text()).get("published_utc")
+    except (OSError, ValueError):
+        return False
+    return isinstance(old, str) and isinstance(new, str) and old < new
 
 
 def _check_root(root: Path) -> None:
@@ -209,6 +298,23 @@ def publish(
     root = Path(root).resolve()
     _check_root(root)
     validate_all(tables)
+    try:
+        with scenario_lock(root, name, lock_timeout_s):
+            clean_stale_staging(root, name, keep_history=keep_history)
+            return _publish_locked(root, name, tables, manifest, keep_history, extra_files)
+    except OSError as exc:  # lock/staging folders cannot be made (disk full, read-only)
+        raise PublishError(f"could not write the build ({exc.strerror or exc})", path=root / name) from None
+
+
+def _publish_locked(
+    root: Path,
+    name: str,
+    tables: Mapping[str, pd.DataFrame],
+    manifest: Mapping[str, Any],
+    keep_history: bool,
+    extra_files: Mapping[str, bytes] | None,
+) -> PublishResult:
+    """:func:`publish` once the scenario lock is held."""
     staging_parent = root / ".staging"
     staging_parent.mkdir(exist_ok=True)
     staging = staging_parent / f"{name}-{os.getpid()}-{next(_counter)}"
@@ -240,23 +346,22 @@ def publish(
             f.flush()
             os.fsync(f.fileno())
         _fsync_dir(staging)
-        with scenario_lock(root, name, lock_timeout_s):
-            previous = _swap_into_place(staging, target)
-            _fsync_dir(root)
-            kept: Path | None = None
-            if previous is not None:
-                if keep_history:
-                    hist = root / ".history" / name
-                    hist.mkdir(parents=True, exist_ok=True)
-                    stamp = _previous_stamp(previous)
-                    kept = hist / stamp
-                    n = 1
-                    while kept.exists():
-                        kept = hist / f"{stamp}-{n}"
-                        n += 1
-                    os.rename(previous, kept)
-                else:
-                    shutil.rmtree(previous, ignore_errors=True)
+        previous = _swap_into_place(staging, target)
+        _fsync_dir(root)
+        kept: Path | None = None
+        if previous is not None:
+            if keep_history:
+                hist = root / ".history" / name
+                hist.mkdir(parents=True, exist_ok=True)
+                stamp = _previous_stamp(previous)
+                kept = hist / stamp
+                n = 1
+                while kept.exists():
+                    kept = hist / f"{stamp}-{n}"
+                    n += 1
+                os.rename(previous, kept)
+            else:
+                shutil.rmtree(previous, ignore_errors=True)
     except OSError as exc:
         shutil.rmtree(staging, ignore_errors=True)
         raise PublishError(f"could not write the build ({exc.strerror or exc})", path=root / name) from None

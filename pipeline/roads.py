@@ -69,6 +69,7 @@ from scipy.spatial import cKDTree
 from pipeline import road_defaults as rd
 from pipeline.errors import ConfigError, InputError
 from pipeline.io_vector import projected_crs, read_vector
+from pipeline.safe_xml import check_xml
 
 DEFAULT_DRIVABLE: tuple[str, ...] = rd.DRIVABLE_HIGHWAY
 
@@ -381,6 +382,8 @@ def _read_osm_graph(path: Path, kind: str, drivable: Sequence[str], target: pypr
 
     extra = [t for t in WAY_TAGS if t not in ox.settings.useful_tags_way]
     saved = list(ox.settings.useful_tags_way)
+    # osmnx/networkx parse with Python's expat, which expands entities: refuse a DTD first
+    check_xml(path, what="OSM XML" if kind == "osm_xml" else "GraphML")
     try:
         if kind == "osm_xml":
             ox.settings.useful_tags_way = saved + extra
