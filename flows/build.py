@@ -18,7 +18,8 @@ from typing import Any
 
 from pipeline import __version__
 from pipeline.config import ScenarioFile, load_scenario
-from pipeline.publish import file_sha256, publish
+from pipeline.errors import ConfigError
+from pipeline.publish import check_root, file_sha256, publish, scenario_lock
 
 from flows import stages
 
@@ -60,18 +61,38 @@ def _figures_line(figs: Mapping[str, Any]) -> str:
     return ", ".join(parts)
 
 
+#: the settings section a stage's unqualified errors belong to
+_STAGE_SECTION = {"hazard": "hazard", "people": "people", "roads": "roads", "traffic": "traffic",
+                  "areas": "areas", "zones": "zones", "radio": "radio", "plan": "planning"}
+
+
 def execute_build(sf: ScenarioFile, runner: Runner = plain_runner, *, on_stage=None) -> dict[str, Any]:
     """Run every stage of ``sf`` through ``runner`` and publish; return a summary.
 
+    The output root is checked and the scenario's lock taken first, so that a second
+    concurrent build of the same scenario is refused before it computes anything.
     ``on_stage(name, seconds, figures)`` is called after each stage (progress display).
     """
+    check_root(sf.output_root)
+    with scenario_lock(sf.output_root, sf.scenario.name, sf.scenario.publish.lock_timeout_s):
+        return _execute(sf, runner, on_stage)
+
+
+def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
     s = sf.scenario
     timings: dict[str, float] = {}
     figures: dict[str, Any] = {}
 
     def run(name: str, fn: Callable[..., Any], *args: Any) -> Any:
         t0 = time.perf_counter()
-        out = runner(name, fn, *args)
+        try:
+            out = runner(name, fn, *args)
+        except ConfigError as exc:  # a setting the stage refused: name the file and section
+            if exc.path is None:
+                exc.path = str(sf.path)
+                if exc.field and "." not in exc.field and name in _STAGE_SECTION:
+                    exc.field = f"{_STAGE_SECTION[name]}.{exc.field}"
+            raise
         secs = time.perf_counter() - t0
         timings[name] = round(secs, 3)
         figs = getattr(out, "figures", {}) or {}

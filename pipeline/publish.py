@@ -270,7 +270,8 @@ def _was_published_before(folder: Path, target: Path) -> bool:
     return isinstance(old, str) and isinstance(new, str) and old < new
 
 
-def _check_root(root: Path) -> None:
+def check_root(root: Path) -> None:
+    """Create the output root if needed; PublishError if it cannot be written."""
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -296,7 +297,7 @@ def publish(
     ``ROOT/name`` unless every step succeeded; the staging folder is removed on failure.
     """
     root = Path(root).resolve()
-    _check_root(root)
+    check_root(root)
     validate_all(tables)
     try:
         with scenario_lock(root, name, lock_timeout_s):
