@@ -98,3 +98,18 @@ def test_plan_shape_mismatch_is_an_instance_error():
     plan = plan_of([[(COVER, 0, 0, 1)] * 3])
     with pytest.raises(InstanceError, match="steps"):
         allocate_spectrum(inst, plan)
+
+
+def test_known_max_min_skips_stage_one_with_the_same_result():
+    inst = random_instance(n_areas=12, n_zones=9, n_sites=2, steps=12, drones=3, battery_steps=5,
+                           window_steps=3, seed=4, spacing_m=700)
+    from pipeline.planning.baseline import plan_baseline
+
+    plan = plan_baseline(inst)
+    one = allocate_spectrum(inst, plan, lexicographic=False)
+    both = allocate_spectrum(inst, plan)
+    lex = allocate_spectrum(inst, plan, known_max_min=one.stage1_objective)
+    assert lex.objective == pytest.approx(both.objective, rel=1e-6, abs=1e-9)
+    assert lex.total_throughput_mbps == pytest.approx(both.total_throughput_mbps, rel=1e-6)
+    assert lex.total_throughput_mbps >= one.total_throughput_mbps - 1e-6
+    assert lex.info["algorithm"] in ("simplex", "ipm", "ipm+crossover")

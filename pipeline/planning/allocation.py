@@ -25,6 +25,10 @@ from pipeline.planning.flow_model import FlowModel, _window_counts, build_model
 from pipeline.planning.instance import Allocation, Instance, Plan
 
 
+#: Above this many share variables ``allocate_spectrum(solver="auto")`` uses IPM.
+SIMPLEX_MAX_SHARES = 60_000
+
+
 @dataclass
 class AllocationResult:
     """``allocation`` (shares > 0), ``objective`` (min μ̄ over servable pairs, Mbit/s per
@@ -90,11 +94,18 @@ def allocate_spectrum(
     *,
     lexicographic: bool = True,
     time_limit_s: float | None = None,
-    solver: str = "choose",
+    solver: str = "auto",
     tolerance: float = 1e-7,
+    known_max_min: float | None = None,
 ) -> AllocationResult:
     """Max-min spectrum allocation on the flights of ``plan`` (see the module docstring).
 
+    ``solver="auto"`` runs dual simplex up to :data:`SIMPLEX_MAX_SHARES` share variables
+    and the interior-point method without crossover above (measured on the 500-area,
+    150-step decay instance: simplex > 150 s, IPM 24 s; the objective is recomputed from
+    the returned shares, so an interior solution is reported honestly).
+    ``known_max_min``: the stage-one value t* of an earlier call on the same flights;
+    stage one is then skipped (only the lexicographic stage runs).
     Returns an :class:`AllocationResult`; raises :class:`InstanceError` when the plan's
     shape does not match the instance and :class:`SolverError` when HiGHS fails.
     """
@@ -107,19 +118,26 @@ def allocate_spectrum(
     cap = np.minimum(1.0, cover)
     model = build_model(instance, fixed_capacity=cap)
     t_col = model.t_col
-    r1 = highs.solve(
-        model.c, model.A, model.row_lo, model.row_hi, model.col_lo, model.col_hi,
-        solver=solver, time_limit_s=time_limit_s,
-    )
-    if r1.x is None:
-        raise SolverError(f"allocation LP: {r1.status}", field="allocation")
-    seconds = r1.solve_seconds
-    t_star = float(r1.x[t_col])
+    crossover = None
+    if solver == "auto":
+        solver = "simplex" if len(model.s_a) <= SIMPLEX_MAX_SHARES else "ipm"
+        crossover = False if solver == "ipm" else None
     w = np.zeros((instance.n_areas, K))
-    if r1.row_dual is not None and model.servable_pairs:
-        srv_a, srv_k = np.nonzero(instance.servable())
-        w[srv_a, srv_k] = np.abs(r1.row_dual[len(r1.row_dual) - len(srv_a) :])
-    x, status = r1.x, r1.status
+    if known_max_min is None or not lexicographic or not len(model.s_a):
+        r1 = highs.solve(
+            model.c, model.A, model.row_lo, model.row_hi, model.col_lo, model.col_hi,
+            solver=solver, time_limit_s=time_limit_s, run_crossover=crossover,
+        )
+        if r1.x is None:
+            raise SolverError(f"allocation LP: {r1.status}", field="allocation")
+        seconds = r1.solve_seconds
+        t_star = float(r1.x[t_col])
+        if r1.row_dual is not None and model.servable_pairs:
+            srv_a, srv_k = np.nonzero(instance.servable())
+            w[srv_a, srv_k] = np.abs(r1.row_dual[len(r1.row_dual) - len(srv_a) :])
+        x, status, algorithm = r1.x, r1.status, r1.algorithm
+    else:
+        seconds, t_star, x, status, algorithm = 0.0, float(known_max_min), None, "not run", solver
     if lexicographic and len(model.s_a):
         c2 = np.zeros_like(model.c)
         lo, hi = model.cols["s"]
@@ -129,11 +147,14 @@ def allocate_spectrum(
         remaining = None if time_limit_s is None else max(1.0, time_limit_s - seconds)
         r2 = highs.solve(
             c2, model.A, model.row_lo, model.row_hi, col_lo, model.col_hi,
-            solver=solver, time_limit_s=remaining,
+            solver=solver, time_limit_s=remaining, run_crossover=crossover,
         )
         seconds += r2.solve_seconds
         if r2.x is not None:
             x, status = r2.x, r2.status
+            algorithm = r2.algorithm
+    if x is None:
+        raise SolverError(f"allocation LP (lexicographic stage): {status}", field="allocation")
     alloc = shares_from_solution(model, x, cap)
     total = float(np.sum(instance.T_mbps[alloc.area, alloc.zone] * alloc.share))
     return AllocationResult(
@@ -144,5 +165,5 @@ def allocate_spectrum(
         size=model.size,
         status=status,
         stage1_objective=t_star,
-        info={"algorithm": r1.algorithm, "window_duals": w},
+        info={"algorithm": algorithm, "window_duals": w},
     )

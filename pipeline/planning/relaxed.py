@@ -19,6 +19,17 @@
      action among those its state allows in the pruned network (which keeps a site in
      reach).  Both counts are reported.
 3. With flights fixed, :func:`~pipeline.planning.allocation.allocate_spectrum`.
+
+Which relaxation (``model=``): ``"auto"`` (default) solves the full LP above when it is
+small (:func:`choose_model`: ≤ 150k flight arcs and share columns; then a flow MILP
+polish if the certified gap exceeds ``gap_target``), and otherwise the Lagrangian-dual
+planner :func:`~pipeline.planning.lagrangian.plan_dual` (``"dual"``): bounds from the
+LP relaxations of the first K' steps / of windows around the bottleneck (each a
+provable relaxation of the whole problem, certified by U(α, w) at its duals), flights
+from per-UAV longest paths priced by those duals.  Measured on the 500-area, 100-zone,
+20-UAV, 150-step instances (docs/benchmarks.md, "Planner"): 7 s on the default city,
+100-170 s on the seeded random ones, gap < 1e-6.  ``"full"`` and ``"pooled"`` stay
+selectable.
 """
 
 from __future__ import annotations
@@ -105,7 +116,28 @@ def improve_plan(
     return plan, alloc, {"local_search_tried": tried, "local_search_accepted": accepted,
                          "local_search_seconds": time.perf_counter() - t0}
 ROUNDINGS = ("flow", "paper")
-MODELS = ("full", "pooled")
+MODELS = ("auto", "full", "pooled", "dual")
+
+#: ``model="auto"`` relaxes the full LP up to this many (estimated) share variables and
+#: flight arcs, and uses the Lagrangian-dual planner (``"dual"``) above.
+FULL_LP_MAX_SHARES = 150_000
+FULL_LP_MAX_ARCS = 150_000
+
+
+def estimated_share_vars(instance: Instance) -> int:
+    """Σ over areas that enter the objective of (#steps with N > 0)·(#zones with T > 0):
+    an upper estimate of the full LP's share columns (before the coverable filter)."""
+    served = instance.servable().any(axis=1)
+    steps_with_n = (instance.N > 0).sum(axis=1)
+    zones_heard = (instance.T_mbps > 0).sum(axis=1)
+    return int(np.sum(np.where(served, steps_with_n * zones_heard, 0)))
+
+
+def choose_model(instance: Instance, net: FlightNetwork) -> str:
+    """``"full"`` when the full LP is small enough to solve in seconds, else ``"dual"``."""
+    if net.n_arcs <= FULL_LP_MAX_ARCS and estimated_share_vars(instance) <= FULL_LP_MAX_SHARES:
+        return "full"
+    return "dual"
 
 
 def dual_multipliers(model: FlowModel, row_dual: np.ndarray, instance: Instance) -> tuple[np.ndarray, np.ndarray]:
@@ -252,11 +284,13 @@ def plan_relaxed(
     method: str = "choose",
     time_limit_s: float | None = 600,
     rounding: str = "flow",
-    model: str = "full",
+    model: str = "auto",
     run_crossover: bool | None = None,
     allocation_time_limit_s: float | None = None,
     improve_rounds: int = 2,
     improve_time_s: float = 60.0,
+    gap_target: float = 0.05,
+    milp_polish: bool | None = None,
     verbose: bool = False,
 ) -> PlanResult:
     """LP relaxation + feasible rounding + spectrum allocation (module docstring).
@@ -265,7 +299,17 @@ def plan_relaxed(
     the much smaller pooled-capacity relaxation of :func:`build_pooled_model` (a
     relaxation of the full LP, so still a valid bound; the reported ``upper_bound`` is
     then the Lagrangian bound of the FULL problem at the pooled LP's duals, which is
-    valid whatever the multipliers).  ``method`` picks the HiGHS LP algorithm.
+    valid whatever the multipliers).  ``model="dual"`` skips the LP: the Lagrangian-dual
+    planner of :func:`~pipeline.planning.lagrangian.plan_dual` (greedy per-UAV longest
+    paths priced by the dual, a bound U(α, w) valid for the full problem, stopping at
+    ``gap_target``).  ``model="auto"`` (default) takes ``"full"`` when the full LP is
+    small (:func:`choose_model`), else ``"dual"``.  ``milp_polish`` (default: on with
+    ``model="auto"``): when the rounded plan's certified gap exceeds ``gap_target``, the
+    flow MILP (same network) is run with ``mip_rel_gap = gap_target`` in the remaining
+    time; its plan replaces the rounded one if better and its dual bound joins the bounds
+    (measured on the test instances: rounding + local search alone is up to 45 % below
+    the optimum there).  ``method`` picks the HiGHS LP
+    algorithm (LP models only).
     """
     if model not in MODELS:
         raise InstanceError(f"model={model!r}; expected one of {MODELS}", field="model")
@@ -275,6 +319,15 @@ def plan_relaxed(
         raise InstanceError(f"rounding={rounding!r}; expected one of {ROUNDINGS}", field="rounding")
     t0 = time.perf_counter()
     net = build_network(instance)
+    if milp_polish is None:
+        milp_polish = model == "auto"
+    if model == "auto":
+        model = choose_model(instance, net)
+    if model == "dual":
+        return _plan_dual_result(
+            instance, net, t0, time_limit_s=time_limit_s, gap_target=gap_target,
+            allocation_time_limit_s=allocation_time_limit_s,
+        )
     pooled = model == "pooled"
     model = build_pooled_model(instance, network=net) if pooled else build_model(instance, network=net)
     build_s = time.perf_counter() - t0
@@ -304,6 +357,24 @@ def plan_relaxed(
         plan, alloc, ls = improve_plan(instance, net, plan, alloc, rounds=improve_rounds, time_budget_s=improve_time_s)
         repairs.update(ls)
     ub = min(bounds.values()) if bounds else float("inf")
+    if milp_polish and relative_gap(alloc.objective, ub) > gap_target:
+        left = None if time_limit_s is None else time_limit_s - (time.perf_counter() - t0)
+        if left is None or left > 1.0:
+            mm = build_model(instance, network=net, integral=True)
+            rm = highs.solve(
+                mm.c, mm.A, mm.row_lo, mm.row_hi, mm.col_lo, mm.col_hi, integrality=mm.integrality,
+                time_limit_s=left, mip_gap=gap_target * 0.9, verbose=verbose,
+            )
+            repairs["milp_polish_status"] = rm.status
+            repairs["milp_polish_seconds"] = rm.solve_seconds
+            if np.isfinite(rm.dual_bound):
+                bounds["milp"] = rm.dual_bound
+            if rm.x is not None:
+                p2 = decompose_flow(net, mm.block(rm.x, "arc"), instance.drones)
+                a2 = allocate_spectrum(instance, p2, time_limit_s=allocation_time_limit_s)
+                if a2.objective > alloc.objective:
+                    plan, alloc = p2, a2
+        ub = min(bounds.values()) if bounds else float("inf")
     ub = max(ub, alloc.objective) if np.isfinite(ub) else ub
     return PlanResult(
         plan=plan,
@@ -327,5 +398,59 @@ def plan_relaxed(
             "rounding_seconds": round_s,
             "allocation_seconds": alloc.solve_seconds,
             **repairs,
+        },
+    )
+
+
+def _plan_dual_result(
+    instance: Instance,
+    net: FlightNetwork,
+    t0: float,
+    *,
+    time_limit_s: float | None,
+    gap_target: float,
+    allocation_time_limit_s: float | None,
+) -> PlanResult:
+    """:func:`plan_relaxed` with ``model="dual"``: plan_dual, then the lexicographic
+    allocation of the best flights."""
+    from pipeline.planning.lagrangian import plan_dual
+
+    build_s = time.perf_counter() - t0
+    res = plan_dual(
+        instance, time_limit_s=None if time_limit_s is None else 0.85 * time_limit_s,
+        gap_target=gap_target, network=net,
+    )
+    plan = res["plan"]
+    try:  # stage one already ran inside plan_dual: only the lexicographic stage here
+        alloc = allocate_spectrum(
+            instance, plan, time_limit_s=allocation_time_limit_s, known_max_min=res["alloc"].stage1_objective
+        )
+    except SolverError:
+        alloc = res["alloc"]
+    if alloc.objective < res["alloc"].objective * (1 - 1e-6):  # keep the max-min if stage two lost it
+        alloc = res["alloc"]
+    ub = max(res["bound"], alloc.objective)
+    gap = relative_gap(alloc.objective, ub)
+    return PlanResult(
+        plan=plan,
+        allocation=alloc.allocation,
+        objective=alloc.objective,
+        upper_bound=ub,
+        gap=gap,
+        solve_seconds=time.perf_counter() - t0,
+        status="Optimal" if gap <= 1e-6 else ("Gap target met" if gap <= gap_target else "Feasible"),
+        proven_optimal=gap <= 1e-6,
+        total_throughput_mbps=alloc.total_throughput_mbps,
+        report={
+            "method": "relaxed-dual",
+            "lp_status": "none",
+            "rounding": "greedy-dual-paths",
+            "size": {"arcs": net.n_arcs, "states": net.n_states, "rows": 0, "cols": 0, "nnz": 0},
+            "lp_objective": float("nan"),
+            "bounds": {"lagrangian": res["bound"]},
+            "build_seconds": build_s,
+            "lp_seconds": 0.0,
+            "dual_history": res["history"],
+            "allocation_seconds": alloc.solve_seconds,
         },
     )
