@@ -7,8 +7,18 @@ s(a,k,z) = Σ_d φ(a,d,k,z) solve
                   Σ_a s(a,k,z) ≤ min(1, c(k,z))                       (eqs. 6-7 summed)
                   μ(a,k) = Σ_z T(a,z) s(a,k,z) / N(a,k)              (eq. 8)
 
-and then, lexicographically, max Σ T(a,z)·s(a,k,z) subject to t ≥ t* − tol, so that
-capacity the bottleneck does not need still serves vehicles.  Variables exist only for
+and then, lexicographically (``lexicographic=True``):
+
+2. (``fair_totals=True``, beyond the paper) max x_min, the smallest area total
+   x_a = Σ_{k,z} T(a,z)·s(a,k,z) over the areas that can get any share, subject to
+   t ≥ t* − tol: the capacity the max-min bottleneck does not need is shared so that the
+   worst-served area's total (what Jain's index is computed on) is as high as possible;
+3. max Σ T(a,z)·s(a,k,z) subject to t ≥ t* − tol and x_min ≥ x_min* − tol, so that
+   capacity still free after that serves vehicles too, never idle.
+
+Without stage 2 (``fair_totals=False``) stage 3 alone is the issue's "most total
+throughput that keeps the max-min value": measured on the default city it hands the slack
+to whichever areas the LP vertex picks (Jain 0.14).  Variables exist only for
 covered (k,z), pairs with T(a,z) > 0 and steps with N(a,k) > 0 (a share given to an
 area without vehicles serves nobody), for areas that enter the objective.
 """
@@ -18,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from pipeline.errors import InstanceError, SolverError
 from pipeline.planning import highs
@@ -97,6 +108,7 @@ def allocate_spectrum(
     solver: str = "auto",
     tolerance: float = 1e-7,
     known_max_min: float | None = None,
+    fair_totals: bool = True,
 ) -> AllocationResult:
     """Max-min spectrum allocation on the flights of ``plan`` (see the module docstring).
 
@@ -138,20 +150,47 @@ def allocate_spectrum(
         x, status, algorithm = r1.x, r1.status, r1.algorithm
     else:
         seconds, t_star, x, status, algorithm = 0.0, float(known_max_min), None, "not run", solver
+    x_min_star = float("nan")
     if lexicographic and len(model.s_a):
-        c2 = np.zeros_like(model.c)
         lo, hi = model.cols["s"]
-        c2[lo:hi] = model.s_T
         col_lo = model.col_lo.copy()
-        col_lo[t_col] = min(t_star - tolerance * max(1.0, abs(t_star)), model.col_hi[t_col])
+        # keep t within a RELATIVE tolerance of t* (t* is often ~1e-2 Mbit/s per vehicle)
+        col_lo[t_col] = min(t_star - tolerance * abs(t_star), model.col_hi[t_col])
+        A, row_lo, row_hi, col_hi = model.A, model.row_lo, model.row_hi, model.col_hi
+        n = A.shape[1]
+        if fair_totals:
+            # rows x_a - x_min >= 0 for every area that has a share variable; x_min is column n
+            areas, inv = np.unique(model.s_a, return_inverse=True)
+            R = sp.csr_matrix(
+                (np.r_[model.s_T, -np.ones(len(areas))],
+                 (np.r_[inv, np.arange(len(areas))], np.r_[np.arange(lo, hi), np.full(len(areas), n)])),
+                shape=(len(areas), n + 1),
+            )
+            A = sp.vstack([sp.hstack([A, sp.csr_matrix((A.shape[0], 1))]), R], format="csr")
+            row_lo = np.r_[row_lo, np.zeros(len(areas))]
+            row_hi = np.r_[row_hi, np.full(len(areas), np.inf)]
+            col_lo = np.r_[col_lo, 0.0]
+            col_hi = np.r_[col_hi, np.inf]
+            c_fair = np.zeros(n + 1)
+            c_fair[n] = 1.0
+            remaining = None if time_limit_s is None else max(1.0, time_limit_s - seconds)
+            rf = highs.solve(c_fair, A, row_lo, row_hi, col_lo, col_hi,
+                             solver=solver, time_limit_s=remaining, run_crossover=crossover)
+            seconds += rf.solve_seconds
+            if rf.x is not None:
+                x_min_star = float(rf.x[n])
+                col_lo[n] = max(0.0, x_min_star - tolerance * abs(x_min_star))
+                x, status, algorithm = rf.x[:n], rf.status, rf.algorithm
+        c2 = np.zeros(A.shape[1])
+        c2[lo:hi] = model.s_T
         remaining = None if time_limit_s is None else max(1.0, time_limit_s - seconds)
         r2 = highs.solve(
-            c2, model.A, model.row_lo, model.row_hi, col_lo, model.col_hi,
+            c2, A, row_lo, row_hi, col_lo, col_hi,
             solver=solver, time_limit_s=remaining, run_crossover=crossover,
         )
         seconds += r2.solve_seconds
         if r2.x is not None:
-            x, status = r2.x, r2.status
+            x, status = r2.x[:n], r2.status
             algorithm = r2.algorithm
     if x is None:
         raise SolverError(f"allocation LP (lexicographic stage): {status}", field="allocation")
@@ -165,5 +204,5 @@ def allocate_spectrum(
         size=model.size,
         status=status,
         stage1_objective=t_star,
-        info={"algorithm": algorithm, "window_duals": w},
+        info={"algorithm": algorithm, "window_duals": w, "min_area_total_mbps": x_min_star},
     )
