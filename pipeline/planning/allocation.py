@@ -9,7 +9,8 @@ s(a,k,z) = Σ_d φ(a,d,k,z) solve
 
 and then, lexicographically (``lexicographic=True``):
 
-2. (``fair_totals=True``, beyond the paper) max x_min, the smallest area total
+2. (``fair_totals``, beyond the paper; ``"auto"``: up to :data:`FAIR_TOTALS_MAX_SHARES`
+   share variables) max x_min, the smallest area total
    x_a = Σ_{k,z} T(a,z)·s(a,k,z) over the areas that can get any share, subject to
    t ≥ t* − tol: the capacity the max-min bottleneck does not need is shared so that the
    worst-served area's total (what Jain's index is computed on) is as high as possible;
@@ -35,6 +36,11 @@ from pipeline.planning import highs
 from pipeline.planning.flow_model import FlowModel, _window_counts, build_model
 from pipeline.planning.instance import Allocation, Instance, Plan
 
+
+#: Up to this many share variables ``fair_totals="auto"`` runs the fair-totals stage (each
+#: extra stage is one more LP: on the 500-area decay instance, 164k shares, it took the
+#: allocation from ~100 s to 406 s, too close to the 10-minute budget).
+FAIR_TOTALS_MAX_SHARES = 100_000
 
 #: Above this many share variables ``allocate_spectrum(solver="auto")`` uses IPM.
 SIMPLEX_MAX_SHARES = 60_000
@@ -108,7 +114,7 @@ def allocate_spectrum(
     solver: str = "auto",
     tolerance: float = 1e-7,
     known_max_min: float | None = None,
-    fair_totals: bool = True,
+    fair_totals: bool | str = "auto",
 ) -> AllocationResult:
     """Max-min spectrum allocation on the flights of ``plan`` (see the module docstring).
 
@@ -151,6 +157,8 @@ def allocate_spectrum(
     else:
         seconds, t_star, x, status, algorithm = 0.0, float(known_max_min), None, "not run", solver
     x_min_star = float("nan")
+    if fair_totals == "auto":
+        fair_totals = len(model.s_a) <= FAIR_TOTALS_MAX_SHARES
     if lexicographic and len(model.s_a):
         lo, hi = model.cols["s"]
         col_lo = model.col_lo.copy()
@@ -204,5 +212,6 @@ def allocate_spectrum(
         size=model.size,
         status=status,
         stage1_objective=t_star,
-        info={"algorithm": algorithm, "window_duals": w, "min_area_total_mbps": x_min_star},
+        info={"algorithm": algorithm, "window_duals": w, "min_area_total_mbps": x_min_star,
+              "fair_totals": bool(fair_totals)},
     )
