@@ -141,7 +141,6 @@ def paper_literal_model(instance: Instance):
     P = len(pa)
     # incidence matrices
     inc_to = sp.csr_matrix((np.ones(nL), (np.arange(nL), Lk[:, 1])), shape=(nL, Z))  # τ → arrival zone
-    inc_from = sp.csr_matrix((np.ones(nL), (np.arange(nL), Lk[:, 0])), shape=(nL, Z))  # τ → start zone
     r_to_z = sp.csr_matrix((np.ones(nR), (np.arange(nR), R)), shape=(nR, Z))
     p_to_z = sp.csr_matrix((np.ones(P), (np.arange(P), pz)), shape=(P, Z))
     p_to_a = sp.csr_matrix((T[pa, pz], (np.arange(P), pa)), shape=(P, A_))

@@ -120,7 +120,6 @@ def build_network(instance: Instance) -> FlightNetwork:
     state_id[keep] = np.arange(n)
     sk, sz, sb = np.nonzero(keep)
 
-    kk = np.arange(K)
     parts = []
     # cover: (k,z,b) -> (k+1,z,b-1), b >= 1
     f = state_id[:-1, :, 1:]
