@@ -12,6 +12,9 @@ Math. Prog. Comp. 10 (2018); HiGHS documentation (options ``solver``, ``time_lim
 
 from __future__ import annotations
 
+import ctypes
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -20,6 +23,33 @@ import numpy as np
 import scipy.sparse as sp
 
 from pipeline.errors import SolverError
+
+_banner_shown = False
+
+
+def new_highs(verbose: bool = False) -> highspy.Highs:
+    """A ``highspy.Highs`` object, without the licence banner HiGHS prints (with C printf,
+    before any option can be set) at the first construction in a process, unless ``verbose``."""
+    global _banner_shown
+    if _banner_shown or verbose:
+        _banner_shown = True
+        return highspy.Highs()
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        h = highspy.Highs()
+        try:  # flush C's stdout buffer while it still points at /dev/null
+            ctypes.CDLL(None).fflush(None)
+        except (OSError, AttributeError):
+            pass
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+    _banner_shown = True
+    return h
 
 #: Values accepted for ``solver`` (HiGHS option of the same name).
 SOLVERS = ("choose", "simplex", "ipm", "pdlp")
@@ -144,7 +174,7 @@ def solve(
             for v in np.asarray(integrality, dtype=bool)
         ]
 
-    h = highspy.Highs()
+    h = new_highs(verbose)
     h.setOptionValue("output_flag", bool(verbose))
     if not is_mip:
         h.setOptionValue("solver", solver)
