@@ -195,6 +195,22 @@ def network_rows(net: FlightNetwork, drones: int) -> tuple[sp.coo_matrix, np.nda
 # ---------------------------------------------------------------------------------------
 # the whole LP / MILP
 # ---------------------------------------------------------------------------------------
+def _window_rows_running_sum(add, r0, S_col0, S_id, srv_a, srv_k, n_window, H, t_col, lo_parts, hi_parts):
+    """Rows μ̄(a,k) − t ≥ 0 (eqs. 9-10) in running-sum form, one per servable (a,k):
+
+    (S(a,k) − S(a,k−H)) / n(a,k) − t ≥ 0, with S the running sum of μ and n the number of
+    window steps with vehicles.  Appends the row bounds; returns the next free row."""
+    nR = len(srv_a)
+    inv_n = 1.0 / n_window
+    add(r0 + np.arange(nR), S_col0 + S_id[srv_a, srv_k], inv_n)
+    back = srv_k - H >= 0
+    add(r0 + np.flatnonzero(back), S_col0 + S_id[srv_a[back], srv_k[back] - H], -inv_n[back])
+    add(r0 + np.arange(nR), np.full(nR, t_col), -np.ones(nR))
+    lo_parts.append(np.zeros(nR))
+    hi_parts.append(np.full(nR, np.inf))
+    return r0 + nR
+
+
 @dataclass
 class FlowModel:
     """The assembled model ``max c·x, row_lo ≤ A x ≤ row_hi, col_lo ≤ x ≤ col_hi``.
@@ -410,16 +426,8 @@ def build_model(
         lo_parts.append(np.zeros(nSa))
         hi_parts.append(np.zeros(nSa))
         r0 += nSa
-        # (S(a,k) − S(a,k−H)) / n − t ≥ 0
-        nR = len(srv_a)
-        inv_n = 1.0 / n_window[srv_a, srv_k]
-        add(r0 + np.arange(nR), cols["S"][0] + S_id[srv_a, srv_k], inv_n)
-        back = srv_k - H >= 0
-        add(r0 + np.flatnonzero(back), cols["S"][0] + S_id[srv_a[back], srv_k[back] - H], -inv_n[back])
-        add(r0 + np.arange(nR), np.full(nR, t_col), -np.ones(nR))
-        lo_parts.append(np.zeros(nR))
-        hi_parts.append(np.full(nR, np.inf))
-        r0 += nR
+        r0 = _window_rows_running_sum(add, r0, cols["S"][0], S_id, srv_a, srv_k,
+                                      n_window[srv_a, srv_k], H, t_col, lo_parts, hi_parts)
 
     A = sp.csc_matrix(
         (np.concatenate(rows_v), (np.concatenate(rows_r), np.concatenate(rows_c))), shape=(r0, n_cols)
@@ -699,14 +707,8 @@ def build_pooled_model(instance: Instance, *, network: FlightNetwork | None = No
     n_window = _window_counts(instance)
     srv_a, srv_k = np.nonzero(servable)
     nW = len(srv_a)
-    inv_n = 1.0 / n_window[srv_a, srv_k]
-    add(r0 + np.arange(nW), cols["S"][0] + S_id[srv_a, srv_k], inv_n)
-    back = srv_k - H >= 0
-    add(r0 + np.flatnonzero(back), cols["S"][0] + S_id[srv_a[back], srv_k[back] - H], -inv_n[back])
-    add(r0 + np.arange(nW), np.full(nW, t_col), -np.ones(nW))
-    lo_p.append(np.zeros(nW))
-    hi_p.append(np.full(nW, np.inf))
-    r0 += nW
+    r0 = _window_rows_running_sum(add, r0, cols["S"][0], S_id, srv_a, srv_k,
+                                  n_window[srv_a, srv_k], H, t_col, lo_p, hi_p)
     A = sp.csc_matrix((np.concatenate(V), (np.concatenate(R), np.concatenate(C))), shape=(r0, n_cols))
     A.sum_duplicates()
     col_lo = np.zeros(n_cols)
