@@ -467,7 +467,8 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     )
     zxy = zones[["x_m", "y_m"]].to_numpy()
     pts = shapely.points(zxy)
-    wet = shapely.union_all(np.r_[hz.flood.geometry.values, hz.water.geometry.values]) if len(hz.water) else shapely.union_all(hz.flood.geometry.values)
+    wet_parts = np.r_[hz.flood.geometry.values, hz.water.geometry.values] if len(hz.water) else hz.flood.geometry.values
+    wet = shapely.union_all(wet_parts)
     dry = ~shapely.contains(wet, pts) if wet is not None and not wet.is_empty else np.ones(len(zxy), bool)
     given = None
     if z.recharge_sites:
@@ -497,40 +498,31 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
         "dry_zones": int(dry.sum()),
     }
     if rep.unusable_zones:
-        log.warning("%d zones cannot be reached and left within the battery: %s", len(rep.unusable_zones), rep.unusable_zones[:20])
+        log.warning("%d zones cannot be reached and left within the battery: %s",
+                    len(rep.unusable_zones), rep.unusable_zones[:20])
     return ZonesOut(zones=zones, zone_links=links, figures=figures)
 
 
 def stage_radio(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut) -> RadioOut:
-    """Stage 6: T(a,z) for every pair with T > 0."""
+    """Stage 6: T(a,z) for every pair with T > 0, under the scenario's radio model."""
     from pipeline.coverage import radio
 
     s, r = sf.scenario, sf.scenario.radio
-    kw = dict(
-        ue_height_m=r.ue_height_m,
-        frequency_ghz=r.frequency_ghz,
-        tx_power_dbm=r.tx_power_dbm,
-        noise_dbm=r.noise_dbm,
-        resource_blocks=r.resource_blocks,
-        tx_power_per_rb=r.tx_power_per_rb,
-        noise_figure_db=r.noise_figure_db,
-        effective_heights=r.effective_heights,
-        breakpoint=r.breakpoint,
-        max_range_m=r.max_range_m,
-        ber=r.ber,
-        overhead_fraction=r.overhead_fraction,
-    )
-    table = radio.load_snr_table(sf.input_path(r.snr_table, "radio.snr_table")) if r.snr_table else None
+    params = r.parameters()
+    table_path = sf.input_path(r.snr_table, "radio.snr_table")
+    table = radio.load_snr_table(table_path) if table_path is not None else None
     zxyz = zo.zones[["x_m", "y_m", "altitude_m"]].to_numpy()
-    thr = radio.throughput_table(ar.areas[["x_m", "y_m"]].to_numpy(), zxyz, snr_table=table, **kw)
-    params = radio.radio_parameters(uav_altitude_m=s.zones.altitude_m, snr_table=table, **kw)
+    thr = radio.throughput_table(ar.areas[["x_m", "y_m"]].to_numpy(), zxyz, params, snr_table=table)
+    manifest = radio.radio_parameters(params, uav_altitude_m=s.zones.altitude_m, snr_table=table)
+    t = thr["throughput_mbps"]
     figures = {
+        "radio_model": params.model,
         "pairs_with_T": len(thr),
         "pairs_total": len(ar.areas) * len(zo.zones),
-        "T_max_mbps": float(thr["throughput_mbps"].max()) if len(thr) else 0.0,
-        "T_mean_mbps": float(thr["throughput_mbps"].mean()) if len(thr) else 0.0,
+        "T_max_mbps": float(t.max()) if len(thr) else 0.0,
+        "T_mean_mbps": float(t.mean()) if len(thr) else 0.0,
     }
-    return RadioOut(throughput=thr, parameters=params, figures=figures)
+    return RadioOut(throughput=thr, parameters=manifest, figures=figures)
 
 
 def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> PlanOut:

@@ -5,7 +5,9 @@ top-level keys (``name``, ``crs``, ``data_dir``, ``output_root``) and one table 
 Every value has the paper's default (Malandrino et al., "Reference scenario" and
 "Numerical results"): 500 areas, 100 zones, 7 recharge sites, zone links under 1000 m,
 20 UAVs, battery 20 steps, 150 steps of 10 minutes, H = 30, UAV altitude 50 m, user
-height 1.5 m, 1.8 GHz, 30 dBm, noise -121.45 dBm.
+height 1.5 m, 1.8 GHz, 30 dBm, noise -121.45 dBm.  The radio model is a preset
+(``radio.model``, default ``m2135-umi-los``; the paper's own reading is ``paper-literal``)
+whose constants any ``[radio]`` key overrides.
 
 An unknown key, a wrong type or an out-of-range value raises :class:`ConfigError` naming
 the file and the key (``radio.frequency_ghz``), in one line.
@@ -20,11 +22,13 @@ from __future__ import annotations
 import hashlib
 import json
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from pipeline.coverage.radio import parameters as radio_presets
 from pipeline.errors import ConfigError
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -34,6 +38,14 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class _KeyedValueError(ValueError):
+    """A check across a section's keys that names the one key at fault (``section.key``)."""
+
+    def __init__(self, key: str, message: str) -> None:
+        self.key = key
+        super().__init__(message)
 
 
 class SyntheticSettings(_Section):
@@ -170,22 +182,60 @@ class ZonesSettings(_Section):
 
 
 class RadioSettings(_Section):
-    """ITU-R M.2135 UMi LOS path loss, SNR, LTE CQI and resource blocks: T(a,z)."""
+    """T(a,z): a radio model (``model``, a preset) and any of its constants set explicitly.
 
-    ue_height_m: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 1.5
-    frequency_ghz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.8
+    The preset named by ``model`` (:data:`pipeline.coverage.radio.parameters.PRESETS`:
+    ``paper-literal``, ``m2135-umi-los``, the default, or ``a2g-urban``) fills every key
+    the scenario does not give; a key given explicitly overrides the preset.  The filling
+    happens before validation, so the settings (and the cache keys made from them) hold
+    the values the build uses.  :meth:`parameters` is the frozen object the radio
+    functions take.  A key that does not apply to the model (``breakpoint`` with
+    ``a2g-urban``, ``a2g_a`` with an M.2135 model) is refused, naming the key.
+    """
+
+    model: Literal["paper-literal", "m2135-umi-los", "a2g-urban"]
+    ue_height_m: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]
+    frequency_ghz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)]
     # physical bounds: 1 µW .. 1 kW transmitters, thermal noise far below 0 dBm (1 mW)
-    tx_power_dbm: Annotated[float, Field(ge=-30, le=60, allow_inf_nan=False)] = 30.0
-    noise_dbm: Annotated[float, Field(ge=-250, le=0, allow_inf_nan=False)] = -121.45
-    resource_blocks: Annotated[int, Field(ge=1, le=1000)] = 100
-    tx_power_per_rb: bool = True
-    noise_figure_db: Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)] = 0.0
-    overhead_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
-    ber: Annotated[float, Field(gt=0, lt=0.2, allow_inf_nan=False)] = 5e-5
-    effective_heights: bool = False
-    breakpoint: bool = False
-    max_range_m: PositiveFloat | None = None
+    tx_power_dbm: Annotated[float, Field(ge=-30, le=60, allow_inf_nan=False)]
+    tx_power_per_rb: bool
+    noise_dbm: Annotated[float, Field(ge=-250, le=0, allow_inf_nan=False)]
+    noise_figure_db: Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)]
+    resource_blocks: Annotated[int, Field(ge=1, le=1000)]
+    effective_heights: bool
+    breakpoint: bool
+    max_range_m: PositiveFloat | None
+    ber: Annotated[float, Field(gt=0, lt=0.2, allow_inf_nan=False)]
+    overhead_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)]
+    a2g_a: PositiveFloat | None
+    a2g_b: PositiveFloat | None
+    a2g_eta_los_db: Annotated[float, Field(ge=0, le=200, allow_inf_nan=False)] | None
+    a2g_eta_nlos_db: Annotated[float, Field(ge=0, le=200, allow_inf_nan=False)] | None
     snr_table: str | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _preset(cls, data: Any) -> Any:
+        """Fill the keys not given from the preset named by ``model`` (default m2135-umi-los)."""
+        if not isinstance(data, dict):
+            return data
+        model = data.get("model", radio_presets.DEFAULT_MODEL)
+        base = radio_presets.PRESETS.get(model) if isinstance(model, str) else None
+        if base is None:
+            return data  # the Literal check names radio.model
+        return {**base.as_dict(), **data}
+
+    @model_validator(mode="after")
+    def _applies_to_model(self) -> RadioSettings:
+        try:
+            self.parameters()
+        except ConfigError as exc:
+            raise _KeyedValueError(exc.field or "model", exc.message) from None
+        return self
+
+    def parameters(self) -> radio_presets.RadioParameters:
+        """The frozen :class:`~pipeline.coverage.radio.parameters.RadioParameters` of these settings."""
+        return radio_presets.RadioParameters(**self.model_dump(exclude={"snr_table"}))
 
 
 class FleetSettings(_Section):
@@ -228,7 +278,7 @@ class Scenario(_Section):
     time: TimeSettings = TimeSettings()
     areas: AreasSettings = AreasSettings()
     zones: ZonesSettings = ZonesSettings()
-    radio: RadioSettings = RadioSettings()
+    radio: RadioSettings = Field(default_factory=lambda: RadioSettings.model_validate({}))
     fleet: FleetSettings = FleetSettings()
     planning: PlanningSettings = PlanningSettings()
     publish: PublishSettings = PublishSettings()
@@ -247,6 +297,7 @@ class Scenario(_Section):
     # ------------------------------------------------------------------ manifest helpers
     def manifest_parameters(self) -> dict[str, Any]:
         """The flat parameter names the contract requires under ``parameters``."""
+        radio = self.radio.parameters()
         return {
             "steps": self.time.steps,
             "step_minutes": self.time.step_minutes,
@@ -257,9 +308,12 @@ class Scenario(_Section):
             "uav_altitude_m": self.zones.altitude_m,
             "ue_height_m": self.radio.ue_height_m,
             "frequency_ghz": self.radio.frequency_ghz,
-            "tx_power_dbm": self.radio.tx_power_dbm,
-            "noise_dbm": self.radio.noise_dbm,
-            "resource_blocks": self.radio.resource_blocks,
+            "radio_model": radio.model,
+            "tx_power_dbm": radio.tx_power_dbm,
+            "tx_power_per_rb_dbm": radio.tx_power_per_rb_dbm,
+            "noise_dbm": radio.noise_dbm,
+            "noise_figure_db": radio.noise_figure_db,
+            "resource_blocks": radio.resource_blocks,
             "n_areas": self.areas.n_areas,
             "n_zones": self.zones.n_zones,
             "n_recharge": self.zones.n_recharge,
@@ -302,7 +356,7 @@ class ScenarioFile(BaseModel):
         return resolved
 
 
-def _loc(err: dict[str, Any]) -> str:
+def _loc(err: Mapping[str, Any]) -> str:
     return ".".join(str(p) for p in err.get("loc", ()) if not isinstance(p, int)) or "<top>"
 
 
@@ -310,7 +364,11 @@ def _describe(exc: ValidationError) -> tuple[str, str]:
     err = exc.errors()[0]
     key = _loc(err)
     kind = err.get("type", "")
-    if kind == "extra_forbidden":
+    cause = (err.get("ctx") or {}).get("error")
+    if isinstance(cause, _KeyedValueError):
+        key = f"{key}.{cause.key}" if key != "<top>" else cause.key
+        msg = str(cause)
+    elif kind == "extra_forbidden":
         msg = "unknown key"
     elif kind == "missing":
         msg = "required key missing"

@@ -1,4 +1,7 @@
-"""The radio model: path loss, SNR, CQI, T(a,z) and the throughput table."""
+"""The radio chain's steps: M.2135 path loss, SNR, CQI, T(a,z), the table, a measured SNR table.
+
+The presets themselves (and the settings that build them) are in test_radio_presets.py.
+"""
 
 from __future__ import annotations
 
@@ -11,22 +14,25 @@ import pytest
 from pipeline.coverage import radio
 from pipeline.errors import ConfigError, InputError
 
+#: the paper's reading: the chain's options are switched on one at a time from it
+PAPER = radio.preset("paper-literal")
+
 
 # --------------------------------------------------------------- path loss
 def test_path_loss_paper_formula_hand_value():
     # d = 100 m, f = 1.8 GHz, h_BS = 50 m, h_UE = 1.5 m:
     # 40·2 + 7.8 − 18·log10(50) − 18·log10(1.5) + 2·log10(1.8)
     # = 80 + 7.8 − 30.581460 − 3.169643 + 0.510545 = 54.559442 dB
-    pl = radio.path_loss_db(100.0, 1.8, 50.0, 1.5)
+    pl = radio.m2135.path_loss_db(100.0, 1.8, 50.0, 1.5)
     assert pl == pytest.approx(54.559442, abs=1e-5)
     # 40 dB per decade of distance
-    assert radio.path_loss_db(1000.0, 1.8, 50.0, 1.5) - pl == pytest.approx(40.0)
+    assert radio.m2135.path_loss_db(1000.0, 1.8, 50.0, 1.5) - pl == pytest.approx(40.0)
 
 
 def test_path_loss_effective_heights_hand_value():
     # h' = 49 m, 0.5 m: 80 + 7.8 − 18·log10(49) − 18·log10(0.5) + 0.510545
     # = 80 + 7.8 − 30.423530 + 5.418539 + 0.510545 = 63.305554 dB
-    pl = radio.path_loss_db(100.0, 1.8, 50.0, 1.5, effective_heights=True)
+    pl = radio.m2135.path_loss_db(100.0, 1.8, 50.0, 1.5, effective_heights=True)
     assert pl == pytest.approx(63.305554, abs=1e-5)
 
 
@@ -34,28 +40,28 @@ def test_path_loss_breakpoint_near_and_far():
     # d'_BP = 4·49·0.5·1.8e9 / 299792458 = 588.41 m
     assert radio.breakpoint_distance_m(1.8, 50.0, 1.5) == pytest.approx(588.4074, abs=1e-3)
     # below: 22·log10(100) + 28 + 20·log10(1.8) = 44 + 28 + 5.105450 = 77.105450 dB
-    near = radio.path_loss_db(100.0, 1.8, 50.0, 1.5, breakpoint=True)
+    near = radio.m2135.path_loss_db(100.0, 1.8, 50.0, 1.5, breakpoint=True)
     assert near == pytest.approx(77.105450, abs=1e-5)
     # beyond: the paper's formula unchanged
     d = np.array([600.0, 2000.0])
     np.testing.assert_allclose(
-        radio.path_loss_db(d, 1.8, 50.0, 1.5, breakpoint=True),
-        radio.path_loss_db(d, 1.8, 50.0, 1.5),
+        radio.m2135.path_loss_db(d, 1.8, 50.0, 1.5, breakpoint=True),
+        radio.m2135.path_loss_db(d, 1.8, 50.0, 1.5),
     )
 
 
 def test_path_loss_max_range_gives_no_service():
     d = np.array([4000.0, 5000.0, 5000.1, 8000.0])
-    pl = radio.path_loss_db(d, 1.8, 50.0, 1.5, max_range_m=radio.M2135_MAX_RANGE_M)
+    pl = radio.m2135.path_loss_db(d, 1.8, 50.0, 1.5, max_range_m=radio.M2135_MAX_RANGE_M)
     assert np.all(np.isfinite(pl[:2])) and np.all(np.isinf(pl[2:]))
     assert radio.cqi_from_snr(radio.snr_db(30.0, pl, -121.45))[2:].tolist() == [0, 0]
 
 
 def test_path_loss_rejects_bad_input():
     with pytest.raises(InputError, match="distance_m"):
-        radio.path_loss_db(np.array([10.0, 0.0]), 1.8, 50.0, 1.5)
+        radio.m2135.path_loss_db(np.array([10.0, 0.0]), 1.8, 50.0, 1.5)
     with pytest.raises(ConfigError, match="h_bs_m"):
-        radio.path_loss_db(10.0, 1.8, 1.0, 1.5, effective_heights=True)
+        radio.m2135.path_loss_db(10.0, 1.8, 1.0, 1.5, effective_heights=True)
 
 
 # --------------------------------------------------------------------- SNR
@@ -121,7 +127,8 @@ def test_rb_bits_and_throughput_hand_values():
 def test_throughput_non_increasing_in_distance(options):
     x = np.geomspace(1.0, 50000.0, 400)
     areas = np.c_[x, np.zeros_like(x)]
-    tab = radio.throughput_table(areas, np.array([[0.0, 0.0, 50.0]]), **options)
+    params = radio.preset("paper-literal", **options)
+    tab = radio.throughput_table(areas, np.array([[0.0, 0.0, 50.0]]), params)
     t = np.zeros(len(x))
     t[tab["area_id"].to_numpy()] = tab["throughput_mbps"].to_numpy()
     assert np.all(np.diff(t) <= 1e-12)
@@ -132,8 +139,8 @@ def test_shared_power_reading_shrinks_the_range():
     x = np.linspace(0.0, 12000.0, 241)
     areas = np.c_[x, np.zeros_like(x)]
     z = np.array([[0.0, 0.0, 50.0]])
-    per_rb = radio.throughput_table(areas, z)
-    shared = radio.throughput_table(areas, z, tx_power_per_rb=False)
+    per_rb = radio.throughput_table(areas, z, PAPER)
+    shared = radio.throughput_table(areas, z, PAPER.replace(tx_power_per_rb=False))
     assert set(shared["area_id"]) < set(per_rb["area_id"])
     # 20 dB less SNR at 40 dB/decade: the same CQI at 10^(-0.5) of the distance
     d15 = per_rb.loc[per_rb.cqi == 15, "distance_m"].max()
@@ -145,7 +152,7 @@ def test_throughput_table_contract_and_values():
     rng = np.random.default_rng(3)
     areas = rng.uniform(0, 30000, (40, 2))
     zones = np.c_[rng.uniform(0, 30000, (7, 2)), np.full(7, 50.0)]
-    tab = radio.throughput_table(areas, zones)
+    tab = radio.throughput_table(areas, zones, PAPER)
     assert list(tab.columns) == ["area_id", "zone_id", "distance_m", "path_loss_db", "snr_db",
                                  "cqi", "throughput_mbps"]
     assert tab.dtypes.astype(str).tolist() == ["int32", "int32", "float64", "float64", "float64",
@@ -164,16 +171,16 @@ def test_throughput_table_contract_and_values():
     assert row.throughput_mbps == pytest.approx(radio.CQI_EFFICIENCY[int(row.cqi)] * 168 * 100 / 1000)
     # every pair not listed has T = 0: recompute densely
     far = np.hypot(*(areas[:, None, :] - zones[None, :, :2]).transpose(2, 0, 1))
-    far_snr = 30 + 121.45 - radio.path_loss_db(np.sqrt(far**2 + 48.5**2), 1.8, 50.0, 1.5)
+    far_snr = 30 + 121.45 - radio.m2135.path_loss_db(np.sqrt(far**2 + 48.5**2), 1.8, 50.0, 1.5)
     assert (radio.cqi_from_snr(far_snr) > 0).sum() == len(tab)
 
 
 def test_ground_elevation_changes_the_3d_distance():
     areas = np.array([[0.0, 0.0]])
     zones = np.array([[300.0, 400.0, 50.0]])
-    flat = radio.throughput_table(areas, zones)
+    flat = radio.throughput_table(areas, zones, PAPER)
     # zone ground 100 m above the area's ground: vertical gap 148.5 m instead of 48.5 m
-    hilly = radio.throughput_table(areas, zones, area_ground_m=[0.0], zone_ground_m=[100.0])
+    hilly = radio.throughput_table(areas, zones, PAPER, area_ground_m=[0.0], zone_ground_m=[100.0])
     assert flat.distance_m.iloc[0] == pytest.approx(math.sqrt(500**2 + 48.5**2))
     assert hilly.distance_m.iloc[0] == pytest.approx(math.sqrt(500**2 + 148.5**2))
 
@@ -197,12 +204,14 @@ def test_snr_table_replaces_the_mapping(tmp_path):
     base = 7.8 - 18 * math.log10(50) - 18 * math.log10(1.5) + 2 * math.log10(1.8)
     d3 = 10 ** ((pl_target - base) / 40)
     areas = np.c_[np.sqrt(d3**2 - 48.5**2), np.zeros(3)]
-    tab = radio.throughput_table(areas, z, snr_table=table)
+    tab = radio.throughput_table(areas, z, PAPER, snr_table=table)
     assert tab["area_id"].tolist() == [0, 1]
     np.testing.assert_allclose(tab["throughput_mbps"], [400 * 100 / 1000, 100 * 100 / 1000])
     # equivalent CQI: 400/168 = 2.38 bits/RE → CQI 8 (1.9141 ≤ 2.38 < 2.4063); 100/168 → CQI 3
     assert tab["cqi"].tolist() == [8, 3]
-    assert radio.radio_parameters(snr_table=table)["cqi_mapping"] == "table:measured.csv"
+    man = radio.radio_parameters(PAPER, snr_table=table)
+    assert man["cqi_mapping"] == "table:measured.csv" and "cqi_efficiency" not in man
+    assert man["snr_table"]["bits_per_rb"] == [100.0, 400.0, 900.0]
 
 
 @pytest.mark.parametrize(
@@ -224,7 +233,7 @@ def test_snr_table_validation(tmp_path, frame, field):
 
 
 def test_radio_parameters_for_manifest():
-    p = radio.radio_parameters(uav_altitude_m=50.0, tx_power_per_rb=False, noise_figure_db=5.0)
+    p = radio.radio_parameters(PAPER.replace(tx_power_per_rb=False, noise_figure_db=5.0), uav_altitude_m=50.0)
     for key in ("uav_altitude_m", "ue_height_m", "frequency_ghz", "tx_power_dbm", "noise_dbm",
                 "resource_blocks", "effective_heights", "breakpoint", "cqi_mapping"):
         assert key in p

@@ -190,15 +190,15 @@ def area_polygons(
             "outside it)",
             field="region",
         )
-    geoms = np.array(geoms, dtype=object)
-    centroid = shapely.centroid(geoms)
+    geom_arr = np.array(geoms, dtype=object)
+    centroid = shapely.centroid(geom_arr)
     out = gpd.GeoDataFrame(
         {
             "area_id": np.arange(n_areas, dtype=np.int32),
             "x_m": shapely.get_x(centroid).astype(np.float64),
             "y_m": shapely.get_y(centroid).astype(np.float64),
         },
-        geometry=list(geoms),
+        geometry=list(geom_arr),
         crs=crs,
     )
     if link_length_m is None:
@@ -215,14 +215,15 @@ def area_polygons(
 
 def _single_polygon_parts(clipped: np.ndarray, n_areas: int) -> list[list]:
     """Split each area into polygon parts; hand the non-largest parts to neighbours."""
-    owner, polys = [], []
+    owner_list: list[int] = []
+    poly_list: list[shapely.Polygon] = []
     for a, geom in enumerate(clipped):
         pieces = [p for p in shapely.get_parts(geom) if isinstance(p, shapely.Polygon)
                   and p.area > 0]
-        owner.extend([a] * len(pieces))
-        polys.extend(pieces)
-    owner = np.asarray(owner, dtype=np.int64)
-    polys = np.asarray(polys, dtype=object)
+        owner_list.extend([a] * len(pieces))
+        poly_list.extend(pieces)
+    owner = np.asarray(owner_list, dtype=np.int64)
+    polys = np.asarray(poly_list, dtype=object)
     area = shapely.area(polys)
     # the main part of each area: its largest piece (ties: the first)
     is_main = np.zeros(len(polys), dtype=bool)
@@ -238,7 +239,8 @@ def _single_polygon_parts(clipped: np.ndarray, n_areas: int) -> list[list]:
         for i in orphans:
             cand = tree.query(polys[i], predicate="touches")
             cand = cand[(cand != i) & (owner[cand] != owner[i])]
-            best, best_len = -1, 0.0
+            best: int = -1
+            best_len = 0.0
             for j in cand:
                 shared = shapely.length(shapely.intersection(polys[i].boundary, polys[j].boundary))
                 if shared > best_len + 1e-9 or (abs(shared - best_len) <= 1e-9 and best >= 0
@@ -251,8 +253,8 @@ def _single_polygon_parts(clipped: np.ndarray, n_areas: int) -> list[list]:
                 remaining.append(i)
         orphans = remaining
     out: list[list] = [[] for _ in range(n_areas)]
-    for i, a in enumerate(owner):
-        out[a].append(polys[i])
+    for piece, a in enumerate(owner):
+        out[a].append(polys[piece])
     return out
 
 
@@ -316,3 +318,4 @@ def vehicles_per_area(link_vehicles, area_id, n_areas: int) -> pd.DataFrame:
             "vehicles": n.reshape(-1),
         }
     )
+
