@@ -11,7 +11,9 @@ Instances: ``city`` (the published default city, ``--instance``, read with
 ``flows.plan.load_instance_tables``; D, B, H, areas and steps from its manifest, else
 20, 20, 30, 500, 150), ``sf`` (the published San Francisco build, ``SF_CITY``) and
 seeded ``random_instance`` of the same size with radio ``decay`` (T decaying with
-distance, the hard case) or ``paper`` (nearly flat T), e.g. ``decay:0``; ``late-decay:0``
+distance, the hard case) or a radio preset of ``pipeline.coverage.radio`` passed as T(d):
+``paper`` (= ``paper-literal``, nearly flat T), ``m2135-umi-los``, ``a2g-urban``; e.g.
+``decay:0``, ``m2135-umi-los:1``; ``late-decay:0``
 is that instance with no vehicle before step 60 (a bottleneck away from the start).  Methods: ``relaxed`` (the
 default ``plan_relaxed``), ``relaxed-full`` / ``relaxed-pooled`` (the LP routes),
 ``baseline`` (``plan_baseline`` + ``allocate_spectrum``).  Each (instance, method) runs
@@ -41,6 +43,15 @@ PAPER_COMPARE = dict(n_areas=12, n_zones=9, n_sites=2, steps=12, drones=3, batte
                      spacing_m=700)
 
 
+def radio_for(name: str):
+    """``decay``, or T(d) of a radio preset (``paper`` is ``paper-literal``) for a UAV at 50 m."""
+    if name == "decay":
+        return "decay"
+    from pipeline.coverage import radio
+
+    return radio.distance_throughput(radio.preset("paper-literal" if name == "paper" else name), h_bs_m=50.0)
+
+
 def load_case(case: str, *, instance_dir: str, size: str, steps: int | None = None, n_areas: int | None = None):
     """``city`` or ``<radio>:<seed>`` → an Instance (optionally cut to ``steps`` / ``n_areas``)."""
     from pipeline.planning.instance import Instance
@@ -61,7 +72,7 @@ def load_case(case: str, *, instance_dir: str, size: str, steps: int | None = No
     else:
         late = case.startswith("late-")
         radio, seed = case.removeprefix("late-").split(":")
-        inst = random_instance(**SIZES[size], seed=int(seed), radio=radio)
+        inst = random_instance(**SIZES[size], seed=int(seed), radio=radio_for(radio))
         if late:  # no vehicle before step 60: the bottleneck is not at the start
             N = inst.N.copy()
             N[:, : min(60, inst.steps - 1)] = 0.0

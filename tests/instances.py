@@ -7,8 +7,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.coverage import radio
 from pipeline.planning.instance import RECHARGE, TRAVEL, Allocation, Instance, Plan
 from pipeline.planning.random_instance import random_instance
+
+#: T(d) of the paper's radio reading (``paper-literal``: flat, CQI 15 to ~6.6 km) for a UAV
+#: at 50 m: what ``random_instance(radio=...)`` takes for a flat-radio instance.
+PAPER_LITERAL_T = radio.distance_throughput(radio.preset("paper-literal"), h_bs_m=50.0)
+
+#: The radios the planner tests run over, by name (pytest ids).
+RADIOS = {"decay": "decay", "paper-literal": PAPER_LITERAL_T}
 
 
 def small(seed: int, **kw) -> Instance:

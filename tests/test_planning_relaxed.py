@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import contract_violations, small
+from instances import PAPER_LITERAL_T, RADIOS, contract_violations, small
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
@@ -51,9 +51,9 @@ def test_bad_method_is_an_instance_error():
         plan_relaxed(small(0), method="barrier")
 
 
-@pytest.mark.parametrize("radio", ["decay", "paper"])
+@pytest.mark.parametrize("radio", ["decay", "paper-literal"])
 def test_pooled_relaxation_bounds_the_full_lp_and_plans_are_feasible(radio):
-    inst = small(2, radio=radio)
+    inst = small(2, radio=RADIOS[radio])
     full = plan_relaxed(inst, method="simplex", model="full", improve_rounds=0)
     pooled = plan_relaxed(inst, model="pooled", method="ipm")
     exact = plan_exact(inst, time_limit_s=30)
@@ -64,7 +64,7 @@ def test_pooled_relaxation_bounds_the_full_lp_and_plans_are_feasible(radio):
 
 
 def test_local_search_never_worsens_the_rounded_plan():
-    inst = small(1, radio="paper")
+    inst = small(1, radio=PAPER_LITERAL_T)
     base = plan_relaxed(inst, method="ipm", model="full", improve_rounds=0)
     better = plan_relaxed(inst, method="ipm", model="full", improve_rounds=2)
     assert better.objective >= base.objective - 1e-9

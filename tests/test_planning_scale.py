@@ -11,7 +11,7 @@ import functools
 
 import numpy as np
 import pytest
-from instances import contract_violations, small
+from instances import PAPER_LITERAL_T, RADIOS, contract_violations, small
 
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.flow_model import build_network, lagrangian_bound
@@ -30,13 +30,13 @@ from pipeline.planning.relaxed import choose_model, estimated_share_vars, plan_r
 
 @functools.cache
 def exact_optimum(seed: int, radio: str = "decay") -> float:
-    return plan_exact(small(seed, radio=radio), time_limit_s=30).objective
+    return plan_exact(small(seed, radio=RADIOS[radio]), time_limit_s=30).objective
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
-@pytest.mark.parametrize("radio", ["decay", "paper"])
+@pytest.mark.parametrize("radio", ["decay", "paper-literal"])
 def test_default_planner_within_5_percent_of_exact_with_valid_bound(seed, radio):
-    inst = small(seed, radio=radio)
+    inst = small(seed, radio=RADIOS[radio])
     opt = exact_optimum(seed, radio)
     res = plan_relaxed(inst)
     assert res.upper_bound >= opt * (1 - 1e-6)
@@ -68,9 +68,9 @@ def test_dual_value_matches_lagrangian_bound_and_stays_above_optimum(seed):
 
 @pytest.mark.parametrize("seed", [0, 3])
 def test_minimize_dual_lowers_the_bound_but_never_below_the_optimum(seed):
-    inst = small(seed, radio="paper")
+    inst = small(seed, radio=PAPER_LITERAL_T)
     net = build_network(inst)
-    opt = exact_optimum(seed, "paper")
+    opt = exact_optimum(seed, "paper-literal")
     w0 = np.ones_like(inst.N)
     m, _ = capacity_value(inst, normalise_weights(inst, w0), net.coverable())
     start = min(dual_value(inst, net, th * m, m)[0] for th in (0.0, 0.25, 0.5, 0.75, 1.0))
@@ -117,7 +117,7 @@ def test_dual_model_bound_valid_and_plan_feasible_on_small(seed):
 def test_dual_planner_certifies_gap_on_flat_radio_mid_size():
     # paper radio: T(a,z) flat over the square, the bottleneck at the first steps
     inst = random_instance(n_areas=80, n_zones=25, n_sites=3, steps=40, drones=6, battery_steps=10,
-                           window_steps=12, seed=11, radio="paper")
+                           window_steps=12, seed=11, radio=PAPER_LITERAL_T)
     net = build_network(inst)
     out = plan_dual(inst, network=net, time_limit_s=60)
     assert contract_violations(inst, out["plan"], out["alloc"].allocation) == []

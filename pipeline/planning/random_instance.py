@@ -4,47 +4,23 @@ Zones sit on a jittered square grid (spacing ``spacing_m``) so that the links
 (zone pairs closer than ``link_max_m``, both directions) form a connected mesh like the
 paper's Fig. zones; recharge sites are spread over the zones by farthest-point sampling;
 areas are scattered uniformly over the same square.  T(a,z) follows from the 3-D
-UAV-to-user distance either by the contract's radio chain (``radio="paper"``: ITU-R
-M.2135 UMi LOS path loss as the paper writes it, SNR, a 15-level CQI table, 100 resource
-blocks — nearly flat within ~6 km) or by a simple local decay (``radio="decay"``:
-T = T_max·exp(−d/decay_m), 0 beyond ``cutoff_m``).  N(a,k) are a few Gaussian waves of
-vehicles that move across the square and decay over time; small values are set to 0.
+UAV-to-user distance either by a simple local decay (``radio="decay"``:
+T = T_max·exp(−d/decay_m), 0 beyond ``cutoff_m``) or by a function of distance the caller
+passes (``radio=f``, f(distance_m) -> Mbit/s): the planner never sees the geography, so
+the radio chain comes from outside, e.g.
+``pipeline.coverage.radio.distance_throughput(preset("paper-literal"), h_bs_m=50.0)``.
+N(a,k) are a few Gaussian waves of vehicles that move across the square and decay over
+time; small values are set to 0.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
 from pipeline.errors import InstanceError
 from pipeline.planning.instance import Instance
-
-#: CQI 1..15 efficiencies (bit/s/Hz, 3GPP TS 36.213 Table 7.2.3-1) and SNR thresholds (dB).
-CQI_EFFICIENCY = np.array(
-    [0.1523, 0.2344, 0.3770, 0.6016, 0.8770, 1.1758, 1.4766, 1.9141,
-     2.4063, 2.7305, 3.3223, 3.9023, 4.5234, 5.1152, 5.5547]
-)
-CQI_SNR_DB = np.array(
-    [-6.7, -4.7, -2.3, 0.2, 2.4, 4.3, 5.9, 8.1, 10.3, 11.7, 14.1, 16.3, 18.7, 21.0, 22.7]
-)
-
-
-def paper_throughput_mbps(
-    distance_m: np.ndarray,
-    *,
-    h_bs_m: float = 50.0,
-    h_ue_m: float = 1.5,
-    frequency_ghz: float = 1.8,
-    tx_power_dbm: float = 30.0,
-    noise_dbm: float = -121.45,
-    resource_blocks: int = 100,
-) -> np.ndarray:
-    """T from the 3-D distance by the paper's chain (eq. att; 180 kHz per RB); 0 below CQI 1."""
-    d = np.maximum(distance_m, 1.0)
-    pl_db = 40 * np.log10(d) + 7.8 - 18 * np.log10(h_bs_m) - 18 * np.log10(h_ue_m) + 2 * np.log10(frequency_ghz)
-    snr_db = tx_power_dbm - pl_db - noise_dbm
-    cqi = np.searchsorted(CQI_SNR_DB, snr_db, side="right")  # 0..15
-    eff = np.where(cqi > 0, CQI_EFFICIENCY[np.maximum(cqi - 1, 0)], 0.0)
-    return eff * 0.18 * resource_blocks  # Mbit/s
 
 
 def random_instance(
@@ -59,18 +35,27 @@ def random_instance(
     link_max_m: float = 1000.0,
     seed: int,
     spacing_m: float = 800.0,
-    radio: str = "decay",
+    radio: str | Callable[[np.ndarray], np.ndarray] = "decay",
     decay_m: float = 1500.0,
     cutoff_m: float = 3000.0,
     altitude_m: float = 50.0,
     n_waves: int = 3,
     zero_below: float = 0.05,
 ) -> Instance:
-    """A deterministic random :class:`Instance` (see the module docstring)."""
+    """A deterministic random :class:`Instance` (see the module docstring).
+
+    ``radio`` is ``"decay"`` or a function T(d) of the 3-D distances (metres, the UAV
+    ``altitude_m`` above a user 1.5 m above the ground: build it with the same altitude)
+    giving Mbit/s, 0 where a pair has no service; T is rounded to 1e-3 Mbit/s.
+    """
     if n_sites < 1 or n_sites > n_zones:
         raise InstanceError(f"n_sites = {n_sites} must be in 1..n_zones = {n_zones}", field="n_sites")
-    if radio not in ("decay", "paper"):
-        raise InstanceError(f"radio={radio!r}; expected 'decay' or 'paper'", field="radio")
+    if not (callable(radio) or radio == "decay"):
+        raise InstanceError(
+            f"radio={radio!r}; expected 'decay' or a function of the 3-D distance in metres giving T in "
+            "Mbit/s (e.g. pipeline.coverage.radio.distance_throughput(preset('paper-literal')))",
+            field="radio",
+        )
     rng = np.random.default_rng(seed)
     side = int(np.ceil(np.sqrt(n_zones)))
     gx, gy = np.meshgrid(np.arange(side), np.arange(side))
@@ -96,8 +81,10 @@ def random_instance(
     area_xy = rng.uniform(0, width, size=(n_areas, 2))
     d2 = np.hypot(area_xy[:, None, 0] - zone_xy[None, :, 0], area_xy[:, None, 1] - zone_xy[None, :, 1])
     d3 = np.hypot(d2, altitude_m - 1.5)
-    if radio == "paper":
-        T = paper_throughput_mbps(d3, h_bs_m=altitude_m)
+    if callable(radio):
+        T = np.asarray(radio(d3), dtype=np.float64)
+        if T.shape != d3.shape or not np.all(np.isfinite(T)) or np.any(T < 0):
+            raise InstanceError(f"radio(distance) must give finite T >= 0 of shape {d3.shape}", field="radio")
     else:
         T = 93.0 * np.exp(-d3 / decay_m)
         T[d3 > cutoff_m] = 0.0
