@@ -126,7 +126,7 @@ def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
     manifest = {
         "scenario": s.name,
         "description": s.description,
-        "parameters": {**s.manifest_parameters(), "radio": ra.parameters},
+        "parameters": {**s.manifest_parameters(steps=ar.steps), "radio": ra.parameters},
         "settings": s.model_dump(mode="json"),
         "scenario_file": {"path": str(sf.path), "sha256": file_sha256(sf.path)},
         "data_dir": str(sf.data_dir),

@@ -113,7 +113,7 @@ STAGE_SPECS: dict[str, dict[str, Any]] = {
         fn=stages.stage_areas,
         helpers=(),
         upstream=("hazard", "roads", "traffic"),
-        settings=("areas", "time"),
+        settings=("areas", "time", "fleet.window_steps"),
         files=(),
         modules=("pipeline.coverage.areas",),
     ),

@@ -60,6 +60,7 @@ class AreasOut:
     areas: gpd.GeoDataFrame
     link_area: np.ndarray  # int32 [L]
     vehicles: pd.DataFrame
+    steps: int  # K, the horizon resolved (time.horizon): the steps of ``vehicles``
     figures: dict[str, Any] = field(default_factory=dict)
 
 
@@ -429,7 +430,7 @@ def _imported_traffic(sf: ScenarioFile, rd: RoadsOut, step_s: float) -> TrafficO
         )
     path = sf.input_path(t.counts, "traffic.counts")
     counts = read_link_counts(path, step_s=step_s)
-    lv = align_counts(counts, rd.links["link_id"].to_numpy(), n_steps=sf.scenario.time.steps)
+    lv = align_counts(counts, rd.links["link_id"].to_numpy(), steps=sf.scenario.time.steps, source=path)
     return TrafficOut(link_vehicles=lv, figures={"engine": "counts", "vehicle_hours": float(lv.sum() * step_s / 3600)})
 
 
@@ -445,14 +446,22 @@ def stage_areas(sf: ScenarioFile, hz: HazardOut, rd: RoadsOut, tr: TrafficOut) -
     polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=s.crs)
     link_area = areas.link_area_ids(xy, labels, polys)
     veh = areas.vehicles_per_area(tr.link_vehicles, link_area, s.areas.n_areas)
+    steps, k_last = areas.clearance_steps(veh, window_steps=s.fleet.window_steps, max_steps=s.time.steps)
+    if s.time.horizon == "fixed":
+        steps = s.time.steps
+    veh = veh[veh["step"] < steps].reset_index(drop=True)
     n_by_area = veh.groupby("area_id")["vehicles"].sum()
     figures = {
         "areas": len(polys),
         "mean_area_km2": float(polys.area.mean()) / 1e6,
         "areas_with_vehicles": int((n_by_area > 0).sum()),
         "peak_vehicles": float(veh.groupby("step")["vehicles"].sum().max()),
+        "horizon": s.time.horizon,
+        "steps": int(steps),
+        "last_step_with_vehicles": k_last,
     }
-    return AreasOut(areas=polys, link_area=np.asarray(link_area, dtype=np.int32), vehicles=veh, figures=figures)
+    return AreasOut(areas=polys, link_area=np.asarray(link_area, dtype=np.int32), vehicles=veh, steps=int(steps),
+                    figures=figures)
 
 
 def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
@@ -540,7 +549,7 @@ def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> Pl
         battery_steps=s.fleet.battery_steps,
         window_steps=s.fleet.window_steps,
         n_areas=len(ar.areas),
-        steps=s.time.steps,
+        steps=ar.steps,
     )
     out = run_strategies(inst, s.planning.strategies, time_limit_s=s.planning.time_limit_s)
     return PlanOut(plans=out.plans, allocation=out.allocation, service=out.service, metrics=out.metrics,

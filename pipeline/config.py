@@ -150,10 +150,18 @@ class TrafficSettings(_Section):
 
 
 class TimeSettings(_Section):
-    """Steps k = 0..K-1 of ``step_minutes`` each (paper: K = 150, 10 minutes)."""
+    """Steps k = 0..K-1 of ``step_minutes`` each (paper: K = 150, 10 minutes).
+
+    ``horizon = "fixed"`` (default): K = ``steps``.  ``horizon = "clearance"``: the traffic
+    is simulated over ``steps`` steps and the horizon ends H (``fleet.window_steps``) steps
+    after the last step with a vehicle in an area, K = min(``steps``, k_last + 1 + H), so
+    that no build plans over hours of empty roads.  The manifest's ``parameters.steps`` is
+    the K the build resolved.
+    """
 
     steps: Annotated[int, Field(ge=1, le=10_000)] = 150
     step_minutes: Annotated[float, Field(gt=0, le=1440, allow_inf_nan=False)] = 10.0
+    horizon: Literal["fixed", "clearance"] = "fixed"
 
 
 class AreasSettings(_Section):
@@ -295,11 +303,15 @@ class Scenario(_Section):
         return self
 
     # ------------------------------------------------------------------ manifest helpers
-    def manifest_parameters(self) -> dict[str, Any]:
-        """The flat parameter names the contract requires under ``parameters``."""
+    def manifest_parameters(self, steps: int | None = None) -> dict[str, Any]:
+        """The flat parameter names the contract requires under ``parameters``.
+
+        ``steps`` is the horizon K the build resolved (``time.horizon = "clearance"`` cuts
+        it); default ``time.steps``.
+        """
         radio = self.radio.parameters()
         return {
-            "steps": self.time.steps,
+            "steps": self.time.steps if steps is None else int(steps),
             "step_minutes": self.time.step_minutes,
             "drones": self.fleet.drones,
             "battery_steps": self.fleet.battery_steps,

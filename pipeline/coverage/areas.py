@@ -319,3 +319,18 @@ def vehicles_per_area(link_vehicles, area_id, n_areas: int) -> pd.DataFrame:
         }
     )
 
+
+def clearance_steps(vehicles: pd.DataFrame, *, window_steps: int, max_steps: int) -> tuple[int, int]:
+    """The clearance horizon K = min(max_steps, k_last + 1 + H), and k_last.
+
+    k_last is the last step k with Σ_a N(a,k) > 0 in the ``vehicles`` table (-1 when no
+    area ever holds a vehicle): the horizon ends H = ``window_steps`` steps after the last
+    vehicle has left the areas, and never later than ``max_steps``.
+    """
+    if window_steps < 1 or max_steps < 1:
+        raise InputError(f"expected window_steps, max_steps >= 1; got {window_steps}, {max_steps}",
+                         field="window_steps")
+    per_step = vehicles.groupby("step")["vehicles"].sum()
+    busy = per_step.index[per_step.to_numpy() > 0]
+    k_last = int(busy.max()) if len(busy) else -1
+    return min(int(max_steps), k_last + 1 + int(window_steps)), k_last
