@@ -1,7 +1,8 @@
-"""Benchmark: the throughput table T(a,z) for the paper's 500 areas × 100 zones.
+"""Benchmark: the throughput table T(a,z) for the paper's 500 areas × 100 zones, per preset.
 
-Prints the wall time of :func:`pipeline.coverage.radio.throughput_table` (best of several runs)
-and the table's size.  Run: ``.venv/bin/python benchmarks/bench_radio.py``.
+Prints the wall time of :func:`pipeline.coverage.radio.throughput_table` (best and median
+of several runs) and the table's size for each radio preset.
+Run: ``.venv/bin/python benchmarks/bench_radio.py``.
 """
 
 from __future__ import annotations
@@ -17,15 +18,14 @@ def main(n_areas: int = 500, n_zones: int = 100, repeats: int = 7) -> None:
     rng = np.random.default_rng(0)
     areas = rng.uniform(0, 8000, (n_areas, 2))
     zones = np.c_[rng.uniform(0, 8000, (n_zones, 2)), np.full(n_zones, 50.0)]
-    for label, options in [("paper defaults", {}),
-                           ("shared power + breakpoint + 5 km", {"tx_power_per_rb": False,
-                            "breakpoint": True, "max_range_m": 5000.0})]:
+    for model in radio.MODELS:
+        params = radio.preset(model)
         times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            table = radio.throughput_table(areas, zones, **options)
+            table = radio.throughput_table(areas, zones, params)
             times.append(time.perf_counter() - t0)
-        print(f"{label}: {n_areas} x {n_zones} pairs -> {len(table)} rows with T > 0; "
+        print(f"{model}: {n_areas} x {n_zones} pairs -> {len(table)} rows with T > 0; "
               f"best {min(times) * 1e3:.1f} ms, median {np.median(times) * 1e3:.1f} ms")
 
 

@@ -242,3 +242,40 @@ def test_scenario_files_name_their_radio_model():
         assert s.radio.model == "m2135-umi-los"
         assert s.manifest_parameters()["radio_model"] == "m2135-umi-los"
         assert s.manifest_parameters()["tx_power_per_rb_dbm"] == pytest.approx(10.0)
+
+
+def test_radio_parameters_refuse_bad_values_naming_the_field():
+    with pytest.raises(ConfigError, match="a2g_a"):
+        radio.RadioParameters(model="a2g-urban", effective_heights=False, breakpoint=False)
+    with pytest.raises(ConfigError, match="resource_blocks"):
+        radio.RadioParameters(resource_blocks=0)
+    with pytest.raises(ConfigError, match="max_range_m"):
+        radio.preset("paper-literal", max_range_m=float("inf"))
+
+
+# ------------------------------------------- the planners' instances take T(d)
+def test_random_instance_takes_the_coverage_radio_as_a_function_of_distance():
+    from pipeline.errors import InstanceError
+    from pipeline.planning.random_instance import random_instance
+
+    args = dict(n_areas=30, n_zones=9, n_sites=2, steps=6, drones=2, battery_steps=4, window_steps=2, seed=4,
+                spacing_m=1500.0)
+    m2135 = radio.distance_throughput(radio.preset("m2135-umi-los"), h_bs_m=50.0)
+    seen = []
+
+    def recording(d3: np.ndarray) -> np.ndarray:
+        seen.append(d3.copy())
+        return m2135(d3)
+
+    inst = random_instance(**args, radio=recording)
+    # called once with the (A, Z) 3-D distances (never under the 48.5 m vertical gap) ...
+    assert len(seen) == 1 and seen[0].shape == (30, 9) and seen[0].min() >= 48.5
+    # ... and T is the coverage chain there, rounded to 1e-3 Mbit/s
+    d3 = seen[0]
+    np.testing.assert_allclose(inst.T_mbps, np.round(radio.throughput_at_distance_mbps(d3), 3))
+    assert (inst.T_mbps[d3 > 3400.0] == 0).all() and (inst.T_mbps[d3 < 750.0] == round(T_CQI[15], 3)).all()
+    assert (inst.T_mbps > 0).any() and (inst.T_mbps == 0).any()
+    flat = random_instance(**args, radio=radio.distance_throughput(radio.preset("paper-literal")))
+    assert (flat.T_mbps == round(T_CQI[15], 3)).all()  # the same square, flat under the paper's reading
+    with pytest.raises(InstanceError, match="radio"):
+        random_instance(**args, radio="paper")
