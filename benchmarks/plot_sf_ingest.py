@@ -10,12 +10,15 @@ CRS (San Francisco: EPSG:32610, UTM 10N) with axes in km of easting/northing:
 - the drivable road links (thin grey lines);
 - a few landmarks (Ferry Building, Oracle Park, ...) when they lie in the region;
 - a scale bar, a north arrow (grid north; the UTM meridian convergence is printed) and
-  a title with the scenario and the flood elevation.
+  a title with the scenario and the flood elevation;
+- with ``--reach 5,10,20``: the outlines of the FIT floods at those flood elevations, each
+  with its flooded area and evacuees (what a larger flood would put in the water within
+  the same roads).
 
 Run (from the project root)::
 
     .venv/bin/python benchmarks/plot_sf_ingest.py [--scenario scenarios/san-francisco.toml]
-        [--out docs/figures/sf_ingest_map.png]
+        [--out docs/figures/sf_ingest_map.png] [--reach 5,10,20]
 """
 
 from __future__ import annotations
@@ -74,7 +77,23 @@ def _north_arrow(ax: plt.Axes, x: float, y: float, length_m: float) -> None:
     ax.text(x, y + length_m * 1.12, "N", ha="center", va="bottom", fontsize=12, fontweight="bold", zorder=10)
 
 
-def plot_ingest(scenario: str, out: str | Path, dpi: int = 200) -> dict[str, float]:
+REACH_STYLES = ("-.", "--", ":", (0, (5, 1, 1, 1)))
+
+
+def reach_floods(scenario: str, elevations: list[float]) -> list[tuple[float, object, dict]]:
+    """(elevation, flood polygons, figures with evacuees) of the FIT flood at each elevation."""
+    out = []
+    for e in elevations:
+        sf = load_scenario(scenario, overrides={"hazard": {"flood_elevation_m": e}})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            hz = stage_hazard(sf)
+            pe = stage_people(sf, hz)
+        out.append((e, hz.flood, {**hz.figures, "evacuees": pe.figures["evacuees"]}))
+    return out
+
+
+def plot_ingest(scenario: str, out: str | Path, dpi: int = 200, reach: list[float] | None = None) -> dict[str, float]:
     """Draw the map to ``out`` (PNG); returns the figures it shows."""
     sf = load_scenario(scenario)
     ensure_synthetic_city(sf)
@@ -102,6 +121,13 @@ def plot_ingest(scenario: str, out: str | Path, dpi: int = 200) -> dict[str, flo
     segs = [np.asarray(g.coords)[:, :2] for g in links.geometry.values]
     ax.add_collection(LineCollection(segs, colors="0.35", linewidths=0.25, alpha=0.8, zorder=4))
     tracts.boundary.plot(ax=ax, color="0.15", linewidth=0.6, zorder=5)
+    reach_handles = []
+    for i, (e, fl, figs) in enumerate(reach_floods(scenario, reach or [])):
+        style = REACH_STYLES[i % len(REACH_STYLES)]
+        fl.boundary.plot(ax=ax, color="#6a1b9a", linewidth=1.1, linestyle=style, zorder=6)
+        reach_handles.append(Line2D([], [], color="#6a1b9a", linestyle=style, linewidth=1.1,
+                                    label=f"flood at {e:g} m: {figs['flooded_area_km2']:.1f} km², "
+                                          f"{figs['evacuees']:,.0f} evacuees"))
     for part in getattr(hz.region, "geoms", [hz.region]):
         ax.plot(*part.exterior.xy, color="k", linewidth=1.0, linestyle="--", zorder=6)
 
@@ -142,6 +168,7 @@ def plot_ingest(scenario: str, out: str | Path, dpi: int = 200) -> dict[str, flo
         Line2D([], [], color="0.15", linewidth=0.8,
                label=f"tracts: {pf['tracts']} in the box, {pf['evacuees']:,.0f} evacuees"),
         Line2D([], [], color="k", linestyle="--", linewidth=1.0, label="study region (roads' box)"),
+        *reach_handles,
     ], loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8, frameon=False)
     ax.set_title(f"{sf.scenario.name}: ingest (stages 1-3), flood elevation {sf.scenario.hazard.flood_elevation_m:g} m"
                  f"\n{sf.scenario.description}", fontsize=11)
@@ -161,8 +188,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="scenarios/san-francisco.toml")
     ap.add_argument("--out", default="docs/figures/sf_ingest_map.png")
     ap.add_argument("--dpi", type=int, default=200)
+    ap.add_argument("--reach", default="", help="flood elevations (m) to outline, e.g. 5,10,20")
     args = ap.parse_args(argv)
-    figs = plot_ingest(args.scenario, args.out, dpi=args.dpi)
+    reach = [float(x) for x in args.reach.split(",") if x.strip()]
+    figs = plot_ingest(args.scenario, args.out, dpi=args.dpi, reach=reach)
     print(f"wrote {args.out}: " + ", ".join(f"{k} {v:,.3f}" for k, v in figs.items()))
     return 0
 
