@@ -188,6 +188,14 @@ def test_settings_take_the_preset_and_explicit_keys_override_it():
     assert dumps["paper-literal"]["noise_figure_db"] == 0.0 and dumps["m2135-umi-los"]["noise_figure_db"] == 9.0
 
 
+def test_settings_offer_exactly_the_presets_and_their_keys():
+    import typing
+
+    assert typing.get_args(RadioSettings.model_fields["model"].annotation) == radio.MODELS
+    fields = {f for f in RadioSettings.model_fields if f != "snr_table"}
+    assert fields == set(radio.RadioParameters().as_dict())
+
+
 def test_preset_function_overrides_and_refuses_unknown_keys():
     assert radio.preset("a2g-urban", tx_power_dbm=27.0).tx_power_per_rb_dbm == pytest.approx(7.0)
     with pytest.raises(ConfigError, match="model"):
