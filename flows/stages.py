@@ -63,6 +63,7 @@ class AreasOut:
     areas: gpd.GeoDataFrame
     link_area: np.ndarray  # int32 [L]
     vehicles: pd.DataFrame
+    steps: int  # K, the horizon resolved (time.horizon): the steps of ``vehicles``
     figures: dict[str, Any] = field(default_factory=dict)
 
 
@@ -493,7 +494,7 @@ def _imported_traffic(sf: ScenarioFile, rd: RoadsOut, step_s: float) -> TrafficO
         )
     path = sf.input_path(t.counts, "traffic.counts")
     counts = read_link_counts(path, step_s=step_s)
-    lv = align_counts(counts, rd.links["link_id"].to_numpy(), n_steps=sf.scenario.time.steps)
+    lv = align_counts(counts, rd.links["link_id"].to_numpy(), steps=sf.scenario.time.steps, source=path)
     return TrafficOut(link_vehicles=lv, figures={"engine": "counts", "vehicle_hours": float(lv.sum() * step_s / 3600)})
 
 
@@ -509,14 +510,22 @@ def stage_areas(sf: ScenarioFile, hz: HazardOut, rd: RoadsOut, tr: TrafficOut) -
     polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=s.crs)
     link_area = areas.link_area_ids(xy, labels, polys)
     veh = areas.vehicles_per_area(tr.link_vehicles, link_area, s.areas.n_areas)
+    steps, k_last = areas.clearance_steps(veh, window_steps=s.fleet.window_steps, max_steps=s.time.steps)
+    if s.time.horizon == "fixed":
+        steps = s.time.steps
+    veh = veh[veh["step"] < steps].reset_index(drop=True)
     n_by_area = veh.groupby("area_id")["vehicles"].sum()
     figures = {
         "areas": len(polys),
         "mean_area_km2": float(polys.area.mean()) / 1e6,
         "areas_with_vehicles": int((n_by_area > 0).sum()),
         "peak_vehicles": float(veh.groupby("step")["vehicles"].sum().max()),
+        "horizon": s.time.horizon,
+        "steps": int(steps),
+        "last_step_with_vehicles": k_last,
     }
-    return AreasOut(areas=polys, link_area=np.asarray(link_area, dtype=np.int32), vehicles=veh, figures=figures)
+    return AreasOut(areas=polys, link_area=np.asarray(link_area, dtype=np.int32), vehicles=veh, steps=int(steps),
+                    figures=figures)
 
 
 def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
@@ -562,41 +571,31 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
         "dry_zones": int(dry.sum()),
     }
     if rep.unusable_zones:
-        log.warning("%d zones cannot be reached and left within the battery: %s", len(rep.unusable_zones),
-                    rep.unusable_zones[:20])
+        log.warning("%d zones cannot be reached and left within the battery: %s",
+                    len(rep.unusable_zones), rep.unusable_zones[:20])
     return ZonesOut(zones=zones, zone_links=links, figures=figures)
 
 
 def stage_radio(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut) -> RadioOut:
-    """Stage 6: T(a,z) for every pair with T > 0."""
+    """Stage 6: T(a,z) for every pair with T > 0, under the scenario's radio model."""
     from pipeline.coverage import radio
 
     s, r = sf.scenario, sf.scenario.radio
-    kw = dict(
-        ue_height_m=r.ue_height_m,
-        frequency_ghz=r.frequency_ghz,
-        tx_power_dbm=r.tx_power_dbm,
-        noise_dbm=r.noise_dbm,
-        resource_blocks=r.resource_blocks,
-        tx_power_per_rb=r.tx_power_per_rb,
-        noise_figure_db=r.noise_figure_db,
-        effective_heights=r.effective_heights,
-        breakpoint=r.breakpoint,
-        max_range_m=r.max_range_m,
-        ber=r.ber,
-        overhead_fraction=r.overhead_fraction,
-    )
-    table = radio.load_snr_table(sf.input_path(r.snr_table, "radio.snr_table")) if r.snr_table else None
+    params = r.parameters()
+    table_path = sf.input_path(r.snr_table, "radio.snr_table")
+    table = radio.load_snr_table(table_path) if table_path is not None else None
     zxyz = zo.zones[["x_m", "y_m", "altitude_m"]].to_numpy()
-    thr = radio.throughput_table(ar.areas[["x_m", "y_m"]].to_numpy(), zxyz, snr_table=table, **kw)
-    params = radio.radio_parameters(uav_altitude_m=s.zones.altitude_m, snr_table=table, **kw)
+    thr = radio.throughput_table(ar.areas[["x_m", "y_m"]].to_numpy(), zxyz, params, snr_table=table)
+    manifest = radio.radio_parameters(params, uav_altitude_m=s.zones.altitude_m, snr_table=table)
+    t = thr["throughput_mbps"]
     figures = {
+        "radio_model": params.model,
         "pairs_with_T": len(thr),
         "pairs_total": len(ar.areas) * len(zo.zones),
-        "T_max_mbps": float(thr["throughput_mbps"].max()) if len(thr) else 0.0,
-        "T_mean_mbps": float(thr["throughput_mbps"].mean()) if len(thr) else 0.0,
+        "T_max_mbps": float(t.max()) if len(thr) else 0.0,
+        "T_mean_mbps": float(t.mean()) if len(thr) else 0.0,
     }
-    return RadioOut(throughput=thr, parameters=params, figures=figures)
+    return RadioOut(throughput=thr, parameters=manifest, figures=figures)
 
 
 def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> PlanOut:
@@ -614,7 +613,7 @@ def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> Pl
         battery_steps=s.fleet.battery_steps,
         window_steps=s.fleet.window_steps,
         n_areas=len(ar.areas),
-        steps=s.time.steps,
+        steps=ar.steps,
     )
     out = run_strategies(inst, s.planning.strategies, time_limit_s=s.planning.time_limit_s)
     return PlanOut(plans=out.plans, allocation=out.allocation, service=out.service, metrics=out.metrics,
