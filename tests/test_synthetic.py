@@ -118,11 +118,9 @@ def test_tracts_and_population_files(city_small):
     assert list(pop.columns) == ["GEOID", "P001001"]
     assert pop["GEOID"].str.fullmatch(r"06999\d{6}").all()  # leading zero kept
     assert pd.api.types.is_integer_dtype(pop["P001001"])
-    extra = set(pop["GEOID"]) - set(geoid)
-    assert len(extra) == 1 and len(pop) == len(tracts) + 1
-    assert int(pop.loc[pop["GEOID"].isin(extra), "P001001"].iloc[0]) == 0
-    assert set(geoid) <= set(pop["GEOID"])
-    assert (pop.loc[~pop["GEOID"].isin(extra), "P001001"] > 0).all()
+    # every row joins a tract and every tract has a row: the project's own data warns nothing
+    assert sorted(pop["GEOID"]) == sorted(geoid) and len(pop) == len(tracts)
+    assert (pop["P001001"] > 0).all()
     assert int(pop["P001001"].sum()) == city_small.population_total
     # tracts tile the land: they cover almost every land cell, and hardly any sea
     elev, transform, _ = _read_dem(city_small.dem)

@@ -10,8 +10,8 @@ pipeline then ingests it through its ordinary loaders:
                     -9999 (a few small voids on land, as SRTM has), sea = 0 m (as SRTM)
 ``tracts.gpkg``     layer ``tracts``: census-tract-like polygons tiling the land, column
                     ``GEOID`` (11-digit text), stored in EPSG:4326 like TIGER
-``population.csv``  ``GEOID`` (text), ``P001001`` (int): one row per tract plus one row for
-                    a tract without geometry (population 0), like the real SF file
+``population.csv``  ``GEOID`` (text), ``P001001`` (int): one row per tract (every row
+                    joins: the project's own data raises no join warning)
 ``roads.osm``       OSM XML 0.6 (lon/lat): drivable arterials and local streets, plus a few
                     non-drivable ways (footway, cycleway, railway) the loader must drop
 ``city.json``       metadata: seed, scale, CRS, bbox, counts (sorted keys, no timestamps)
@@ -84,8 +84,9 @@ FLOOD_ELEVATION_M = 3.0
 TARGET_FLOODED_POPULATION = 170_000.0
 #: Fake state + county FIPS prefix of the tract GEOIDs (06 = California, 999 unused).
 GEOID_PREFIX = "06999"
-#: GEOID of the extra population row that has no geometry (like SF's 990100 water).
-GEOID_NO_GEOMETRY = GEOID_PREFIX + "990100"
+#: Version of the files' layout, in city.json: a city of another version is regenerated
+#: (2: no population row without a tract).
+CITY_VERSION = 2
 #: Street spacing (real metres): between parallel "streets" (rows) and "avenues" (cols).
 ROW_SPACING_M = 80.0
 COL_SPACING_M = 110.0
@@ -124,7 +125,7 @@ class CityFiles:
     seed, scale:
         What the city was generated from.
     n_tracts:
-        Tracts with a geometry (the CSV has one more row, without geometry).
+        Tracts (one population row each).
     population_total:
         Sum of ``P001001``.
     flooded_population:
@@ -687,9 +688,8 @@ def write_tracts(path: Path, tracts_utm: gpd.GeoDataFrame) -> None:
 
 
 def write_population(path: Path, geoid: list[str], population: np.ndarray) -> None:
-    """Write ``GEOID,P001001`` rows sorted by GEOID, incl. the no-geometry row (pop 0)."""
+    """Write ``GEOID,P001001`` rows sorted by GEOID, one per tract."""
     rows = sorted(zip(geoid, (int(p) for p in population)))
-    rows = sorted([*rows, (GEOID_NO_GEOMETRY, 0)])
     text = "GEOID,P001001\n" + "".join(f"{g},{p}\n" for g, p in rows)
     path.write_text(text, encoding="utf-8", newline="\n")
 
@@ -800,7 +800,7 @@ def generate_city(out_dir: Path, *, seed: int = 0, scale: float = 1.0) -> CityFi
         "nodata": NODATA,
         "dem_shape": [h, w],
         "flood_elevation_m": FLOOD_ELEVATION_M,
-        "geoid_without_geometry": GEOID_NO_GEOMETRY,
+        "city_version": CITY_VERSION,
         "files": dict(sorted(FILE_NAMES.items())),
         "counts": numbers,
     }
