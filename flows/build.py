@@ -135,7 +135,8 @@ def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
         "versions": versions(),
         "stage_seconds": timings,
         "figures": figures,
-        "crs": s.crs,
+        "crs": sf.crs,
+        "crs_source": sf.crs_source,
     }
     t0 = time.perf_counter()
     res = runner(  # the publish stage goes through the runner too (Prefect: the 'publish' subflow)

@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 import shapely
 
+from pipeline import bounds
 from pipeline.config import ScenarioFile
 from pipeline.errors import ConfigError, InputError
 
@@ -126,7 +127,10 @@ def ensure_synthetic_city(sf: ScenarioFile) -> dict[str, Any]:
     if meta.is_file():
         try:
             m = json.loads(meta.read_text())
-            if m.get("seed") == syn.seed and float(m.get("scale", -1)) == float(syn.scale):
+            from pipeline.ingest.synthetic import CITY_VERSION
+
+            same = m.get("seed") == syn.seed and float(m.get("scale", -1)) == float(syn.scale)
+            if same and m.get("city_version", 1) == CITY_VERSION:
                 return {"generated": False, "data_dir": str(sf.data_dir)}
         except ValueError:
             pass
@@ -143,14 +147,14 @@ def _region(sf: ScenarioFile) -> Any:
 
     r = sf.scenario.region
     if r.bbox is not None:
-        return study_region(bbox=r.bbox, bbox_crs=r.bbox_crs, crs=sf.scenario.crs)
+        return study_region(bbox=r.bbox, bbox_crs=r.bbox_crs, crs=sf.crs)
     if r.polygon is not None:
-        return study_region(polygon_path=sf.input_path(r.polygon, "region.polygon"), crs=sf.scenario.crs)
+        return study_region(polygon_path=sf.input_path(r.polygon, "region.polygon"), crs=sf.crs)
     meta = sf.data_dir / "city.json"
     if not meta.is_file():
         raise ConfigError("[region] gives no bbox and the data folder has no city.json", path=sf.path, field="region")
     m = json.loads(meta.read_text())
-    return study_region(bbox=m["bbox_m"], bbox_crs=m["crs"], crs=sf.scenario.crs)
+    return study_region(bbox=m["bbox_m"], bbox_crs=m["crs"], crs=sf.crs)
 
 
 # --------------------------------------------------------------------------- stages
@@ -158,7 +162,7 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
     """Stage 1: the flood extent (and the open water), clipped to the study region."""
     from pipeline.ingest import hazard
 
-    s, h = sf.scenario, sf.scenario.hazard
+    h = sf.scenario.hazard
     region = _region(sf)
     if h.method == "dem":
         src = None
@@ -166,16 +170,18 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
             from pipeline.ingest._vector import polygons_only, read_vector, to_projected
 
             p = sf.input_path(h.source_polygon, "hazard.source_polygon")
-            g = polygons_only(to_projected(read_vector(p, what="flood source"), s.crs, p), p, "flood source")
+            g = polygons_only(to_projected(read_vector(p, what="flood source"), sf.crs, p), p, "flood source")
             src = shapely.union_all(g.geometry.to_numpy())
         res = hazard.flood_from_dem(
             sf.input_path(h.dem, "hazard.dem"),
-            crs=s.crs,
+            crs=sf.crs,
             region=region,
             flood_elevation_m=h.flood_elevation_m if h.water_surface is None else None,
             water_surface_path=sf.input_path(h.water_surface, "hazard.water_surface"),
             sea_level_m=h.sea_level_m,
             source_polygon=src,
+            resolution_m=h.resolution_m,
+            dem_tile=h.dem_tile,
         )
         flood, water = res.flood, res.water
         figures = {
@@ -190,12 +196,12 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
     else:
         flood = hazard.read_flood_layer(
             sf.input_path(h.flood_layer, "hazard.flood_layer"),
-            crs=s.crs,
+            crs=sf.crs,
             region=region,
             layer=h.flood_layer_name,
             depth_column=h.depth_column,
         )
-        water = gpd.GeoDataFrame(geometry=[], crs=s.crs)
+        water = gpd.GeoDataFrame(geometry=[], crs=sf.crs)
         figures = {
             "flooded_area_km2": float(flood.area.sum()) / 1e6,
             "region_area_km2": region.area / 1e6,
@@ -211,10 +217,10 @@ def stage_people(sf: ScenarioFile, hz: HazardOut) -> PeopleOut:
     """Stage 2: tracts, population, flooded share and evacuees."""
     from pipeline.ingest import population
 
-    s, p = sf.scenario, sf.scenario.people
+    p = sf.scenario.people
     res = population.load_tracts(
         sf.input_path(p.tracts, "people.tracts"),
-        crs=s.crs,
+        crs=sf.crs,
         geoid_column=p.geoid_column,
         population_path=sf.input_path(p.population, "people.population"),
         population_column=p.population_column,
@@ -223,18 +229,25 @@ def stage_people(sf: ScenarioFile, hz: HazardOut) -> PeopleOut:
         geoid_width=p.geoid_width,
         layer=p.layer,
         region=hz.region,
+        max_unjoined_share=p.max_unjoined_share,
+        max_overlap_share=p.max_overlap_share,
     )
     tracts = population.evacuees(res.tracts, hz.flood, hz.water if len(hz.water) else None)
-    rep = res.report
     figures = {
         "tracts": len(tracts),
         "tracts_joined": int(res.joined),
         "population": int(tracts["population"].sum()),
         "evacuees": float(tracts["evacuees"].sum()),
         "tracts_flooded": int((tracts["flooded_fraction"] > 0).sum()),
-        "tracts_without_population": len(rep.get("tracts_without_population", [])),
-        "population_rows_without_tract": len(rep.get("population_without_tract", [])),
+        "tracts_without_population": len(res.tracts_without_population),
+        "population_rows_without_tract": len(res.population_without_tract),
     }
+    bounds.at_least(
+        figures["evacuees"], p.min_evacuees, what="evacuees (people living in the flooded land)",
+        setting="people.min_evacuees",
+        detail=(f"{figures['population']:,} people live in the region's {len(tracts)} tracts, "
+                f"{figures['tracts_flooded']} of them touched by the flood"),
+    )
     return PeopleOut(tracts=tracts, figures=figures)
 
 
@@ -245,7 +258,7 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
     s, r = sf.scenario, sf.scenario.roads
     net = roads.load_roads(
         sf.input_path(r.path, "roads.path"),
-        crs=s.crs,
+        crs=sf.crs,
         region=hz.region,
         snap_tolerance_m=r.snap_tolerance_m,
         encoding=r.encoding,
@@ -260,7 +273,8 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
             sf.input_path(s.hazard.dem, "hazard.dem"),
             net.nodes["x_m"].to_numpy(),
             net.nodes["y_m"].to_numpy(),
-            s.crs,
+            sf.crs,
+            dem_tile=s.hazard.dem_tile,
         )
         flood_elev = s.hazard.flood_elevation_m
     points = None
@@ -268,7 +282,7 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
         from pipeline.ingest._vector import read_vector, to_projected
 
         dp = sf.input_path(r.destinations, "roads.destinations")
-        points = to_projected(read_vector(dp, what="destinations"), s.crs, dp)
+        points = to_projected(read_vector(dp, what="destinations"), sf.crs, dp)
     dest = roads.safe_destinations(
         net.nodes,
         flood=hz.flood,
@@ -337,6 +351,17 @@ def traffic_input(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut) 
     tree = dm.routing_tree(net, dest_index)
     origin_tract = _link_origins(rd.links, pe.tracts, hz.flood)
     persons, unplaced = dm.persons_per_link(pe.tracts["evacuees"].to_numpy(), origin_tract, arr["length_m"])
+    _check_placed(float(persons.sum()), float(unplaced.sum()), t.max_unplaced_share)
+    bounds.within_limit(
+        float(persons.sum()) / t.persons_per_vehicle, bounds.MAX_VEHICLES, what="vehicles the evacuation would move",
+        limit_name="MAX_VEHICLES", field="traffic.persons_per_vehicle",
+        hint=f"{persons.sum():,.0f} evacuees at {t.persons_per_vehicle:g} persons per vehicle",
+    )
+    bounds.within_limit(
+        float(len(arr["length_m"])) * sf.scenario.time.steps, bounds.MAX_LINK_STEPS,
+        what=f"link-steps of the traffic result ({len(arr['length_m']):,} links x {sf.scenario.time.steps} steps)",
+        limit_name="MAX_LINK_STEPS", field="time.steps",
+    )
     nz = np.flatnonzero(persons > 0)
     demand = dm.build_demand(
         nz,
@@ -354,7 +379,26 @@ def traffic_input(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut) 
         "vehicles": int(demand.n_vehicles),
         "vehicles_excluded_unreachable": int(demand.report.get("excluded_vehicles", 0)),
     }
+    bounds.at_least(
+        figures["vehicles"], t.min_vehicles, what="vehicles leaving the flood", setting="traffic.min_vehicles",
+        detail=f"{figures['persons_placed']:,.0f} evacuees at {t.persons_per_vehicle:g} persons per vehicle",
+    )
     return TrafficInput(network=net, demand=demand, figures=figures)
+
+
+def _check_placed(placed: float, unplaced: float, max_share: float) -> None:
+    """Evacuees that no flooded road of their tract can take: one WARNING line, or a stop above ``max_share``."""
+    total = placed + unplaced
+    share = unplaced / total if total > 0 else 0.0
+    where = ("their tract has no road link whose midpoint lies in the flooded land (a flood or DEM in the "
+             "wrong unit, a sea_level_m too high, or roads that miss the flood)")
+    bounds.at_most(
+        100 * share, 100 * max_share, what=f"the share of evacuees left unplaced ({unplaced:,.0f} of {total:,.0f}, %)",
+        setting="traffic.max_unplaced_share", detail=where,
+    )
+    if round(unplaced) >= 1:
+        log.warning("%s of %s evacuees (%.1f %%) cannot be placed on a road and are left out: %s",
+                    f"{unplaced:,.0f}", f"{total:,.0f}", 100 * share, where)
 
 
 def run_engine(sf: ScenarioFile, ti: TrafficInput, engine: str | None = None, progress=None) -> Any:
@@ -442,7 +486,7 @@ def stage_areas(sf: ScenarioFile, hz: HazardOut, rd: RoadsOut, tr: TrafficOut) -
     xy = np.column_stack([shapely.get_x(mid), shapely.get_y(mid)])
     length = rd.links["length_m"].to_numpy()
     labels = areas.kmeans_areas(xy, length, s.areas.n_areas, seed=s.areas.seed)
-    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=s.crs)
+    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=sf.crs)
     link_area = areas.link_area_ids(xy, labels, polys)
     veh = areas.vehicles_per_area(tr.link_vehicles, link_area, s.areas.n_areas)
     n_by_area = veh.groupby("area_id")["vehicles"].sum()
@@ -463,18 +507,19 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     axy = ar.areas[["x_m", "y_m"]].to_numpy()
     weight = ar.vehicles.groupby("area_id")["vehicles"].sum().reindex(ar.areas["area_id"], fill_value=0).to_numpy()
     zones = zn.place_zones(
-        axy, weight, z.n_zones, seed=z.seed, altitude_m=z.altitude_m, rule=z.rule, region=hz.region, crs=s.crs
+        axy, weight, z.n_zones, seed=z.seed, altitude_m=z.altitude_m, rule=z.rule, region=hz.region, crs=sf.crs
     )
     zxy = zones[["x_m", "y_m"]].to_numpy()
     pts = shapely.points(zxy)
-    wet = shapely.union_all(np.r_[hz.flood.geometry.values, hz.water.geometry.values]) if len(hz.water) else shapely.union_all(hz.flood.geometry.values)
+    wet_parts = np.r_[hz.flood.geometry.values, hz.water.geometry.values] if len(hz.water) else hz.flood.geometry.values
+    wet = shapely.union_all(wet_parts)
     dry = ~shapely.contains(wet, pts) if wet is not None and not wet.is_empty else np.ones(len(zxy), bool)
     given = None
     if z.recharge_sites:
         from pipeline.ingest._vector import read_vector, to_projected
 
         p = sf.input_path(z.recharge_sites, "zones.recharge_sites")
-        g = to_projected(read_vector(p, what="recharge sites"), s.crs, p)
+        g = to_projected(read_vector(p, what="recharge sites"), sf.crs, p)
         given = np.column_stack([g.geometry.x, g.geometry.y])
     is_rech, rep = zn.choose_recharge_sites(
         zxy,
@@ -487,6 +532,14 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     zones = zones.assign(is_recharge=np.asarray(is_rech, dtype=bool))
     links = zn.zone_links(zxy, z.zone_link_max_m)
     _, comp = zn.zone_graph_components(len(zones), links)
+    usable = len(zones) - len(rep.unusable_zones)
+    bounds.at_least(
+        usable / len(zones), z.min_usable_share, what=f"the share of usable zones ({usable} of {len(zones)})",
+        setting="zones.min_usable_share",
+        detail=(f"a zone is usable when a UAV can fly there from a recharge site, cover it and fly back within "
+                f"the battery (2 e(z) + 1 <= B = {s.fleet.battery_steps}); {len(links)} zone links under "
+                f"zones.zone_link_max_m = {z.zone_link_max_m:g} m, {comp['n_components']} zone-graph components"),
+    )
     figures = {
         "zones": len(zones),
         "recharge_sites": int(np.sum(is_rech)),
@@ -497,7 +550,8 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
         "dry_zones": int(dry.sum()),
     }
     if rep.unusable_zones:
-        log.warning("%d zones cannot be reached and left within the battery: %s", len(rep.unusable_zones), rep.unusable_zones[:20])
+        log.warning("%d zones cannot be reached and left within the battery: %s", len(rep.unusable_zones),
+                    rep.unusable_zones[:20])
     return ZonesOut(zones=zones, zone_links=links, figures=figures)
 
 

@@ -2,6 +2,9 @@
 
 A scenario file (``scenarios/default.toml``, ``scenarios/san-francisco.toml``) has a few
 top-level keys (``name``, ``crs``, ``data_dir``, ``output_root``) and one table per stage.
+Without ``crs`` a build works in the WGS 84 UTM zone of its region's centre (recorded in
+the manifest as ``crs`` and ``crs_source``); a given ``crs`` must be projected and in
+metres (EPSG:2227, in US survey feet, is refused).
 Every value has the paper's default (Malandrino et al., "Reference scenario" and
 "Numerical results"): 500 areas, 100 zones, 7 recharge sites, zone links under 1000 m,
 20 UAVs, battery 20 steps, 150 steps of 10 minutes, H = 30, UAV altitude 50 m, user
@@ -23,12 +26,13 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, InputError
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Share = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
@@ -66,6 +70,10 @@ class HazardSettings(_Section):
 
     method: Literal["dem", "layer"] = "dem"
     dem: str | None = None
+    #: the SRTM tile a ``.hgt`` not named after it covers ("N37W123": its south-west corner)
+    dem_tile: Annotated[str, Field(pattern=r"^[NSns]\d{2}[EWew]\d{3}$")] | None = None
+    #: working-grid cell size of the DEM (m); None: the DEM's own, at most 30 m
+    resolution_m: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] | None = None
     flood_elevation_m: Finite | None = 3.0
     water_surface: str | None = None
     sea_level_m: Finite = 0.0
@@ -97,6 +105,12 @@ class PeopleSettings(_Section):
     population_geoid_column: str = "GEOID"
     geoid_prefix: str = ""
     geoid_width: Annotated[int, Field(ge=1, le=32)] | None = None
+    #: the build stops when more than this share of the tracts, or of the people, is left unjoined
+    max_unjoined_share: Share = 0.05
+    #: ... when tracts overlap by more than this share of their area (people counted twice)
+    max_overlap_share: Share = 0.01
+    #: ... when fewer people than this evacuate (a flood that reaches no one plans nothing)
+    min_evacuees: NonNegFloat = 100.0
 
 
 class RoadsSettings(_Section):
@@ -127,6 +141,10 @@ class TrafficSettings(_Section):
     matsim_events: str | None = None
     counts: str | None = None
     seed: Annotated[int, Field(ge=0)] = 0
+    #: the build stops with fewer vehicles than this ...
+    min_vehicles: Annotated[int, Field(ge=0)] = 10
+    #: ... or when more than this share of the evacuees cannot be put on a flooded road
+    max_unplaced_share: Share = 0.5
 
     @model_validator(mode="after")
     def _inputs(self) -> TrafficSettings:
@@ -161,6 +179,8 @@ class ZonesSettings(_Section):
     rule: Literal["kmeans", "grid"] = "kmeans"
     recharge_sites: str | None = None
     seed: Annotated[int, Field(ge=0)] = 0
+    #: the build stops when fewer than this share of the zones is usable (2 e(z) + 1 <= B)
+    min_usable_share: Share = 0.5
 
     @model_validator(mode="after")
     def _sites(self) -> ZonesSettings:
@@ -216,7 +236,8 @@ class Scenario(_Section):
 
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
     description: str = ""
-    crs: str = "EPSG:32610"
+    #: a projected CRS in metres; None: the UTM zone of the region (:func:`load_scenario`)
+    crs: str | None = None
     data_dir: str = "."
     output_root: str = "../out"
     synthetic: SyntheticSettings = SyntheticSettings()
@@ -232,6 +253,27 @@ class Scenario(_Section):
     fleet: FleetSettings = FleetSettings()
     planning: PlanningSettings = PlanningSettings()
     publish: PublishSettings = PublishSettings()
+
+    @field_validator("crs")
+    @classmethod
+    def _metric_crs(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        from pyproj import CRS
+        from pyproj.exceptions import CRSError
+
+        try:
+            crs = CRS.from_user_input(value)
+        except CRSError:
+            raise ValueError(f"not a coordinate reference system pyproj knows ({value!r})") from None
+        if not crs.is_projected:
+            raise ValueError(f"{value} is geographic (degrees); expected a projected CRS in metres such as "
+                             "EPSG:32610, or leave crs out to use the region's UTM zone")
+        feet = sorted({a.unit_name for a in crs.axis_info if abs(a.unit_conversion_factor - 1.0) > 1e-12})
+        if feet:
+            raise ValueError(f"{value} is in {', '.join(feet)}, not metres; every _m column would be in those "
+                             "units: use a metre-based CRS (e.g. its UTM zone), or leave crs out")
+        return value
 
     @model_validator(mode="after")
     def _fleet_time(self) -> Scenario:
@@ -282,6 +324,15 @@ class ScenarioFile(BaseModel):
     path: Path
     data_dir: Path
     output_root: Path
+    #: where ``scenario.crs`` comes from: ``"scenario"`` or how it was derived (the manifest's ``crs_source``)
+    crs_source: str = "scenario"
+
+    @property
+    def crs(self) -> str:
+        """The scenario's projected CRS (always set once loaded: given, or derived)."""
+        if self.scenario.crs is None:
+            raise ConfigError("crs is not set (load the scenario with load_scenario)", path=self.path, field="crs")
+        return self.scenario.crs
 
     def input_path(self, name: str | None, key: str) -> Path | None:
         """Resolve an input file name against ``data_dir``; refuse names escaping it."""
@@ -360,7 +411,41 @@ def load_scenario(
         if output_root is not None
         else (base / scenario.output_root).resolve()
     )
-    return ScenarioFile(scenario=scenario, path=path.resolve(), data_dir=dd, output_root=out)
+    sf = ScenarioFile(scenario=scenario, path=path.resolve(), data_dir=dd, output_root=out)
+    return _with_crs(sf) if scenario.crs is None else sf
+
+
+def _with_crs(sf: ScenarioFile) -> ScenarioFile:
+    """``sf`` with ``crs`` set to the WGS 84 UTM zone of its region's centre.
+
+    The region is the bbox (in ``bbox_crs``), the polygon file, or a synthetic city's
+    extent (the CRS it is generated in, :data:`pipeline.ingest.synthetic.CRS_EPSG`).
+    """
+    from pipeline.ingest import region as rg
+
+    s, r = sf.scenario, sf.scenario.region
+    if r.bbox is not None:
+        lon, lat = rg.bbox_centre_lonlat(r.bbox, r.bbox_crs)
+        where = "region.bbox"
+    elif r.polygon is not None:
+        poly = sf.input_path(r.polygon, "region.polygon")
+        assert poly is not None
+        lon, lat = rg.polygon_centre_lonlat(poly)
+        where = "region.polygon"
+    else:  # a synthetic city: its own extent, in the CRS it is written in
+        from pipeline.ingest.synthetic import CRS_EPSG, EXTENT_X_M, EXTENT_Y_M, ORIGIN_X_M, ORIGIN_Y_M
+
+        k = s.synthetic.scale
+        box = (ORIGIN_X_M, ORIGIN_Y_M, ORIGIN_X_M + EXTENT_X_M * k, ORIGIN_Y_M + EXTENT_Y_M * k)
+        lon, lat = rg.bbox_centre_lonlat(box, f"EPSG:{CRS_EPSG}")
+        where = "the synthetic city's extent"
+    try:
+        crs = rg.utm_crs(lon, lat)
+    except InputError as exc:
+        exc.path = exc.path or str(sf.path)
+        raise
+    source = f"UTM zone of {where} (centre {lon:.4f}, {lat:.4f}): {crs}"
+    return sf.model_copy(update={"scenario": s.model_copy(update={"crs": crs}), "crs_source": source})
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:

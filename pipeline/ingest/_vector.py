@@ -154,15 +154,28 @@ def _field(layer: str | int | None) -> str | None:
     return None if layer is None else f"layer={layer}"
 
 
+def metric_crs_problem(crs: CRS) -> str | None:
+    """Why ``crs`` cannot be the scenario's CRS (None when it can): it must be projected
+    and every horizontal axis in metres (every ``_m`` column and area is in its units)."""
+    if not crs.is_projected:
+        return "is not projected (degrees)"
+    units = sorted({a.unit_name for a in crs.axis_info if abs(a.unit_conversion_factor - 1.0) > 1e-12})
+    if units:
+        return f"is in {', '.join(units)}, not metres"
+    return None
+
+
 def projected_crs(crs: str | CRS, *, field: str = "crs") -> CRS:
-    """The scenario CRS as a pyproj CRS; InputError unless it is projected (metres)."""
+    """The scenario CRS as a pyproj CRS; InputError unless it is projected, in metres."""
     try:
         out = CRS.from_user_input(crs)
     except CRSError as exc:
         raise InputError(f"invalid CRS {crs!r}: {exc}", field=field) from None
-    if not out.is_projected:
+    problem = metric_crs_problem(out)
+    if problem is not None:
         raise InputError(
-            f"scenario CRS {crs!r} is not projected; expected a metric CRS such as EPSG:32610",
+            f"scenario CRS {crs!r} {problem}; expected a projected CRS in metres such as "
+            "EPSG:32610 (UTM), or leave crs out to use the region's UTM zone",
             field=field,
         )
     return out

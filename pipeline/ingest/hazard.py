@@ -26,9 +26,11 @@ the floodplain connected to the flooding source).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
+from xml.sax.saxutils import escape
 
 import geopandas as gpd
 import numpy as np
@@ -44,6 +46,7 @@ from pyproj import CRS, Transformer
 from scipy import ndimage
 from shapely.geometry.base import BaseGeometry
 
+from pipeline import bounds
 from pipeline.errors import InputError
 from pipeline.ingest._vector import (
     polygons_only,
@@ -285,13 +288,71 @@ def _native_resolution_m(src: rasterio.io.DatasetReader, lat_deg: float) -> floa
     return max(xres, yres) * factor
 
 
-def _open_raster(path: str | PathLike[str], what: str) -> rasterio.io.DatasetReader:
+#: SRTM ``.hgt`` tiles by file size: cells per side (3 and 1 arc-second), big-endian int16
+SRTM_SIDES: dict[int, int] = {1201 * 1201 * 2: 1201, 3601 * 3601 * 2: 3601}
+#: an SRTM tile name: its south-west corner, e.g. N37W123 (lat 37..38 N, lon 123..122 W)
+SRTM_TILE = re.compile(r"([NS])(\d{2})([EW])(\d{3})", re.IGNORECASE)
+SRTM_NODATA = -32768
+
+
+def srtm_tile_corner(tile: str) -> tuple[int, int]:
+    """(west longitude, south latitude) in whole degrees of an SRTM tile name like ``N37W123``."""
+    m = SRTM_TILE.fullmatch(tile.strip())
+    if m is None:
+        raise InputError(f"not an SRTM tile name {tile!r}; expected e.g. N37W123", field="hazard.dem_tile")
+    lat = int(m.group(2)) * (1 if m.group(1).upper() == "N" else -1)
+    lon = int(m.group(4)) * (1 if m.group(3).upper() == "E" else -1)
+    return lon, lat
+
+
+def srtm_vrt(path: str | PathLike[str], tile: str, side: int) -> str:
+    """A GDAL VRT reading a raw SRTM tile by content: ``side`` x ``side`` big-endian int16,
+    row 0 the north edge, cell centres on whole multiples of 1/(side-1) degree (so the grid
+    reaches half a cell beyond the tile, as GDAL's SRTMHGT driver reads it), EPSG:4326,
+    nodata -32768."""
+    west, south = srtm_tile_corner(tile)
+    step = 1.0 / (side - 1)
+    src = escape(str(Path(path).resolve()))
+    return (
+        f'<VRTDataset rasterXSize="{side}" rasterYSize="{side}"><SRS>EPSG:4326</SRS>'
+        f"<GeoTransform>{west - step / 2!r}, {step!r}, 0, {south + 1 + step / 2!r}, 0, {-step!r}</GeoTransform>"
+        '<VRTRasterBand dataType="Int16" band="1" subClass="VRTRawRasterBand">'
+        f"<NoDataValue>{SRTM_NODATA}</NoDataValue>"
+        f'<SourceFilename relativetoVRT="0">{src}</SourceFilename>'
+        f"<ImageOffset>0</ImageOffset><PixelOffset>2</PixelOffset><LineOffset>{2 * side}</LineOffset>"
+        "<ByteOrder>MSB</ByteOrder></VRTRasterBand></VRTDataset>"
+    )
+
+
+def _srtm_by_content(path: Path, what: str, dem_tile: str | None) -> str | None:
+    """The VRT of an SRTM tile GDAL did not recognise by name (None: not SRTM-sized)."""
+    side = SRTM_SIDES.get(path.stat().st_size) if path.is_file() else None
+    if side is None:
+        return None
+    m = SRTM_TILE.search(path.name)
+    tile = dem_tile or (m.group(0) if m else None)
+    if tile is None:
+        raise InputError(
+            f"{what} has the size of an SRTM .hgt tile ({side} x {side} big-endian int16) but GDAL reads a tile's "
+            "place from its name: name it after its south-west corner (N37W123.hgt) or set "
+            'hazard.dem_tile = "N37W123"',
+            path=path,
+            field="hazard.dem_tile",
+        )
+    return srtm_vrt(path, tile, side)
+
+
+def _open_raster(path: str | PathLike[str], what: str, dem_tile: str | None = None) -> rasterio.io.DatasetReader:
+    """Open a raster (GeoTIFF, SRTM .hgt by name, or by content: :func:`_srtm_by_content`)."""
     if not Path(path).exists():
         raise InputError(f"{what} file not found", path=path)
     try:
         src = rasterio.open(path)
     except Exception as exc:  # rasterio.errors.RasterioIOError on a corrupt file
-        raise InputError(f"cannot read {what} as a raster (GeoTIFF, SRTM .hgt): {exc}", path=path) from None
+        vrt = _srtm_by_content(Path(path), what, dem_tile)
+        if vrt is None:
+            raise InputError(f"cannot read {what} as a raster (GeoTIFF, SRTM .hgt): {exc}", path=path) from None
+        src = rasterio.open(vrt)
     if src.crs is None:
         src.close()
         raise InputError(f"{what} has no coordinate reference system", path=path)
@@ -308,6 +369,67 @@ def _grid_bounds(region: BaseGeometry, margin_m: float, res: float) -> tuple[flo
     )
 
 
+def _check_covers(src: rasterio.io.DatasetReader, region: BaseGeometry, crs: CRS, path: object, what: str) -> None:
+    """The region (its bounds in the raster's CRS) must lie inside the raster, within half a cell."""
+    rb = rasterio.warp.transform_bounds(crs, src.crs, *region.bounds, densify_pts=21)
+    sb = src.bounds
+    tol_x, tol_y = abs(src.transform.a) / 2, abs(src.transform.e) / 2
+    if rb[0] < sb.left - tol_x or rb[2] > sb.right + tol_x or rb[1] < sb.bottom - tol_y or rb[3] > sb.top + tol_y:
+        raise InputError(
+            f"{what} does not cover the study region: raster bounds "
+            f"{tuple(round(v, 5) for v in sb)}, region bounds {tuple(round(v, 5) for v in rb)} "
+            f"(in the raster's CRS {src.crs.to_string()})",
+            path=path,
+            field="extent",
+        )
+
+
+def _new_grid(
+    src: rasterio.io.DatasetReader, region: BaseGeometry, crs: CRS, margin_m: float, resolution_m: float | None,
+    path: object, what: str,
+) -> tuple[float, int, int, Affine]:
+    """Cell size, height, width and transform of the working grid over region + margin.
+
+    Cell size: ``resolution_m``, else the raster's own, at most :data:`DEFAULT_MAX_RESOLUTION_M`.
+    Refused above :data:`pipeline.bounds.MAX_RASTER_CELLS` cells (a DEM far finer than needed).
+    """
+    to_src = Transformer.from_crs(crs, src.crs, always_xy=True)
+    lat = to_src.transform(*region.centroid.coords[0])[1] if src.crs.is_geographic else 0.0
+    native = _native_resolution_m(src, lat)
+    res = float(resolution_m) if resolution_m is not None else min(native, DEFAULT_MAX_RESOLUTION_M)
+    if not res > 0:
+        raise InputError(f"resolution_m must be > 0, got {resolution_m}", field="resolution_m")
+    gb = _grid_bounds(region, margin_m, res)
+    width = int(round((gb[2] - gb[0]) / res))
+    height = int(round((gb[3] - gb[1]) / res))
+    bounds.within_limit(
+        float(width) * height, bounds.MAX_RASTER_CELLS,
+        what=f"{what} working grid of {width:,} x {height:,} cells of {res:g} m over the region + {margin_m:g} m",
+        limit_name="MAX_RASTER_CELLS", path=path, field="hazard.resolution_m",
+        hint="set hazard.resolution_m coarser",
+    )
+    return res, height, width, Affine(res, 0.0, gb[0], 0.0, -res, gb[3])
+
+
+def _source_window(
+    src: rasterio.io.DatasetReader, grid_bounds: tuple[float, float, float, float], crs: CRS, path: object, what: str,
+) -> rasterio.windows.Window:
+    """The raster window covering the grid (plus one cell for bilinear), size-checked before reading."""
+    wb = rasterio.warp.transform_bounds(crs, src.crs, *grid_bounds, densify_pts=21)
+    window = rasterio.windows.from_bounds(*wb, transform=src.transform)
+    window = window.round_offsets(op="floor").round_lengths(op="ceil")
+    window = rasterio.windows.Window(window.col_off - 1, window.row_off - 1, window.width + 2, window.height + 2)
+    window = window.intersection(rasterio.windows.Window(0, 0, src.width, src.height))
+    bounds.within_limit(
+        float(window.width) * window.height, bounds.MAX_RASTER_CELLS,
+        what=f"{what} cells to read over the region ({int(window.width):,} x {int(window.height):,} of a "
+             f"{src.width:,} x {src.height:,} raster)",
+        limit_name="MAX_RASTER_CELLS", path=path, field="band 1",
+        hint="resample the raster coarser (e.g. gdalwarp -tr 10 10)",
+    )
+    return window
+
+
 def _read_to_grid(
     path: str | PathLike[str],
     *,
@@ -317,56 +439,21 @@ def _read_to_grid(
     resolution_m: float | None,
     what: str,
     grid: _Grid | None = None,
+    dem_tile: str | None = None,
 ) -> _Grid:
     """Read the window of a raster covering ``region`` + margin and warp it to ``crs``.
 
     Only that window is read (not the whole tile). Resampling is bilinear; nodata stays
     NaN. If ``grid`` is given the raster is warped onto that grid instead.
     """
-    with _open_raster(path, what) as src:
-        to_src = Transformer.from_crs(crs, src.crs, always_xy=True)
-        # 1. the region must lie inside the raster
-        rb = rasterio.warp.transform_bounds(crs, src.crs, *region.bounds, densify_pts=21)
-        sb = src.bounds
-        tol_x, tol_y = abs(src.transform.a) / 2, abs(src.transform.e) / 2
-        if (
-            rb[0] < sb.left - tol_x
-            or rb[2] > sb.right + tol_x
-            or rb[1] < sb.bottom - tol_y
-            or rb[3] > sb.top + tol_y
-        ):
-            raise InputError(
-                f"{what} does not cover the study region: raster bounds "
-                f"{tuple(round(v, 5) for v in sb)}, region bounds {tuple(round(v, 5) for v in rb)} "
-                f"(in the raster's CRS {src.crs.to_string()})",
-                path=path,
-                field="extent",
-            )
+    with _open_raster(path, what, dem_tile) as src:
+        _check_covers(src, region, crs, path, what)
         if grid is None:
-            lat = to_src.transform(*region.centroid.coords[0])[1] if src.crs.is_geographic else 0.0
-            native = _native_resolution_m(src, lat)
-            res = float(resolution_m) if resolution_m is not None else min(native, DEFAULT_MAX_RESOLUTION_M)
-            if not res > 0:
-                raise InputError(f"resolution_m must be > 0, got {resolution_m}", field="resolution_m")
-            gb = _grid_bounds(region, margin_m, res)
-            width = int(round((gb[2] - gb[0]) / res))
-            height = int(round((gb[3] - gb[1]) / res))
-            transform = Affine(res, 0.0, gb[0], 0.0, -res, gb[3])
+            res, height, width, transform = _new_grid(src, region, crs, margin_m, resolution_m, path, what)
         else:
-            res = grid.resolution_m
-            height, width = grid.ground_m.shape
-            transform = grid.transform
-            gb = rasterio.transform.array_bounds(height, width, transform)
-            gb = (gb[0], gb[1], gb[2], gb[3])
-        # 2. read only the source window covering the grid (plus one cell for bilinear)
-        wb = rasterio.warp.transform_bounds(crs, src.crs, *gb, densify_pts=21)
-        window = rasterio.windows.from_bounds(*wb, transform=src.transform)
-        window = window.round_offsets(op="floor").round_lengths(op="ceil")
-        window = rasterio.windows.Window(
-            window.col_off - 1, window.row_off - 1, window.width + 2, window.height + 2
-        )
-        full = rasterio.windows.Window(0, 0, src.width, src.height)
-        window = window.intersection(full)
+            res, (height, width), transform = grid.resolution_m, grid.ground_m.shape, grid.transform
+        gb = rasterio.transform.array_bounds(height, width, transform)
+        window = _source_window(src, (gb[0], gb[1], gb[2], gb[3]), crs, path, what)
         try:
             data = src.read(1, window=window, masked=True)
         except rasterio.errors.RasterioError as exc:  # truncated or corrupt pixel data
@@ -470,6 +557,7 @@ def flood_from_dem(
     source_polygon: BaseGeometry | None = None,
     resolution_m: float | None = None,
     margin_m: float = DEFAULT_MARGIN_M,
+    dem_tile: str | None = None,
 ) -> FloodResult:
     """The flood extent from a DEM, as Hazus FIT level 1 computes it.
 
@@ -505,6 +593,9 @@ def flood_from_dem(
         Open water given as a polygon in ``crs`` instead of the sea rule.
     resolution_m, margin_m:
         Working-grid cell size and margin read around the region (m).
+    dem_tile:
+        For an SRTM ``.hgt`` not named after its tile: the tile (``"N37W123"``, its
+        south-west corner); read by content (:func:`srtm_vrt`).
 
     Returns
     -------
@@ -518,6 +609,30 @@ def flood_from_dem(
         ``flood_elevation_m``/``water_surface_path``.
     """
     target = projected_crs(crs)
+    _check_flood_inputs(flood_elevation_m, water_surface_path, region)
+    # rule 1: the ground, on a square grid in the scenario CRS, voids filled
+    grid = _read_to_grid(
+        dem_path, crs=target, region=region, margin_m=margin_m, resolution_m=resolution_m, what="DEM",
+        dem_tile=dem_tile,
+    )
+    ground_m, void_cells = fill_voids_nearest(grid.ground_m, path=dem_path)
+    # rule 2: the water surface W (a constant, or a raster on the same grid)
+    water_surface_m = _water_surface(flood_elevation_m, water_surface_path, grid, region, margin_m)
+    # rule 3: the flood source (open water)
+    source = _flood_source(ground_m, grid, sea_level_m, source_polygon)
+    _refuse_all_flooded(ground_m, water_surface_m, flood_elevation_m, dem_path)
+    # rule 4: ground below W and connected to the source; depth W - ground
+    flooded = connected_flood_mask(ground_m, water_surface_m, source)
+    depth_m = np.where(flooded, np.broadcast_to(water_surface_m, ground_m.shape) - ground_m, np.nan)
+    # rule 5: cells -> polygons clipped to the region (the contract's flood table), and the water
+    flood = _flood_polygons(flooded, depth_m, grid.transform, region, target)
+    water = _water_polygons(source, grid.transform, region, target)
+    return _flood_result(flood, water, flooded, grid, region, void_cells)
+
+
+def _check_flood_inputs(
+    flood_elevation_m: float | None, water_surface_path: object, region: BaseGeometry | None
+) -> None:
     if (flood_elevation_m is None) == (water_surface_path is None):
         raise InputError(
             "give exactly one of flood_elevation_m or water_surface_path",
@@ -528,105 +643,115 @@ def flood_from_dem(
     if region is None or region.is_empty or region.area <= 0:
         raise InputError("study region is empty", field="region")
 
-    grid = _read_to_grid(
-        dem_path, crs=target, region=region, margin_m=margin_m, resolution_m=resolution_m, what="DEM"
+
+def _water_surface(
+    flood_elevation_m: float | None, water_surface_path: str | PathLike[str] | None, grid: _Grid,
+    region: BaseGeometry, margin_m: float,
+) -> np.ndarray | float:
+    """W(c): the constant flood elevation, or the water-surface raster warped onto the DEM's grid."""
+    if water_surface_path is None:
+        assert flood_elevation_m is not None  # one of the two, checked before
+        return float(flood_elevation_m)
+    ws_grid = _read_to_grid(
+        water_surface_path, crs=grid.crs, region=region, margin_m=margin_m, resolution_m=None,
+        what="water surface raster", grid=grid,
     )
-    ground_m, void_cells = fill_voids_nearest(grid.ground_m, path=dem_path)
+    return ws_grid.ground_m
 
-    if water_surface_path is not None:
-        ws_grid = _read_to_grid(
-            water_surface_path,
-            crs=target,
-            region=region,
-            margin_m=margin_m,
-            resolution_m=None,
-            what="water surface raster",
-            grid=grid,
-        )
-        water_surface_m: np.ndarray | float = ws_grid.ground_m
-    else:
-        water_surface_m = float(flood_elevation_m)
 
-    if source_polygon is not None:
+def _flood_source(
+    ground_m: np.ndarray, grid: _Grid, sea_level_m: float, source_polygon: BaseGeometry | None
+) -> np.ndarray:
+    """Open water: the rasterised ``source_polygon`` (its touched cells if it is thinner than a
+    cell), else the sea (:func:`sea_mask`)."""
+    if source_polygon is None:
+        return sea_mask(ground_m, sea_level_m)
+    for all_touched in (False, True):
         source = rasterio.features.rasterize(
-            [source_polygon], out_shape=ground_m.shape, transform=grid.transform, dtype="uint8"
+            [source_polygon], out_shape=ground_m.shape, transform=grid.transform, dtype="uint8",
+            all_touched=all_touched,
         ).astype(bool)
-        if not source.any():
-            source = rasterio.features.rasterize(
-                [source_polygon], out_shape=ground_m.shape, transform=grid.transform,
-                dtype="uint8", all_touched=True,
-            ).astype(bool)
-        if not source.any():
-            raise InputError("source_polygon lies outside the DEM working grid", field="source_polygon")
-    else:
-        source = sea_mask(ground_m, sea_level_m)
+        if source.any():
+            return source
+    raise InputError("source_polygon lies outside the DEM working grid", field="source_polygon")
 
-    if np.all(ground_m < water_surface_m):  # a unit slip (mm, feet) or the wrong datum
-        what = (f"flood_elevation_m = {flood_elevation_m:g} m" if flood_elevation_m is not None
-                else "the water surface raster")
-        raise InputError(
-            f"{what} is above the highest ground of the DEM around the region "
-            f"({float(np.max(ground_m)):.1f} m): everything would flood; check the unit "
-            "(metres, same vertical datum as the DEM)",
-            path=dem_path,
-            field="flood_elevation_m",
-        )
-    flooded = connected_flood_mask(ground_m, water_surface_m, source)
-    depth_m = np.where(flooded, np.broadcast_to(water_surface_m, ground_m.shape) - ground_m, np.nan)
 
-    # vector flood: cells -> polygons -> clip to region -> explode -> depth per polygon
-    flood_geom = _polygons_of_mask(flooded, grid.transform)
+def _refuse_all_flooded(
+    ground_m: np.ndarray, water_surface_m: np.ndarray | float, flood_elevation_m: float | None, dem_path: object
+) -> None:
+    """A water surface above every cell is a unit slip (mm, feet) or the wrong datum: refuse it."""
+    if not np.all(ground_m < water_surface_m):
+        return
+    what = (f"flood_elevation_m = {flood_elevation_m:g} m" if flood_elevation_m is not None
+            else "the water surface raster")
+    raise InputError(
+        f"{what} is above the highest ground of the DEM around the region "
+        f"({float(np.max(ground_m)):.1f} m): everything would flood; check the unit "
+        "(metres, same vertical datum as the DEM)",
+        path=str(dem_path),
+        field="flood_elevation_m",
+    )
+
+
+def _flood_polygons(
+    flooded: np.ndarray, depth_m: np.ndarray, transform: Affine, region: BaseGeometry, target: CRS
+) -> gpd.GeoDataFrame:
+    """The flooded cells as polygons clipped to the region, each with its deepest cell (``depth_m_max``)."""
+    flood_geom = _polygons_of_mask(flooded, transform)
     polys = _explode_polygons(None if flood_geom is None else flood_geom.intersection(region))
-    if len(polys):
-        ids = rasterio.features.rasterize(
-            [(p, i + 1) for i, p in enumerate(polys)],
-            out_shape=ground_m.shape,
-            transform=grid.transform,
-            dtype="int32",
-            all_touched=True,
-        )
-        depth_for_max = np.where(flooded, depth_m, -np.inf)
-        depth_m_max = np.asarray(
-            ndimage.maximum(depth_for_max, labels=ids, index=np.arange(1, len(polys) + 1)),
-            dtype="float64",
-        )
-        depth_m_max[~np.isfinite(depth_m_max)] = np.nan
-        flood = _sort_by_area(
-            gpd.GeoDataFrame({"depth_m_max": depth_m_max}, geometry=list(polys), crs=target)
-        )
-    else:
-        flood = _empty_flood(target)
+    if not len(polys):
+        return _empty_flood(target)
+    ids = rasterio.features.rasterize(
+        [(p, i + 1) for i, p in enumerate(polys)], out_shape=flooded.shape, transform=transform, dtype="int32",
+        all_touched=True,
+    )
+    depth_for_max = np.where(flooded, depth_m, -np.inf)
+    depth_m_max = np.asarray(
+        ndimage.maximum(depth_for_max, labels=ids, index=np.arange(1, len(polys) + 1)), dtype="float64"
+    )
+    depth_m_max[~np.isfinite(depth_m_max)] = np.nan
+    return _sort_by_area(gpd.GeoDataFrame({"depth_m_max": depth_m_max}, geometry=list(polys), crs=target))
 
-    water_geom = _polygons_of_mask(source, grid.transform)
+
+def _water_polygons(source: np.ndarray, transform: Affine, region: BaseGeometry, target: CRS) -> gpd.GeoDataFrame:
+    """The open water as polygons clipped to the region (geometry only)."""
+    water_geom = _polygons_of_mask(source, transform)
     water_polys = _explode_polygons(None if water_geom is None else water_geom.intersection(region))
-    water = _sort_by_area(gpd.GeoDataFrame(geometry=list(water_polys), crs=target)) if len(
-        water_polys
-    ) else gpd.GeoDataFrame(geometry=gpd.GeoSeries([], crs=target), crs=target)
+    if not len(water_polys):
+        return gpd.GeoDataFrame(geometry=gpd.GeoSeries([], crs=target), crs=target)
+    return _sort_by_area(gpd.GeoDataFrame(geometry=list(water_polys), crs=target))
 
+
+def _flood_result(
+    flood: gpd.GeoDataFrame, water: gpd.GeoDataFrame, flooded: np.ndarray, grid: _Grid, region: BaseGeometry,
+    void_cells: int,
+) -> FloodResult:
+    """The :class:`FloodResult` and its figures (areas, shares of region and land)."""
     in_region = rasterio.features.rasterize(
-        [region], out_shape=ground_m.shape, transform=grid.transform, dtype="uint8"
+        [region], out_shape=flooded.shape, transform=grid.transform, dtype="uint8"
     ).astype(bool)
     flooded_area = float(flood.geometry.area.sum())
     water_area = float(water.geometry.area.sum())
     region_area = float(region.area)
     land_area = region_area - water_area
+    flooded_cells = int((flooded & in_region).sum())
     figures = {
         "flooded_area_m2": flooded_area,
-        "flooded_cells": int((flooded & in_region).sum()),
+        "flooded_cells": float(flooded_cells),
         "region_area_m2": region_area,
         "water_area_m2": water_area,
         "region_share": flooded_area / region_area,
         "land_share": flooded_area / land_area if land_area > 0 else 0.0,
         "resolution_m": grid.resolution_m,
-        "void_cells": void_cells,
-        "flood_polygons": len(flood),
+        "void_cells": float(void_cells),
+        "flood_polygons": float(len(flood)),
         "depth_m_max": float(np.nanmax(flood["depth_m_max"])) if len(flood) else 0.0,
     }
     return FloodResult(
         flood=flood,
         water=water,
         flooded_area_m2=flooded_area,
-        flooded_cells=figures["flooded_cells"],
+        flooded_cells=flooded_cells,
         region_area_m2=region_area,
         water_area_m2=water_area,
         region_share=figures["region_share"],
@@ -638,7 +763,7 @@ def flood_from_dem(
 
 
 def sample_elevation_m(
-    dem_path: str | PathLike[str], x_m: np.ndarray, y_m: np.ndarray, crs: str | CRS
+    dem_path: str | PathLike[str], x_m: np.ndarray, y_m: np.ndarray, crs: str | CRS, dem_tile: str | None = None
 ) -> np.ndarray:
     """Ground elevation (m) of the DEM at points ``(x_m, y_m)`` given in ``crs``.
 
@@ -653,7 +778,7 @@ def sample_elevation_m(
     out = np.full(x.shape, np.nan)
     if x.size == 0:
         return out
-    with _open_raster(dem_path, "DEM") as src:
+    with _open_raster(dem_path, "DEM", dem_tile) as src:
         tx = Transformer.from_crs(target, src.crs, always_xy=True)
         sx, sy = tx.transform(x, y)
         inv = ~src.transform

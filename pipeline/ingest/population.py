@@ -160,6 +160,8 @@ def load_tracts(
     layer: str | int | None = None,
     region: BaseGeometry | None = None,
     encoding: str | None = None,
+    max_unjoined_share: float | None = None,
+    max_overlap_share: float | None = None,
 ) -> TractsResult:
     """Census tracts with their population, in the projected CRS ``crs``.
 
@@ -174,6 +176,18 @@ def load_tracts(
     GEOID, or, when ``population_path`` is None, from ``population_column`` on the layer.
     A tract with no population row keeps population 0; a population row with no tract is
     left out; both are reported (:class:`TractsResult`) and warned (:class:`JoinWarning`).
+
+    Join check (``max_unjoined_share``, the scenario's ``people.max_unjoined_share``,
+    default 5 %): the join is refused when more than that share of the tracts has no
+    population row, or when the population table's rows that share the tracts' common
+    id prefix (the state and county of US GEOIDs; every row when there is none) hold
+    more than that share of the population without a tract: a census vintage mismatch
+    (2020 tracts, 2010 table) or GEOIDs that lost their leading zero.  Below it the
+    unjoined ids are warned (:class:`JoinWarning`).
+
+    Overlap check (``max_overlap_share``): tracts that overlap count their people twice;
+    the layer is refused when the area counted more than once exceeds that share of the
+    tracts' total area (real tracts tile the land: slivers from digitising only).
 
     Region: tracts that intersect ``region`` (area > 0) are kept whole in number but
     their geometry is clipped to the region, and their population scaled by the kept
@@ -220,7 +234,13 @@ def load_tracts(
         population[matched] = lookup.reindex(geoid[matched].to_numpy()).to_numpy(dtype="int64")
         joined = int(matched.sum())
         without_pop = sorted(geoid[~matched].tolist())
-        without_tract = sorted(pop_ids[~pop_ids.isin(geoid).to_numpy()].tolist())
+        orphan = ~pop_ids.isin(geoid).to_numpy()
+        without_tract = sorted(pop_ids[orphan].tolist())
+        if max_unjoined_share is not None:
+            _check_join(
+                geoid.to_numpy(), without_pop, pop_ids.to_numpy(), orphan, pop_values,
+                max_share=max_unjoined_share, path=path, population_path=population_path,
+            )
         if without_pop:
             warnings.warn(
                 f"{path}: {len(without_pop)} tract(s) have no population row in {population_path} "
@@ -236,6 +256,8 @@ def load_tracts(
                 stacklevel=2,
             )
 
+    if max_overlap_share is not None:
+        _check_overlap(gdf.geometry.to_numpy(), geoid.to_numpy(), max_share=max_overlap_share, path=path)
     tracts = gpd.GeoDataFrame(
         {"geoid": geoid.to_numpy(), "population": population},
         geometry=gdf.geometry.to_numpy(),
@@ -256,6 +278,78 @@ def load_tracts(
         joined=joined,
         population_total=population_total,
         population_in_region=int(tracts["population"].sum()),
+    )
+
+
+def _common_prefix(ids: np.ndarray) -> str:
+    """The longest prefix every id shares (US GEOIDs of one county: state + county)."""
+    if len(ids) == 0:
+        return ""
+    lo, hi = str(min(ids)), str(max(ids))
+    n = 0
+    while n < min(len(lo), len(hi)) and lo[n] == hi[n]:
+        n += 1
+    return lo[:n]
+
+
+def _check_join(
+    tract_ids: np.ndarray, without_pop: list[str], pop_ids: np.ndarray, orphan: np.ndarray,
+    pop_values: np.ndarray, *, max_share: float, path: object, population_path: object,
+) -> None:
+    """Refuse a join that leaves more than ``max_share`` of the tracts or of the people unjoined.
+
+    Tracts side: tracts without a population row / tracts.  Table side: people in rows
+    without a tract / people in the rows that share the tracts' common id prefix (a
+    state-wide table for one county's tracts is not a mismatch).
+    """
+    n_tracts = len(tract_ids)
+    tract_share = len(without_pop) / n_tracts if n_tracts else 0.0
+    prefix = _common_prefix(tract_ids)
+    in_scope = np.char.startswith(pop_ids.astype(str), prefix) if prefix else np.ones(len(pop_ids), bool)
+    scope_people = float(pop_values[in_scope].sum())
+    lost_people = float(pop_values[orphan & in_scope].sum())
+    n_orphan = int((orphan & in_scope).sum())
+    people_share = lost_people / scope_people if scope_people > 0 else float(n_orphan > 0)
+    if tract_share <= max_share and people_share <= max_share:
+        return
+    orphan_ids = sorted(pop_ids[orphan & in_scope].tolist())
+    scope = f" with the tracts' id prefix {prefix!r}" if prefix else ""
+    raise InputError(
+        f"the join of tracts ({Path(str(path)).name}) and population table on GEOID left "
+        f"{len(without_pop)} of {n_tracts} tracts ({100 * tract_share:.1f} %) without population, "
+        f"e.g. {without_pop[:2]}, and {n_orphan} population rows{scope} holding {lost_people:,.0f} "
+        f"of {scope_people:,.0f} people "
+        f"({100 * people_share:.1f} %) without a tract, e.g. {orphan_ids[:2]}; more than the "
+        f"{100 * max_share:g} % accepted (people.max_unjoined_share): a census vintage mismatch "
+        "(2020 tracts, 2010 table) or ids that lost their leading zero (people.geoid_width)?",
+        path=population_path,
+        field="people.max_unjoined_share",
+    )
+
+
+def _check_overlap(geoms: np.ndarray, ids: np.ndarray, *, max_share: float, path: object) -> None:
+    """Refuse tracts that overlap by more than ``max_share`` of their total area (people counted twice)."""
+    geoms = _valid(geoms)
+    total = float(shapely.area(geoms).sum())
+    if total <= 0:
+        return
+    tree = shapely.STRtree(geoms)
+    a, b = tree.query(geoms, predicate="intersects")
+    pair = a < b
+    a, b = a[pair], b[pair]
+    if len(a) == 0:
+        return
+    overlap = shapely.area(shapely.intersection(geoms[a], geoms[b]))
+    share = float(overlap.sum()) / total
+    if share <= max_share:
+        return
+    worst = int(np.argmax(overlap))
+    raise InputError(
+        f"tracts overlap: {100 * share:.1f} % of their area is covered more than once (above the "
+        f"{100 * max_share:g} % accepted), so their people would be counted twice; e.g. {ids[a[worst]]!r} and "
+        f"{ids[b[worst]]!r} share {overlap[worst] / 1e6:.3f} km²",
+        path=path,
+        field="geometry",
     )
 
 

@@ -3,6 +3,11 @@
 Given either a bounding box (``minx, miny, maxx, maxy`` in ``bbox_crs``, by default
 longitude/latitude in EPSG:4326) or a polygon file (any vector format
 :func:`pipeline.ingest._vector.read_vector` reads; all its polygons are unioned).
+
+:func:`utm_crs` gives the CRS a scenario without ``crs`` works in: the WGS 84 UTM zone
+holding the region's centre (pyproj's ``query_utm_crs_info``), so that a city anywhere
+is measured in metres with the small scale error of its own zone (at most 0.04 % inside
+a zone, against several percent two zones away).
 """
 
 from __future__ import annotations
@@ -13,13 +18,15 @@ from os import PathLike
 import numpy as np
 import shapely
 from pyproj import CRS, Transformer
+from pyproj.aoi import AreaOfInterest
+from pyproj.database import query_utm_crs_info
 from pyproj.exceptions import CRSError
 from shapely.geometry import MultiPolygon, Polygon, box
 
 from pipeline.errors import InputError
 from pipeline.ingest._vector import polygons_only, projected_crs, read_vector, to_projected
 
-__all__ = ["study_region"]
+__all__ = ["study_region", "utm_crs", "bbox_centre_lonlat", "polygon_centre_lonlat"]
 
 #: points per bbox edge when the box is reprojected (its edges curve in the target CRS)
 _EDGE_POINTS = 21
@@ -60,6 +67,7 @@ def study_region(
         )
     if bbox is not None:
         return _bbox_region(bbox, bbox_crs, target)
+    assert polygon_path is not None  # one of the two, checked above
     gdf = read_vector(polygon_path, what="region polygon")
     gdf = polygons_only(to_projected(gdf, target, polygon_path), polygon_path, "region polygon")
     region = shapely.union_all(gdf.geometry.to_numpy())
@@ -99,3 +107,41 @@ def _bbox_region(bbox: Sequence[float], bbox_crs: str, target: CRS) -> Polygon:
     if not region.is_valid:
         region = shapely.make_valid(region)
     return region
+
+
+def utm_crs(lon: float, lat: float) -> str:
+    """``"EPSG:326zz"`` / ``"EPSG:327zz"``: the WGS 84 UTM zone holding (lon, lat) in degrees.
+
+    pyproj's ``query_utm_crs_info`` over the point; on a zone edge the lower EPSG code.
+    """
+    if not (np.isfinite(lon) and np.isfinite(lat) and -180 <= lon <= 180 and -80 <= lat <= 84):
+        raise InputError(
+            f"region centre ({lon:.4f}, {lat:.4f}) has no UTM zone (longitude -180..180, latitude -80..84); "
+            "give the scenario a projected CRS in metres (crs)",
+            field="crs",
+        )
+    found = query_utm_crs_info(
+        datum_name="WGS 84", area_of_interest=AreaOfInterest(float(lon), float(lat), float(lon), float(lat))
+    )
+    codes = sorted(int(c.code) for c in found if c.auth_name == "EPSG" and not c.deprecated)
+    if not codes:
+        raise InputError(f"no UTM zone found for ({lon:.4f}, {lat:.4f}); set crs", field="crs")
+    return f"EPSG:{codes[0]}"
+
+
+def bbox_centre_lonlat(bbox: Sequence[float], bbox_crs: str | CRS) -> tuple[float, float]:
+    """Longitude and latitude (degrees) of the centre of a bbox given in ``bbox_crs``."""
+    minx, miny, maxx, maxy = (float(v) for v in bbox)
+    try:
+        tx = Transformer.from_crs(CRS.from_user_input(bbox_crs), "EPSG:4326", always_xy=True)
+    except CRSError as exc:
+        raise InputError(f"invalid bbox CRS {bbox_crs!r}: {exc}", field="region.bbox_crs") from None
+    lon, lat = tx.transform((minx + maxx) / 2, (miny + maxy) / 2)
+    return float(lon), float(lat)
+
+
+def polygon_centre_lonlat(polygon_path: str | PathLike[str]) -> tuple[float, float]:
+    """Longitude and latitude (degrees) of the centre of a polygon file's bounds."""
+    gdf = read_vector(polygon_path, what="region polygon").to_crs("EPSG:4326")
+    minx, miny, maxx, maxy = gdf.total_bounds
+    return float((minx + maxx) / 2), float((miny + maxy) / 2)

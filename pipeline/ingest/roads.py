@@ -5,7 +5,9 @@
 * OSM XML (``.osm``, ``.osm.bz2``, ``.xml``) through ``osmnx.graph_from_xml`` (local, no
   network access), or a GraphML file written by ``osmnx.save_graphml``;
 * a line layer (shapefile, zipped shapefile, GeoPackage, GeoJSON) of OSM lines without
-  node ids, such as an ``ogr2ogr`` OSM export with an ``other_tags`` hstore column;
+  node ids, such as an ``ogr2ogr`` OSM export with an ``other_tags`` hstore column, or an
+  OSM PBF extract read directly by GDAL's OSM driver (its ``lines`` layer unless ``layer``
+  names another);
 
 and returns the contract's ``roads`` table (without ``area_id``) plus a nodes table, in a
 projected CRS (metres). Both paths share the same steps after reading:
@@ -75,6 +77,9 @@ DEFAULT_DRIVABLE: tuple[str, ...] = rd.DRIVABLE_HIGHWAY
 
 OSM_XML_SUFFIXES: tuple[str, ...] = (".osm", ".osm.bz2", ".xml", ".osm.xml")
 GRAPHML_SUFFIXES: tuple[str, ...] = (".graphml",)
+#: OSM PBF, read by GDAL's OSM driver as line layers; without ``layer`` its ways, :data:`OSM_WAYS_LAYER`
+PBF_SUFFIXES: tuple[str, ...] = (".pbf",)
+OSM_WAYS_LAYER = "lines"
 
 #: OSM tags read for every way (beyond ``highway``).
 WAY_TAGS: tuple[str, ...] = (
@@ -907,6 +912,9 @@ def load_roads(
     if kind in ("osm_xml", "graphml"):
         links, nodes = _read_osm_graph(path, kind, drivable, target, report)
     else:
+        if layer is None and path.name.lower().endswith(PBF_SUFFIXES):
+            layer = OSM_WAYS_LAYER  # GDAL's OSM driver lists 'points' first; the ways are 'lines'
+            report["layer"] = layer
         links, nodes = _line_layer_links(path, target, drivable=drivable,
                                          encoding=encoding, layer=layer,
                                          snap_tolerance_m=snap_tolerance_m, report=report)
