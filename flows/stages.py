@@ -209,7 +209,9 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
             "flood_polygons": len(flood),
         }
     if len(flood) == 0:
-        raise InputError("the flood does not reach the study region: nothing to evacuate", field="hazard")
+        why = (f": no land below the flood elevation ({h.flood_elevation_m:g} m) is connected to open water "
+               "(ground <= hazard.sea_level_m); check that the DEM is in metres" if h.method == "dem" else "")
+        raise InputError(f"the flood does not reach the study region: nothing to evacuate{why}", field="hazard")
     return HazardOut(region=region, flood=flood, water=water, figures=figures)
 
 
@@ -392,10 +394,8 @@ def _check_placed(placed: float, unplaced: float, max_share: float) -> None:
     share = unplaced / total if total > 0 else 0.0
     where = ("their tract has no road link whose midpoint lies in the flooded land (a flood or DEM in the "
              "wrong unit, a sea_level_m too high, or roads that miss the flood)")
-    bounds.at_most(
-        100 * share, 100 * max_share, what=f"the share of evacuees left unplaced ({unplaced:,.0f} of {total:,.0f}, %)",
-        setting="traffic.max_unplaced_share", detail=where,
-    )
+    bounds.share_at_most(unplaced, total, max_share, what="evacuees cannot be placed on a road",
+                         setting="traffic.max_unplaced_share", detail=where)
     if round(unplaced) >= 1:
         log.warning("%s of %s evacuees (%.1f %%) cannot be placed on a road and are left out: %s",
                     f"{unplaced:,.0f}", f"{total:,.0f}", 100 * share, where)
@@ -533,9 +533,8 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     links = zn.zone_links(zxy, z.zone_link_max_m)
     _, comp = zn.zone_graph_components(len(zones), links)
     usable = len(zones) - len(rep.unusable_zones)
-    bounds.at_least(
-        usable / len(zones), z.min_usable_share, what=f"the share of usable zones ({usable} of {len(zones)})",
-        setting="zones.min_usable_share",
+    bounds.share_at_least(
+        usable, len(zones), z.min_usable_share, what="zones are usable", setting="zones.min_usable_share",
         detail=(f"a zone is usable when a UAV can fly there from a recharge site, cover it and fly back within "
                 f"the battery (2 e(z) + 1 <= B = {s.fleet.battery_steps}); {len(links)} zone links under "
                 f"zones.zone_link_max_m = {z.zone_link_max_m:g} m, {comp['n_components']} zone-graph components"),

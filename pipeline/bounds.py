@@ -21,7 +21,8 @@ from os import PathLike
 from pipeline.errors import InputError
 
 __all__ = [
-    "MAX_RASTER_CELLS", "MAX_VEHICLES", "MAX_LINK_STEPS", "at_least", "at_most", "within_limit",
+    "MAX_RASTER_CELLS", "MAX_VEHICLES", "MAX_LINK_STEPS", "at_least", "share_at_least", "share_at_most",
+    "within_limit",
 ]
 
 #: cells of one raster window read, or of the working grid (float64: 800 MB at the limit)
@@ -51,16 +52,30 @@ def at_least(
         )
 
 
-def at_most(
-    value: float, ceiling: float, *, what: str, setting: str, detail: str = "",
-    path: str | PathLike[str] | None = None,
+def share_at_most(
+    part: float, whole: float, ceiling: float, *, what: str, setting: str, detail: str = "",
 ) -> None:
-    """InputError unless ``value <= ceiling`` (a share or count above what a sane build has)."""
-    if not value <= ceiling:
+    """InputError if ``part / whole > ceiling``: '<part> of <whole> <what> (<x> %), above the <c> % accepted'."""
+    share = part / whole if whole > 0 else 0.0
+    if share > ceiling:
+        more = f": {detail}" if detail else ""
+        raise InputError(
+            f"{_num(part)} of {_num(whole)} {what} ({100 * share:.1f} %), above the {100 * ceiling:g} % accepted "
+            f"({setting}){more}",
+            field=setting,
+        )
+
+
+def share_at_least(
+    part: float, whole: float, floor: float, *, what: str, setting: str, detail: str = "",
+) -> None:
+    """InputError if ``part / whole < floor``: 'only <part> of <whole> <what> (<x> %), below the floor of <f> %'."""
+    share = part / whole if whole > 0 else 0.0
+    if share < floor:
         more = f"; {detail}" if detail else ""
         raise InputError(
-            f"{what} is {_num(value)}, above the {_num(ceiling)} accepted ({setting}){more}",
-            path=path,
+            f"only {_num(part)} of {_num(whole)} {what} ({100 * share:.1f} %), below the floor of {100 * floor:g} % "
+            f"({setting}): the build would mean nothing{more}",
             field=setting,
         )
 

@@ -50,6 +50,7 @@ class BadInput:
     out: Path | None = None  # output root that must hold no new build
     names_file: str | None = None  # a file name the line must name
     exit_code: int = 2
+    absent: list[str] = field(default_factory=list)  # text the line must NOT hold (a file's content)
 
 
 @dataclass
@@ -470,8 +471,8 @@ def osm_billion_laughs_bz2(tmp: Path, city: Path) -> BadInput:
     scn = setup(tmp, city, roads={"path": "roads.osm.bz2"})
     text = (tmp / "data" / "roads.osm").read_text()
     head, rest = text.split("\n", 1)
-    ents = ['<!ENTITY lol "lol">'] + [f'<!ENTITY lol{i} "{("&lol" + str(i - 1) + ";") * 10 if i > 1 else "&lol;" * 10}">'
-                                      for i in range(1, 10)]
+    ents = ['<!ENTITY lol "lol">'] + [
+        f'<!ENTITY lol{i} "{("&lol" + str(i - 1) + ";") * 10 if i > 1 else "&lol;" * 10}">' for i in range(1, 10)]
     dtd = "<!DOCTYPE osm [\n" + "\n".join(ents) + "\n]>"
     rest = rest.replace('generator="uavcover-synthetic"', 'generator="&lol9;"', 1)
     (tmp / "data" / "roads.osm.bz2").write_bytes(bz2.compress((head + "\n" + dtd + "\n" + rest).encode()))
@@ -556,6 +557,186 @@ def matsim_events_not_gzip(tmp: Path, city: Path) -> BadInput:
     return BadInput(args, ["truncated or corrupt"], names_file="events.xml.gz")
 
 
+# ----------------------------------------------------------------------------- units, CRS, meaningless builds
+def crs_in_feet(tmp: Path, city: Path) -> BadInput:
+    # California zone 3 in US survey feet: every _m column would be in feet
+    return build(setup(tmp, city, crs="EPSG:2227"), ["crs", "US survey foot", "not metres"], kind="config error")
+
+
+def crs_geographic(tmp: Path, city: Path) -> BadInput:
+    return build(setup(tmp, city, crs="EPSG:4326"), ["crs", "geographic"], kind="config error")
+
+
+def population_geoid_lost_leading_zero(tmp: Path, city: Path) -> BadInput:
+    # a spreadsheet turned "06999010100" into the number 6999010100: no row joins
+    scn = setup(tmp, city)
+    p = tmp / "data" / "population.csv"
+    p.write_text(p.read_text().replace("\n0", "\n"))
+    return build(scn, ["13 of 13 tracts (100.0 %) without population", "people.max_unjoined_share",
+                       "'6999010100'"], names_file="population.csv")
+
+
+def tracts_overlapping(tmp: Path, city: Path) -> BadInput:
+    # every tract twice (a second copy under new GEOIDs, with its own population row)
+    scn = setup(tmp, city)
+    import pandas as pd
+
+    def spoil(g):
+        twin = g.assign(GEOID=g["GEOID"].str.replace("06999", "06998", regex=False))
+        return pd.concat([g, twin], ignore_index=True)
+
+    _rewrite_tracts(tmp / "data", spoil, driver="GPKG", layer="tracts")
+    p = tmp / "data" / "population.csv"
+    lines = p.read_text().splitlines()
+    p.write_text("\n".join(lines + [ln.replace("06999", "06998", 1) for ln in lines[1:]]) + "\n")
+    return build(scn, ["tracts overlap", "counted twice"], names_file="tracts.gpkg")
+
+
+def dem_in_feet(tmp: Path, city: Path) -> BadInput:
+    scn = setup(tmp, city)
+
+    def spoil(arr, prof):
+        return arr * (arr != prof["nodata"]) * 3.28084 + prof["nodata"] * (arr == prof["nodata"]), prof
+
+    _rewrite_dem(tmp / "data" / "dem.tif", spoil)
+    return build(scn, ["traffic.max_unplaced_share", "evacuees cannot be placed on a road (100.0 %)", "wrong unit"])
+
+
+def sea_level_100(tmp: Path, city: Path) -> BadInput:
+    # all ground below 100 m is "sea": no land is left to flood
+    return build(setup(tmp, city, hazard={"sea_level_m": 100.0}), ["nothing to evacuate", "hazard.sea_level_m"])
+
+
+def zone_links_too_short(tmp: Path, city: Path) -> BadInput:
+    return build(setup(tmp, city, zones={"zone_link_max_m": 0.001}),
+                 ["only 2 of 12 zones are usable", "zones.min_usable_share", "zone_link_max_m = 0.001"])
+
+
+def flood_reaches_few_people(tmp: Path, city: Path) -> BadInput:
+    # a flood polygon of 30 m x 30 m on the shore: a handful of people
+    scn = setup(tmp, city, hazard={"method": "layer", "flood_layer": "flood.geojson"})
+    import geopandas as gpd
+    from shapely.geometry import box
+
+    meta = json.loads((tmp / "data" / "city.json").read_text())
+    x0, y0 = meta["bbox_m"][0] + 1100.0, meta["bbox_m"][1] + 300.0
+    gpd.GeoDataFrame(geometry=[box(x0, y0, x0 + 30, y0 + 30)], crs=meta["crs"]).to_file(
+        tmp / "data" / "flood.geojson", driver="GeoJSON")
+    return build(scn, ["evacuees", "below the floor of 100", "people.min_evacuees"])
+
+
+def population_1e9_per_tract(tmp: Path, city: Path) -> BadInput:
+    scn = setup(tmp, city)
+    import pandas as pd
+
+    pop = pd.read_csv(tmp / "data" / "population.csv", dtype=str)
+    _population(tmp / "data", [(str(i), "1000000000") for i in range(len(pop))])
+    return build(scn, ["MAX_VEHICLES", "refused before allocating"])
+
+
+def dem_huge_sparse_geotiff(tmp: Path, city: Path) -> BadInput:
+    # 40,000 x 35,000 pixels of 0.2 m (1.4e9), tiled and sparse: a few KB on disk
+    scn = setup(tmp, city)
+    import numpy as np
+    import rasterio
+    from affine import Affine
+
+    meta = json.loads((tmp / "data" / "city.json").read_text())
+    x0, y1 = meta["bbox_m"][0], meta["bbox_m"][1] + 7000.0
+    prof = {"driver": "GTiff", "width": 40_000, "height": 35_000, "count": 1, "dtype": "float32",
+            "crs": meta["crs"], "transform": Affine(0.2, 0, x0, 0, -0.2, y1), "tiled": True,
+            "sparse_ok": True, "compress": "deflate", "nodata": -9999.0}
+    with rasterio.open(tmp / "data" / "dem.tif", "w", **prof) as dst:
+        dst.write(np.full((256, 256), 5.0, "float32"), 1, window=rasterio.windows.Window(0, 0, 256, 256))
+    return build(scn, ["MAX_RASTER_CELLS", "hazard.resolution_m"], names_file="dem.tif")
+
+
+def dem_hgt_without_tile_name(tmp: Path, city: Path) -> BadInput:
+    scn = setup(tmp, city, hazard={"dem": "elevation.hgt"})
+    (tmp / "data" / "elevation.hgt").write_bytes(b"\0\0" * 1201 * 1201)
+    return build(scn, ["SRTM", "N37W123.hgt", "hazard.dem_tile"], names_file="elevation.hgt")
+
+
+# ----------------------------------------------------------------------------- one line, never a traceback
+def _shapefile_tracts(tmp: Path, prj: str | None = None, to_crs: Any = None, set_crs: Any = None) -> None:
+    shp = tmp / "shp"
+    shp.mkdir()
+
+    def change(g):
+        g = g.to_crs(to_crs) if to_crs is not None else g
+        return g.set_crs(set_crs, allow_override=True) if set_crs is not None else g
+
+    _rewrite_tracts(tmp / "data", change, name="../shp/tracts.shp", driver="ESRI Shapefile")
+    if prj is not None:
+        (shp / "tracts.prj").write_text(prj)
+    with zipfile.ZipFile(tmp / "data" / "tracts.zip", "w", zipfile.ZIP_DEFLATED) as zf:
+        for f in sorted(shp.iterdir()):
+            zf.write(f, f.name)
+
+
+def tracts_prj_local_cs(tmp: Path, city: Path) -> BadInput:
+    scn = setup(tmp, city, people={"tracts": "tracts.zip"})
+    _shapefile_tracts(tmp, prj='LOCAL_CS["arbitrary",UNIT["metre",1],AXIS["X",EAST],AXIS["Y",NORTH]]')
+    return build(scn, ["LOCAL_CS", "local (engineering) CRS"], names_file="tracts.zip")
+
+
+def tracts_metres_declared_degrees(tmp: Path, city: Path) -> BadInput:
+    scn = setup(tmp, city, people={"tracts": "tracts.zip"})
+    _shapefile_tracts(tmp, to_crs="EPSG:32610", set_crs="EPSG:4326")
+    return build(scn, ["metres declared as degrees", "crs"], names_file="tracts.zip")
+
+
+def _osm_node_attr(tmp: Path, attr: str, value: str) -> None:
+    import re
+
+    p = tmp / "data" / "roads.osm"
+    p.write_text(re.sub(f'(<node [^>]*?\\b{attr}=)"[^"]+"', f'\\1"{value}"', p.read_text(), count=1))
+
+
+def osm_lat_95(tmp: Path, city: Path) -> BadInput:
+    scn = setup(tmp, city)
+    _osm_node_attr(tmp, "lat", "95.0000000")
+    return build(scn, ["lat = 95", "-90..90"], names_file="roads.osm")
+
+
+def osm_lat_nan(tmp: Path, city: Path) -> BadInput:
+    scn = setup(tmp, city)
+    _osm_node_attr(tmp, "lat", "NaN")
+    return build(scn, ["lat = 'NaN'", "-90..90"], names_file="roads.osm")
+
+
+def graphml_node_without_x(tmp: Path, city: Path) -> BadInput:
+    import re
+
+    import osmnx as ox
+
+    scn = setup(tmp, city, roads={"path": "roads.graphml"})
+    g = ox.graph_from_xml(tmp / "data" / "roads.osm", simplify=False, retain_all=True)
+    ox.save_graphml(g, tmp / "data" / "roads.graphml")
+    p = tmp / "data" / "roads.graphml"
+    text = p.read_text()
+    x_key = re.search(r'<key id="(d\d+)" for="node" attr.name="x"', text).group(1)
+    p.write_text(re.sub(f'<data key="{x_key}">[^<]*</data>', "", text, count=1))
+    return build(scn, ["has no 'x' coordinate"], names_file="roads.graphml")
+
+
+def osm_utf16_doctype_without_bom(tmp: Path, city: Path) -> BadInput:
+    scn = setup(tmp, city)
+    p = tmp / "data" / "roads.osm"
+    body = p.read_text().split("\n", 1)[1]  # no XML declaration: the file starts with <!DOCTYPE
+    xxe = '<!DOCTYPE osm [ <!ENTITY xxe SYSTEM "file:///etc/passwd"> ]>\n'
+    p.write_bytes((xxe + body).encode("utf-16-le"))
+    return build(scn, ["DOCTYPE", "refused before parsing"], names_file="roads.osm")
+
+
+def population_is_a_system_file(tmp: Path, city: Path) -> BadInput:
+    bad = build(setup(tmp, city, people={"population": "/etc/os-release"}), ["not a population table"],
+                names_file="os-release")
+    first = Path("/etc/os-release").read_text().splitlines()[0]
+    bad.absent = [first, first.split("=", 1)[0]]  # neither the line nor its key
+    return bad
+
+
 # ----------------------------------------------------------------------------- output
 def output_root_under_file(tmp: Path, city: Path) -> BadInput:
     scn = setup(tmp, city)
@@ -621,6 +802,32 @@ CASES: list[Case] = [
     Case("matsim_events_truncated_gz", "MATSim events .gz truncated", matsim_events_truncated_gz),
     Case("matsim_events_not_gzip", "MATSim events: gzip magic, garbage body", matsim_events_not_gzip),
     Case("output_root_under_file", "output root below a regular file (unwritable)", output_root_under_file),
+    Case("crs_in_feet", "scenario file: `crs = \"EPSG:2227\"` (US survey feet)", crs_in_feet),
+    Case("crs_geographic", "scenario file: `crs = \"EPSG:4326\"` (degrees)", crs_geographic),
+    Case("population_geoid_lost_leading_zero", "population CSV: GEOIDs lost their leading zero (0 of 13 join)",
+         population_geoid_lost_leading_zero),
+    Case("tracts_overlapping", "tracts: every tract twice under new GEOIDs (people counted twice)",
+         tracts_overlapping),
+    Case("dem_in_feet", "DEM heights in feet (x 3.28)", dem_in_feet),
+    Case("sea_level_100", "scenario file: `hazard.sea_level_m = 100`", sea_level_100),
+    Case("zone_links_too_short", "scenario file: `zones.zone_link_max_m = 0.001` (10 of 12 zones unusable)",
+         zone_links_too_short),
+    Case("flood_reaches_few_people", "flood layer of 30 m x 30 m (a handful of evacuees)", flood_reaches_few_people),
+    Case("population_1e9_per_tract", "population CSV: 1e9 people in every tract (inside the per-unit bound)",
+         population_1e9_per_tract),
+    Case("dem_huge_sparse_geotiff", "DEM: sparse GeoTIFF of 40,000 x 35,000 pixels of 0.2 m (a few KB)",
+         dem_huge_sparse_geotiff),
+    Case("dem_hgt_without_tile_name", "DEM: an SRTM-sized `.hgt` not named after its tile", dem_hgt_without_tile_name),
+    Case("tracts_prj_local_cs", "tracts zipped shapefile whose `.prj` is a LOCAL_CS", tracts_prj_local_cs),
+    Case("tracts_metres_declared_degrees", "tracts in UTM metres with a `.prj` saying EPSG:4326",
+         tracts_metres_declared_degrees),
+    Case("osm_lat_95", "OSM XML: a node at lat = 95", osm_lat_95),
+    Case("osm_lat_nan", "OSM XML: a node at lat = NaN", osm_lat_nan),
+    Case("graphml_node_without_x", "GraphML roads: a node without `x`", graphml_node_without_x),
+    Case("osm_utf16_doctype_without_bom", "OSM XML in UTF-16LE without BOM, starting with an XXE `<!DOCTYPE`",
+         osm_utf16_doctype_without_bom),
+    Case("population_is_a_system_file", "`people.population = \"/etc/os-release\"` (not a table: nothing echoed)",
+         population_is_a_system_file),
 ]
 
 

@@ -119,8 +119,8 @@ def test_vintage_mismatch_stops_at_the_people_stage_in_one_line(tmp_path: Path, 
     assert line.startswith("uavcover: input error: ") and "population.csv" in line
     assert "3 of 4 tracts (75.0 %) without population" in line
     assert "'24510000101', '24510000102'" in line  # two tract ids ...
-    assert "3 population rows" in line and "'24510000100', '24510000200'" in line  # ... and two rows
-    assert "3,300 of 4,000 people (82.5 %)" in line  # 000100, 000200, 000400: 900 + 1100 + 1300
+    assert "3 population rows without a tract, e.g. ['24510000100', '24510000200']" in line  # ... and two rows
+    assert "holding 3,300 of its 4,000 people, 82.5 %" in line  # 000100, 000200, 000400: 900 + 1100 + 1300
     assert "people.max_unjoined_share" in line
     assert "stage people" not in err and "stage roads" not in err  # stopped there, roads never ran
     assert not (tmp_path / "out" / "tiny").exists()

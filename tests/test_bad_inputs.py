@@ -91,6 +91,8 @@ def test_bad_input_gives_one_clear_line_and_publishes_nothing(
     assert line.startswith(f"uavcover: {bad.kind}: "), line
     for frag in bad.expect:
         assert frag.lower() in line.lower(), (frag, line)
+    for text in bad.absent:
+        assert text not in err, (text, err)
     assert "Traceback" not in err
     if bad.out is not None:
         target = bad.out / bi.NAME

@@ -26,7 +26,7 @@ import pandas as pd
 import pyogrio
 import shapely
 from pyproj import CRS
-from pyproj.exceptions import CRSError
+from pyproj.exceptions import CRSError, ProjError
 
 from pipeline.errors import InputError
 from pipeline.ingest._archive import check_archive
@@ -182,19 +182,63 @@ def projected_crs(crs: str | CRS, *, field: str = "crs") -> CRS:
 
 
 def to_projected(
-    gdf: gpd.GeoDataFrame, crs: str | CRS, path: str | PathLike[str] | None = None
+    gdf: gpd.GeoDataFrame, crs: str | CRS, path: str | PathLike[str] | None = None, what: str = "layer"
 ) -> gpd.GeoDataFrame:
     """Reproject ``gdf`` to the projected scenario CRS ``crs`` (metres).
 
-    A layer in a geographic CRS (EPSG:4326, CRS84) is simply reprojected; a layer
-    without CRS is an InputError naming ``path``.
+    A layer in a geographic CRS (EPSG:4326, CRS84) is simply reprojected.  Refused in one
+    line naming ``path`` and ``crs``: a layer without CRS, a local (engineering) CRS such
+    as a ``.prj`` holding ``LOCAL_CS`` (not tied to the Earth: no transformation exists),
+    coordinates outside -180..180 / -90..90 in a CRS that says degrees (metres declared as
+    degrees), and a reprojection that yields non-finite coordinates.
     """
     target = projected_crs(crs)
     if gdf.crs is None:
-        raise InputError("layer has no coordinate reference system", path=path)
-    if CRS.from_user_input(gdf.crs) == target:
+        raise InputError(f"{what} has no coordinate reference system", path=path, field="crs")
+    source = CRS.from_user_input(gdf.crs)
+    if source == target:
         return gdf.set_crs(target, allow_override=True)
-    return gdf.to_crs(target)
+    if source.is_engineering:
+        raise InputError(
+            f"{what} is in a local (engineering) CRS {source.name!r} (a .prj with LOCAL_CS), not tied to the "
+            "Earth, so it cannot be placed in the scenario's CRS; expected a geographic or projected CRS "
+            "such as EPSG:4326",
+            path=path,
+            field="crs",
+        )
+    if source.is_geographic:
+        _check_degrees(gdf, source, path, what)
+    try:
+        out = gdf.to_crs(target)
+    except (ProjError, CRSError) as exc:
+        raise InputError(
+            f"{what}: CRS {source.name!r} cannot be transformed to {target.to_string()} ({exc})",
+            path=path,
+            field="crs",
+        ) from None
+    xy = shapely.get_coordinates(out.geometry.to_numpy())
+    if not np.isfinite(xy).all():
+        raise InputError(
+            f"{what}: {int((~np.isfinite(xy).all(axis=1)).sum())} coordinate(s) cannot be projected to "
+            f"{target.to_string()} (outside its valid area?)",
+            path=path,
+            field="crs",
+        )
+    return out
+
+
+def _check_degrees(gdf: gpd.GeoDataFrame, source: CRS, path: object, what: str) -> None:
+    """Coordinates of a layer whose CRS is in degrees must be longitudes and latitudes."""
+    minx, miny, maxx, maxy = gdf.total_bounds
+    if np.isfinite([minx, miny, maxx, maxy]).all() and minx >= -180 and maxx <= 180 and miny >= -90 and maxy <= 90:
+        return
+    raise InputError(
+        f"{what}: coordinates reach ({minx:.6g}, {miny:.6g}) .. ({maxx:.6g}, {maxy:.6g}), outside longitude "
+        f"-180..180 / latitude -90..90, yet its CRS {source.name!r} is in degrees: coordinates in metres "
+        "declared as degrees? Give the layer its true CRS (its .prj or GeoJSON crs)",
+        path=str(path) if path is not None else None,
+        field="crs",
+    )
 
 
 def require_columns(

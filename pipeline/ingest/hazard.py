@@ -164,7 +164,7 @@ def read_flood_layer(
             )
         gdf = gdf.assign(_depth_m=depth.astype("float64") * float(depth_to_m))
     gdf = polygons_only(gdf, path, "flood layer")
-    gdf = to_projected(gdf, target, path)
+    gdf = to_projected(gdf, target, path, "flood layer")
     # repair again: reprojection can make a valid ring self-touch
     gdf = polygons_only(gdf, path, "flood layer")
 

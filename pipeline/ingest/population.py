@@ -207,7 +207,7 @@ def load_tracts(
     gdf = polygons_only(gdf, path, "tracts")
     # repair again after reprojection: it can make a valid ring self-touch (11 of the
     # 195 SF tracts become invalid in EPSG:32610)
-    gdf = polygons_only(to_projected(gdf, target, path), path, "tracts")
+    gdf = polygons_only(to_projected(gdf, target, path, "tracts"), path, "tracts")
 
     layer_width = None if geoid_width is None else max(geoid_width - len(geoid_prefix), 0)
     code = _ids_as_text(gdf[geoid_column], path=path, column=geoid_column, width=layer_width)
@@ -312,14 +312,14 @@ def _check_join(
     people_share = lost_people / scope_people if scope_people > 0 else float(n_orphan > 0)
     if tract_share <= max_share and people_share <= max_share:
         return
-    orphan_ids = sorted(pop_ids[orphan & in_scope].tolist())
+    orphan_ids = sorted(pop_ids[orphan & in_scope].tolist()) or sorted(pop_ids[orphan].tolist())
     scope = f" with the tracts' id prefix {prefix!r}" if prefix else ""
     raise InputError(
         f"the join of tracts ({Path(str(path)).name}) and population table on GEOID left "
         f"{len(without_pop)} of {n_tracts} tracts ({100 * tract_share:.1f} %) without population, "
-        f"e.g. {without_pop[:2]}, and {n_orphan} population rows{scope} holding {lost_people:,.0f} "
-        f"of {scope_people:,.0f} people "
-        f"({100 * people_share:.1f} %) without a tract, e.g. {orphan_ids[:2]}; more than the "
+        f"e.g. {without_pop[:2]}, and {int(orphan.sum())} population rows without a tract, e.g. {orphan_ids[:2]} "
+        f"({n_orphan} of them{scope}, holding {lost_people:,.0f} of its {scope_people:,.0f} people, "
+        f"{100 * people_share:.1f} %); more than the "
         f"{100 * max_share:g} % accepted (people.max_unjoined_share): a census vintage mismatch "
         "(2020 tracts, 2010 table) or ids that lost their leading zero (people.geoid_width)?",
         path=population_path,
@@ -360,6 +360,15 @@ def _read_population_csv(path: str | PathLike[str], geoid_column: str, populatio
         df = pd.read_csv(path, dtype=str, keep_default_na=False, na_values=[""])
     except Exception as exc:  # pandas.errors.ParserError, UnicodeDecodeError, EmptyDataError
         raise InputError(f"cannot read population CSV: {exc}", path=path) from None
+    if geoid_column not in df.columns and population_column not in df.columns:
+        # not the table expected (any text file parses as a CSV): name no column, echo nothing of it
+        raise InputError(
+            f"not a population table: its first line names neither {geoid_column!r} nor {population_column!r} "
+            f"({len(df.columns)} column(s)); expected a CSV with a header such as GEOID,P001001 "
+            "(people.population_geoid_column, people.population_column)",
+            path=path,
+            field=population_column,
+        )
     require_columns(df, [geoid_column, population_column], path, "population table")
     return df
 

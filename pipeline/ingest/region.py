@@ -69,7 +69,7 @@ def study_region(
         return _bbox_region(bbox, bbox_crs, target)
     assert polygon_path is not None  # one of the two, checked above
     gdf = read_vector(polygon_path, what="region polygon")
-    gdf = polygons_only(to_projected(gdf, target, polygon_path), polygon_path, "region polygon")
+    gdf = polygons_only(to_projected(gdf, target, polygon_path, "region polygon"), polygon_path, "region polygon")
     region = shapely.union_all(gdf.geometry.to_numpy())
     if region.is_empty or region.area <= 0:
         raise InputError("region polygon has zero area", path=polygon_path, field="geometry")
@@ -142,6 +142,8 @@ def bbox_centre_lonlat(bbox: Sequence[float], bbox_crs: str | CRS) -> tuple[floa
 
 def polygon_centre_lonlat(polygon_path: str | PathLike[str]) -> tuple[float, float]:
     """Longitude and latitude (degrees) of the centre of a polygon file's bounds."""
-    gdf = read_vector(polygon_path, what="region polygon").to_crs("EPSG:4326")
+    gdf = read_vector(polygon_path, what="region polygon")
+    # the refusals every layer gets (LOCAL_CS, metres declared as degrees), then lon/lat
+    gdf = to_projected(gdf, "EPSG:3857", polygon_path, "region polygon").to_crs("EPSG:4326")
     minx, miny, maxx, maxy = gdf.total_bounds
     return float((minx + maxx) / 2), float((miny + maxy) / 2)

@@ -70,7 +70,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.errors import ConfigError, InputError
 from pipeline.ingest import road_defaults as rd
-from pipeline.ingest._vector import projected_crs, read_vector
+from pipeline.ingest._vector import projected_crs, read_vector, to_projected
 from pipeline.ingest._xml import check_xml
 
 DEFAULT_DRIVABLE: tuple[str, ...] = rd.DRIVABLE_HIGHWAY
@@ -80,6 +80,8 @@ GRAPHML_SUFFIXES: tuple[str, ...] = (".graphml",)
 #: OSM PBF, read by GDAL's OSM driver as line layers; without ``layer`` its ways, :data:`OSM_WAYS_LAYER`
 PBF_SUFFIXES: tuple[str, ...] = (".pbf",)
 OSM_WAYS_LAYER = "lines"
+#: more lanes than any road has (the widest motorways carry 13-16 in both directions)
+MAX_LANES = 20
 
 #: OSM tags read for every way (beyond ``highway``).
 WAY_TAGS: tuple[str, ...] = (
@@ -225,14 +227,15 @@ def parse_maxspeed_mps(values: Any) -> np.ndarray:
 
 def parse_lanes(values: Any) -> np.ndarray:
     """Parse OSM ``lanes`` values (``"2"``, ``"2;3"`` -> mean) into float64, ``NaN`` where
-    missing, unparsable or below 1. Reference: https://wiki.openstreetmap.org/wiki/Key:lanes
+    missing, unparsable, below 1 or above :data:`MAX_LANES` (``inf``: the class default then
+    applies, as for an untagged way). Reference: https://wiki.openstreetmap.org/wiki/Key:lanes
     """
     s = _text_series(values).reset_index(drop=True)
     items = s.str.split(r"[;|]", regex=True).explode().dropna()
     if items.empty:
         return np.full(len(s), np.nan)
     number = pd.to_numeric(items.astype(str).str.strip(), errors="coerce")
-    number = number.where(number >= 1)
+    number = number.where((number >= 1) & (number <= MAX_LANES))  # inf, 1e9: no road has them
     out = number.groupby(level=0).mean()
     return out.reindex(range(len(s))).to_numpy(dtype=float)
 
@@ -396,6 +399,9 @@ def _read_osm_graph(path: Path, kind: str, drivable: Sequence[str], target: pypr
         else:
             graph = ox.load_graphml(path)
     except Exception as exc:  # noqa: BLE001 - any parser failure is an unreadable file
+        bad = _bad_osm_coordinate(path) if kind == "osm_xml" else None
+        if bad is not None:
+            raise InputError(bad[1], path=path, field=bad[0]) from None
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"cannot read {kind} road network: {first}", path=path) from None
     finally:
@@ -405,6 +411,7 @@ def _read_osm_graph(path: Path, kind: str, drivable: Sequence[str], target: pypr
     if not crs:
         raise InputError("graph has no CRS (graph attribute 'crs' missing)", path=path,
                          field="crs")
+    _check_node_coordinates(graph, crs, path)
     edges = _graph_edges_frame(graph)
     if edges.empty or "highway" not in edges.columns:
         present = sorted(c for c in edges.columns if c not in ("u", "v", "key"))
@@ -484,6 +491,54 @@ def _read_osm_graph(path: Path, kind: str, drivable: Sequence[str], target: pypr
         }
     )
     return links, nodes
+
+
+def _check_node_coordinates(graph: Any, crs: Any, path: Path) -> None:
+    """Every node has finite ``x``, ``y`` (in range when the graph is in degrees): one line naming the node."""
+    geographic = pyproj.CRS.from_user_input(crs).is_geographic
+    nodes = list(graph.nodes(data=True))
+    ids = np.array([n for n, _ in nodes], dtype=object)
+    for axis, limit, name in (("x", 180.0, "lon"), ("y", 90.0, "lat")):
+        raw = pd.Series([d.get(axis) for _, d in nodes], dtype=object)
+        value = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
+        bad = ~np.isfinite(value) | (geographic & (np.abs(value) > limit))
+        if not bad.any():
+            continue
+        i = int(np.flatnonzero(bad)[0])
+        shown = name if geographic else axis
+        if raw.iloc[i] is None:
+            raise InputError(f"node {ids[i]} has no '{axis}' coordinate ({int(bad.sum())} node(s) in all)",
+                             path=path, field=axis)
+        expect = f"a number in -{limit:g}..{limit:g}" if geographic else "a finite number"
+        raise InputError(f"node {ids[i]}: {shown} = {raw.iloc[i]!r}; expected {expect} "
+                         f"({int(bad.sum())} node(s) in all)", path=path, field=shown)
+
+
+def _bad_osm_coordinate(path: Path) -> tuple[str, str] | None:
+    """(field, message) of the first OSM node whose lat/lon is not a number in range, or None.
+
+    Run only when osmnx failed, to say why ("Some edges missing nodes" for a node at lat NaN).
+    """
+    from lxml import etree
+
+    from pipeline.ingest._xml import open_maybe_compressed
+
+    try:
+        with open_maybe_compressed(path) as f:
+            for _, el in etree.iterparse(f, tag="node", resolve_entities=False, no_network=True):
+                for name, limit in (("lat", 90.0), ("lon", 180.0)):
+                    text = el.get(name)
+                    try:
+                        value = float(text) if text is not None else np.nan
+                    except ValueError:
+                        value = np.nan
+                    if not (np.isfinite(value) and abs(value) <= limit):
+                        return name, (f"node {el.get('id')}: {name} = {text!r}; expected a number in "
+                                      f"-{limit:g}..{limit:g}")
+                el.clear()
+    except (OSError, etree.LxmlError, EOFError):
+        return None
+    return None
 
 
 def _mean_or_nan(value: Any) -> float:
@@ -634,7 +689,7 @@ def _line_layer_links(path: Path, target: pyproj.CRS, *, drivable: Sequence[str]
         raise _no_drivable(path, tags["highway"], drivable)
     gdf = gdf[keep].reset_index(drop=True)
     tags = tags[keep].reset_index(drop=True)
-    geom = gdf.geometry.to_crs(target)
+    geom = to_projected(gdf, target, path, "road lines").geometry
     geom_arr, part_of = shapely.get_parts(geom.to_numpy(), return_index=True)
     is_line = shapely.get_type_id(geom_arr) == 1
     geom_arr, part_of = geom_arr[is_line], part_of[is_line]
