@@ -142,6 +142,14 @@ def ensure_synthetic_city(sf: ScenarioFile) -> dict[str, Any]:
     return {"generated": True, **{k: v for k, v in files.summary().items() if not isinstance(v, str)}}
 
 
+def _file(sf: ScenarioFile, name: str | None, key: str) -> Path:
+    """The input file setting ``key`` names (resolved in data_dir); ConfigError when it names none."""
+    path = sf.input_path(name, key)
+    if path is None:
+        raise ConfigError("required input file not given", path=sf.path, field=key)
+    return path
+
+
 def _region(sf: ScenarioFile) -> Any:
     from pipeline.ingest.region import study_region
 
@@ -169,11 +177,11 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
         if h.source_polygon:
             from pipeline.ingest._vector import polygons_only, read_vector, to_projected
 
-            p = sf.input_path(h.source_polygon, "hazard.source_polygon")
+            p = _file(sf, h.source_polygon, "hazard.source_polygon")
             g = polygons_only(to_projected(read_vector(p, what="flood source"), sf.crs, p), p, "flood source")
             src = shapely.union_all(g.geometry.to_numpy())
         res = hazard.flood_from_dem(
-            sf.input_path(h.dem, "hazard.dem"),
+            _file(sf, h.dem, "hazard.dem"),
             crs=sf.crs,
             region=region,
             flood_elevation_m=h.flood_elevation_m if h.water_surface is None else None,
@@ -195,7 +203,7 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
         }
     else:
         flood = hazard.read_flood_layer(
-            sf.input_path(h.flood_layer, "hazard.flood_layer"),
+            _file(sf, h.flood_layer, "hazard.flood_layer"),
             crs=sf.crs,
             region=region,
             layer=h.flood_layer_name,
@@ -221,7 +229,7 @@ def stage_people(sf: ScenarioFile, hz: HazardOut) -> PeopleOut:
 
     p = sf.scenario.people
     res = population.load_tracts(
-        sf.input_path(p.tracts, "people.tracts"),
+        _file(sf, p.tracts, "people.tracts"),
         crs=sf.crs,
         geoid_column=p.geoid_column,
         population_path=sf.input_path(p.population, "people.population"),
@@ -259,7 +267,7 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
 
     s, r = sf.scenario, sf.scenario.roads
     net = roads.load_roads(
-        sf.input_path(r.path, "roads.path"),
+        _file(sf, r.path, "roads.path"),
         crs=sf.crs,
         region=hz.region,
         snap_tolerance_m=r.snap_tolerance_m,
@@ -272,7 +280,7 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
         from pipeline.ingest.hazard import sample_elevation_m
 
         elev = sample_elevation_m(
-            sf.input_path(s.hazard.dem, "hazard.dem"),
+            _file(sf, s.hazard.dem, "hazard.dem"),
             net.nodes["x_m"].to_numpy(),
             net.nodes["y_m"].to_numpy(),
             sf.crs,
@@ -283,7 +291,7 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
     if r.destinations:
         from pipeline.ingest._vector import read_vector, to_projected
 
-        dp = sf.input_path(r.destinations, "roads.destinations")
+        dp = _file(sf, r.destinations, "roads.destinations")
         points = to_projected(read_vector(dp, what="destinations"), sf.crs, dp)
     dest = roads.safe_destinations(
         net.nodes,
@@ -518,7 +526,7 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     if z.recharge_sites:
         from pipeline.ingest._vector import read_vector, to_projected
 
-        p = sf.input_path(z.recharge_sites, "zones.recharge_sites")
+        p = _file(sf, z.recharge_sites, "zones.recharge_sites")
         g = to_projected(read_vector(p, what="recharge sites"), sf.crs, p)
         given = np.column_stack([g.geometry.x, g.geometry.y])
     is_rech, rep = zn.choose_recharge_sites(

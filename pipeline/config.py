@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -353,7 +354,7 @@ class ScenarioFile(BaseModel):
         return resolved
 
 
-def _loc(err: dict[str, Any]) -> str:
+def _loc(err: Mapping[str, Any]) -> str:
     return ".".join(str(p) for p in err.get("loc", ()) if not isinstance(p, int)) or "<top>"
 
 

@@ -31,6 +31,9 @@ from pyproj.exceptions import CRSError, ProjError
 from pipeline.errors import InputError
 from pipeline.ingest._archive import check_archive
 
+#: a file path, or None where no file is concerned
+FilePath = str | PathLike[str] | None
+
 __all__ = ["read_vector", "to_projected", "require_columns", "polygons_only", "gdal_path"]
 
 _POLYGONAL = ("Polygon", "MultiPolygon")
@@ -227,7 +230,7 @@ def to_projected(
     return out
 
 
-def _check_degrees(gdf: gpd.GeoDataFrame, source: CRS, path: object, what: str) -> None:
+def _check_degrees(gdf: gpd.GeoDataFrame, source: CRS, path: FilePath, what: str) -> None:
     """Coordinates of a layer whose CRS is in degrees must be longitudes and latitudes."""
     minx, miny, maxx, maxy = gdf.total_bounds
     if np.isfinite([minx, miny, maxx, maxy]).all() and minx >= -180 and maxx <= 180 and miny >= -90 and maxy <= 90:
@@ -236,7 +239,7 @@ def _check_degrees(gdf: gpd.GeoDataFrame, source: CRS, path: object, what: str) 
         f"{what}: coordinates reach ({minx:.6g}, {miny:.6g}) .. ({maxx:.6g}, {maxy:.6g}), outside longitude "
         f"-180..180 / latitude -90..90, yet its CRS {source.name!r} is in degrees: coordinates in metres "
         "declared as degrees? Give the layer its true CRS (its .prj or GeoJSON crs)",
-        path=str(path) if path is not None else None,
+        path=path,
         field="crs",
     )
 

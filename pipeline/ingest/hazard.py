@@ -56,6 +56,9 @@ from pipeline.ingest._vector import (
     to_projected,
 )
 
+#: a file path, or None where no file is concerned
+FilePath = str | PathLike[str] | None
+
 __all__ = [
     "FloodResult",
     "read_flood_layer",
@@ -369,7 +372,7 @@ def _grid_bounds(region: BaseGeometry, margin_m: float, res: float) -> tuple[flo
     )
 
 
-def _check_covers(src: rasterio.io.DatasetReader, region: BaseGeometry, crs: CRS, path: object, what: str) -> None:
+def _check_covers(src: rasterio.io.DatasetReader, region: BaseGeometry, crs: CRS, path: FilePath, what: str) -> None:
     """The region (its bounds in the raster's CRS) must lie inside the raster, within half a cell."""
     rb = rasterio.warp.transform_bounds(crs, src.crs, *region.bounds, densify_pts=21)
     sb = src.bounds
@@ -386,7 +389,7 @@ def _check_covers(src: rasterio.io.DatasetReader, region: BaseGeometry, crs: CRS
 
 def _new_grid(
     src: rasterio.io.DatasetReader, region: BaseGeometry, crs: CRS, margin_m: float, resolution_m: float | None,
-    path: object, what: str,
+    path: FilePath, what: str,
 ) -> tuple[float, int, int, Affine]:
     """Cell size, height, width and transform of the working grid over region + margin.
 
@@ -412,7 +415,7 @@ def _new_grid(
 
 
 def _source_window(
-    src: rasterio.io.DatasetReader, grid_bounds: tuple[float, float, float, float], crs: CRS, path: object, what: str,
+    src: rasterio.io.DatasetReader, grid_bounds: tuple[float, float, float, float], crs: CRS, path: FilePath, what: str,
 ) -> rasterio.windows.Window:
     """The raster window covering the grid (plus one cell for bilinear), size-checked before reading."""
     wb = rasterio.warp.transform_bounds(crs, src.crs, *grid_bounds, densify_pts=21)
@@ -631,7 +634,7 @@ def flood_from_dem(
 
 
 def _check_flood_inputs(
-    flood_elevation_m: float | None, water_surface_path: object, region: BaseGeometry | None
+    flood_elevation_m: float | None, water_surface_path: FilePath, region: BaseGeometry | None
 ) -> None:
     if (flood_elevation_m is None) == (water_surface_path is None):
         raise InputError(
@@ -677,7 +680,7 @@ def _flood_source(
 
 
 def _refuse_all_flooded(
-    ground_m: np.ndarray, water_surface_m: np.ndarray | float, flood_elevation_m: float | None, dem_path: object
+    ground_m: np.ndarray, water_surface_m: np.ndarray | float, flood_elevation_m: float | None, dem_path: FilePath
 ) -> None:
     """A water surface above every cell is a unit slip (mm, feet) or the wrong datum: refuse it."""
     if not np.all(ground_m < water_surface_m):
@@ -688,7 +691,7 @@ def _refuse_all_flooded(
         f"{what} is above the highest ground of the DEM around the region "
         f"({float(np.max(ground_m)):.1f} m): everything would flood; check the unit "
         "(metres, same vertical datum as the DEM)",
-        path=str(dem_path),
+        path=dem_path,
         field="flood_elevation_m",
     )
 

@@ -29,6 +29,9 @@ from shapely.geometry.base import BaseGeometry
 from pipeline.errors import InputError
 from pipeline.ingest._vector import polygons_only, projected_crs, read_vector, require_columns, to_projected
 
+#: a file path, or None where no file is concerned
+FilePath = str | PathLike[str] | None
+
 __all__ = ["TractsResult", "load_tracts", "evacuees", "JoinWarning"]
 
 _SHOW = 5  # how many offending ids a message names
@@ -80,7 +83,7 @@ class TractsResult:
         }
 
 
-def _ids_as_text(values: pd.Series, *, path: object, column: str, width: int | None) -> pd.Series:
+def _ids_as_text(values: pd.Series, *, path: FilePath, column: str, width: int | None) -> pd.Series:
     """Ids as strings, leading zeros kept, zero-padded on the left to ``width``.
 
     A numeric column (a GEOID read as a number loses its leading zero) is converted
@@ -105,7 +108,7 @@ def _ids_as_text(values: pd.Series, *, path: object, column: str, width: int | N
 MAX_UNIT_POPULATION = 1e9
 
 
-def _population_values(values: pd.Series, *, path: object, column: str) -> np.ndarray:
+def _population_values(values: pd.Series, *, path: FilePath, column: str) -> np.ndarray:
     """Population counts as int64; InputError if missing, non-integer or negative."""
     raw = values.astype("string").str.strip() if not pd.api.types.is_numeric_dtype(values) else values
     num = pd.to_numeric(raw, errors="coerce").astype("float64")
@@ -136,7 +139,7 @@ def _population_values(values: pd.Series, *, path: object, column: str) -> np.nd
     return num.to_numpy().astype("int64")
 
 
-def _no_duplicates(ids: pd.Series, *, path: object, column: str, what: str) -> None:
+def _no_duplicates(ids: pd.Series, *, path: FilePath, column: str, what: str) -> None:
     dup = ids[ids.duplicated(keep=False)]
     if len(dup):
         names = sorted(dup.unique().tolist())
@@ -294,7 +297,7 @@ def _common_prefix(ids: np.ndarray) -> str:
 
 def _check_join(
     tract_ids: np.ndarray, without_pop: list[str], pop_ids: np.ndarray, orphan: np.ndarray,
-    pop_values: np.ndarray, *, max_share: float, path: object, population_path: object,
+    pop_values: np.ndarray, *, max_share: float, path: FilePath, population_path: FilePath,
 ) -> None:
     """Refuse a join that leaves more than ``max_share`` of the tracts or of the people unjoined.
 
@@ -327,7 +330,7 @@ def _check_join(
     )
 
 
-def _check_overlap(geoms: np.ndarray, ids: np.ndarray, *, max_share: float, path: object) -> None:
+def _check_overlap(geoms: np.ndarray, ids: np.ndarray, *, max_share: float, path: FilePath) -> None:
     """Refuse tracts that overlap by more than ``max_share`` of their total area (people counted twice)."""
     geoms = _valid(geoms)
     total = float(shapely.area(geoms).sum())
@@ -373,7 +376,7 @@ def _read_population_csv(path: str | PathLike[str], geoid_column: str, populatio
     return df
 
 
-def _clip_to_region(tracts: gpd.GeoDataFrame, region: BaseGeometry, path: object) -> gpd.GeoDataFrame:
+def _clip_to_region(tracts: gpd.GeoDataFrame, region: BaseGeometry, path: FilePath) -> gpd.GeoDataFrame:
     """Clip tract geometry to the region; population scaled by the kept area share."""
     geoms = _valid(tracts.geometry.to_numpy())
     if not region.is_valid:
@@ -448,7 +451,7 @@ def evacuees(
         land[wet] = shapely.difference(geoms[wet], water_union)
     land_area = shapely.area(land)
 
-    flooded_area = np.zeros(len(tracts))
+    flooded_area: np.ndarray = np.zeros(len(tracts))
     if len(flood):
         parts = shapely.get_parts(shapely.union_all(_valid(flood.geometry.to_numpy())))  # disjoint
         parts = parts[shapely.area(parts) > 0]

@@ -1093,6 +1093,7 @@ def safe_destinations(
         raise InputError("node_elevation_m and flood_elevation_m go together: give both "
                          "or neither", field="node_elevation_m")
     if node_elevation_m is not None:
+        assert flood_elevation_m is not None  # they go together, checked above
         elev = np.asarray(node_elevation_m, dtype=float)
         if elev.shape != (len(xy),):
             raise InputError(f"node_elevation_m has shape {elev.shape}, expected "
@@ -1103,7 +1104,7 @@ def safe_destinations(
     if len(idx) == 0:
         highest = (f", highest node {np.nanmax(node_elevation_m):.1f} m vs required "
                    f"{float(flood_elevation_m) + margin_m:.1f} m"
-                   if node_elevation_m is not None and len(xy) else "")
+                   if node_elevation_m is not None and flood_elevation_m is not None and len(xy) else "")
         raise InputError(
             f"no safe destination: of {len(xy)} road nodes none is >= "
             f"{min_distance_from_flood_m} m from the flood (farthest "

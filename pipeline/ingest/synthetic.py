@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -425,8 +426,11 @@ def synthetic_population(
 
 
 @dataclass(frozen=True)
-class RoadNetwork:
-    """OSM-like road data in EPSG:32610: node ids and xy, ways as (id, node ids, tags)."""
+class SyntheticRoads:
+    """OSM-like road data in EPSG:32610: node ids and xy, ways as (id, node ids, tags).
+
+    (Not :class:`pipeline.ingest.roads.RoadNetwork`, the directed links the loader builds
+    from files like the one this is written to.)"""
 
     node_id: np.ndarray  # int64, sorted
     x_m: np.ndarray
@@ -460,30 +464,18 @@ def _line_runs(mask: np.ndarray, max_segments: int = 6) -> list[tuple[int, int]]
     starts = np.flatnonzero(~padded[:-1] & padded[1:])
     ends = np.flatnonzero(padded[:-1] & ~padded[1:])  # exclusive segment end
     out = []
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts.tolist(), ends.tolist()):
         for a in range(s, e, max_segments):
-            out.append((int(a), int(min(a + max_segments, e))))
+            out.append((a, min(a + max_segments, e)))
     return out
 
 
-def synthetic_roads(dem: Dem, scale: float, seed: int) -> RoadNetwork:
-    """A perturbed street grid on the land, plus a few non-drivable ways.
-
-    Grid rotated by 8°, 110 m between avenues (columns) and 80 m between streets (rows),
-    nodes jittered ±18 m; a node needs >= 45 m of land to the sea, a segment land under
-    its quarter points. Every 5th avenue / 6th street is an arterial (primary /
-    secondary / tertiary with ``lanes`` and ``maxspeed`` like "35 mph" or "50"); two
-    couplets of one-way arterials (``oneway=yes`` in opposite directions); 7 % of local
-    segments removed at random (irregular blocks); local streets ``residential``, some
-    without ``maxspeed`` / ``lanes``. Only the largest strongly connected component of
-    the drivable graph is kept, so every origin can reach the high ground. Non-drivable:
-    a hill footway, a shore cycleway, a railway (``railway=rail``, no ``highway``).
-    """
-    rng = np.random.default_rng((seed, 3))
-    elev = dem.elevation_m
-    land = elev != 0.0
+def _sea_distance_lookup(dem: Dem) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """A function (x, y) -> distance to the sea (m) of the DEM cell holding each point; -1
+    within two cells of the DEM's edge or outside it."""
+    land = dem.elevation_m != 0.0
     sea_dist_m = ndimage.distance_transform_edt(land) * CELL_M
-    nrows, ncols = elev.shape
+    nrows, ncols = dem.elevation_m.shape
     left, top = dem.transform.c, dem.transform.f
 
     def sea_distance_at(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -492,6 +484,30 @@ def synthetic_roads(dem: Dem, scale: float, seed: int) -> RoadNetwork:
         ok = (c >= 2) & (c < ncols - 2) & (r >= 2) & (r < nrows - 2)
         return np.where(ok, sea_dist_m[np.clip(r, 0, nrows - 1), np.clip(c, 0, ncols - 1)], -1.0)
 
+    return sea_distance_at
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The jittered street grid: node coordinates (rows ``ii`` x columns ``jj``) and which
+    horizontal (``h_ok``, along streets) and vertical (``v_ok``, along avenues) segments exist."""
+
+    gx: np.ndarray
+    gy: np.ndarray
+    ii: np.ndarray
+    jj: np.ndarray
+    h_ok: np.ndarray
+    v_ok: np.ndarray
+
+
+#: one-way couplets: avenues 2 (north-bound) and 3 (south-bound); streets 3 (east) and 4 (west)
+_COL_ONEWAY = {2: +1, 3: -1}
+_ROW_ONEWAY = {3: +1, 4: -1}
+
+
+def _street_grid(scale: float, rng: np.random.Generator, sea_distance_at: Callable) -> _Grid:
+    """Rule 1: the rotated grid, nodes jittered ±18 m, a node >= 45 m from the sea and a
+    segment >= 20 m from it at its quarter points; 7 % of local segments removed."""
     cx = ORIGIN_X_M + EXTENT_X_M * scale / 2
     cy = ORIGIN_Y_M + EXTENT_Y_M * scale / 2
     half = np.hypot(EXTENT_X_M, EXTENT_Y_M) * scale / 2
@@ -510,102 +526,110 @@ def synthetic_roads(dem: Dem, scale: float, seed: int) -> RoadNetwork:
             ok &= sea_distance_at(x0 + t * (x1 - x0), y0 + t * (y1 - y0)) >= 20.0
         return ok
 
-    # horizontal segments (along rows, "streets") and vertical ones (along columns)
     h_ok = node_ok[:, :-1] & node_ok[:, 1:] & seg_ok(gx[:, :-1], gy[:, :-1], gx[:, 1:], gy[:, 1:])
     v_ok = node_ok[:-1, :] & node_ok[1:, :] & seg_ok(gx[:-1, :], gy[:-1, :], gx[1:, :], gy[1:, :])
     row_art = (ii % 6 == 0)[:, None]
     col_art = (jj % 5 == 0)[None, :]
-    # one-way couplets: avenues 2 (north-bound) and 3 (south-bound); streets 3 (east) and 4 (west)
-    col_oneway = {2: +1, 3: -1}
-    row_oneway = {3: +1, 4: -1}
-    h_local = ~np.broadcast_to(row_art, h_ok.shape) & ~np.isin(ii, list(row_oneway))[:, None]
-    v_local = ~np.broadcast_to(col_art, v_ok.shape) & ~np.isin(jj, list(col_oneway))[None, :]
+    h_local = ~np.broadcast_to(row_art, h_ok.shape) & ~np.isin(ii, list(_ROW_ONEWAY))[:, None]
+    v_local = ~np.broadcast_to(col_art, v_ok.shape) & ~np.isin(jj, list(_COL_ONEWAY))[None, :]
     h_ok &= ~(h_local & (rng.random(h_ok.shape) < 0.07))
     v_ok &= ~(v_local & (rng.random(v_ok.shape) < 0.07))
+    return _Grid(gx=gx, gy=gy, ii=ii, jj=jj, h_ok=h_ok, v_ok=v_ok)
 
-    # directed graph on flat node indices, keep the largest strongly connected component
-    flat = np.arange(I.size).reshape(I.shape)
+
+def _keep_strong_component(g: _Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Rule 2: only the segments of the largest strongly connected component of the
+    directed drivable graph (one-way couplets one way), so every origin reaches high ground."""
+    shape = g.gx.shape
+    h_ok, v_ok = g.h_ok.copy(), g.v_ok.copy()
+    flat = np.arange(g.gx.size).reshape(shape)
     hu, hv = flat[:, :-1][h_ok], flat[:, 1:][h_ok]
     vu, vv = flat[:-1, :][v_ok], flat[1:, :][v_ok]
-    h_dir = np.broadcast_to(np.array([row_oneway.get(int(i), 0) for i in ii])[:, None], h_ok.shape)[h_ok]
-    v_dir = np.broadcast_to(np.array([col_oneway.get(int(j), 0) for j in jj])[None, :], v_ok.shape)[v_ok]
+    h_dir = np.broadcast_to(np.array([_ROW_ONEWAY.get(int(i), 0) for i in g.ii])[:, None], h_ok.shape)[h_ok]
+    v_dir = np.broadcast_to(np.array([_COL_ONEWAY.get(int(j), 0) for j in g.jj])[None, :], v_ok.shape)[v_ok]
     su = np.concatenate([hu, vu])
     sv = np.concatenate([hv, vv])
     sd = np.concatenate([h_dir, v_dir])
     src = np.concatenate([su[sd >= 0], sv[sd <= 0]])
     dst = np.concatenate([sv[sd >= 0], su[sd <= 0]])
-    graph = coo_matrix((np.ones(src.size), (src, dst)), shape=(I.size, I.size)).tocsr()
+    graph = coo_matrix((np.ones(src.size), (src, dst)), shape=(g.gx.size, g.gx.size)).tocsr()
     _, comp = connected_components(graph, directed=True, connection="strong")
-    used = np.zeros(I.size, bool)
+    used = np.zeros(g.gx.size, bool)
     used[src] = True
     main = np.bincount(comp[used]).argmax()
-    in_main = (comp == main).reshape(I.shape)
+    in_main = (comp == main).reshape(shape)
     h_ok &= in_main[:, :-1] & in_main[:, 1:]
     v_ok &= in_main[:-1, :] & in_main[1:, :]
-    n_directed = 0
-    node_used = np.zeros(I.shape, bool)
-    node_used[:, :-1] |= h_ok
-    node_used[:, 1:] |= h_ok
-    node_used[:-1, :] |= v_ok
-    node_used[1:, :] |= v_ok
-    ids = np.zeros(I.shape, np.int64)
-    ids[node_used] = np.arange(1, int(node_used.sum()) + 1)
+    return h_ok, v_ok
 
+
+def _local_tags(draw: np.ndarray) -> dict[str, str]:
+    """A local street's tags from its two random draws: maxspeed on half, lanes on 40 %."""
+    p, q = draw
+    tags = {"highway": "residential"}
+    if p < 0.5:
+        tags["maxspeed"] = "25 mph"
+    if q < 0.3:
+        tags["lanes"] = "2"
+    elif q < 0.4:
+        tags["lanes"] = "1"
+    return tags
+
+
+def _line_tags(kind: str, index: int, draw: np.ndarray) -> dict[str, str]:
+    """Rule 3: the tags of a street (``kind="row"``) or avenue (``"col"``) by its index: a
+    one-way couplet, an arterial (every 6th street, 5th avenue) or a local street."""
+    oneway, every = (_ROW_ONEWAY, 6) if kind == "row" else (_COL_ONEWAY, 5)
+    if index in oneway:
+        cls, lanes, speed = ("secondary", "3", "30 mph") if kind == "row" else ("primary", "3", "35 mph")
+        return {"highway": cls, "lanes": lanes, "maxspeed": speed, "oneway": "yes"}
+    if index % every == 0:
+        return _arterial_tags(kind, index)
+    return _local_tags(draw)
+
+
+def _grid_ways(
+    g: _Grid, h_ok: np.ndarray, v_ok: np.ndarray, ids: np.ndarray, tag_draw: np.ndarray
+) -> tuple[list[tuple[int, list[int], dict[str, str]]], int]:
+    """The ways of the grid (streets west -> east, avenues south -> north, a one-way couplet's
+    southbound / westbound line reversed), cut into runs of <= 6 segments; and the number of
+    directed links they make."""
     ways: list[tuple[int, list[int], dict[str, str]]] = []
-    tag_draw = rng.random((2, max(I.shape), max(I.shape), 2))
-
-    def local_tags(kind: int, line: int, start: int) -> dict[str, str]:
-        p, q = tag_draw[kind, line, start]
-        tags = {"highway": "residential"}
-        if p < 0.5:
-            tags["maxspeed"] = "25 mph"
-        if q < 0.3:
-            tags["lanes"] = "2"
-        elif q < 0.4:
-            tags["lanes"] = "1"
-        return tags
-
-    for r, i in enumerate(ii):  # streets (rows), nodes west -> east
-        i = int(i)
-        for s, e in _line_runs(h_ok[r]):
-            nodes = [int(n) for n in ids[r, s : e + 1]]
-            if i in row_oneway:
-                tags = {"highway": "secondary", "lanes": "3", "maxspeed": "30 mph", "oneway": "yes"}
-                nodes = nodes if row_oneway[i] > 0 else nodes[::-1]
-            elif i % 6 == 0:
-                tags = _arterial_tags("row", i)
-            else:
-                tags = local_tags(0, r, s)
+    n_directed = 0
+    lines = [("row", r, int(i), h_ok[r], ids[r, :]) for r, i in enumerate(g.ii)]
+    lines += [("col", c, int(j), v_ok[:, c], ids[:, c]) for c, j in enumerate(g.jj)]
+    for kind, pos, index, ok, line_ids in lines:
+        oneway = _ROW_ONEWAY if kind == "row" else _COL_ONEWAY
+        name = f"{_ordinal(abs(index) + 1)} {'Street' if kind == 'row' else 'Avenue'}"
+        for s, e in _line_runs(ok):
+            nodes = [int(n) for n in line_ids[s : e + 1]]
+            tags = _line_tags(kind, index, tag_draw[0 if kind == "row" else 1, pos, s])
+            if oneway.get(index, 0) < 0:
+                nodes = nodes[::-1]
             n_directed += (e - s) * (1 if tags.get("oneway") == "yes" else 2)
-            ways.append((0, nodes, {**tags, "name": f"{_ordinal(abs(i) + 1)} Street"}))
-    for c, j in enumerate(jj):  # avenues (columns), nodes south -> north
-        j = int(j)
-        for s, e in _line_runs(v_ok[:, c]):
-            nodes = [int(n) for n in ids[s : e + 1, c]]
-            if j in col_oneway:
-                tags = {"highway": "primary", "lanes": "3", "maxspeed": "35 mph", "oneway": "yes"}
-                nodes = nodes if col_oneway[j] > 0 else nodes[::-1]
-            elif j % 5 == 0:
-                tags = _arterial_tags("col", j)
-            else:
-                tags = local_tags(1, c, s)
-            n_directed += (e - s) * (1 if tags.get("oneway") == "yes" else 2)
-            ways.append((0, nodes, {**tags, "name": f"{_ordinal(abs(j) + 1)} Avenue"}))
+            ways.append((0, nodes, {**tags, "name": name}))
+    return ways, n_directed
 
-    node_x = gx[node_used]
-    node_y = gy[node_used]
-    node_id = ids[node_used]
-    next_id = int(node_id.max()) + 1 if node_id.size else 1
 
-    # non-drivable ways (new nodes; the footway's ends join the street network)
+#: non-drivable ways (scale-1 metres): start, end, tags, whether its ends join the streets
+_NON_DRIVABLE = (
+    ((1_500.0, 1_900.0), (2_900.0, 3_300.0), {"highway": "footway", "name": "Summit Trail"}, True),
+    ((300.0, 5_350.0), (5_200.0, 5_350.0), {"highway": "cycleway", "name": "Bay Trail"}, False),
+    ((4_700.0, 0.0), (5_000.0, 5_200.0), {"railway": "rail", "name": "Peninsula Line", "usage": "main"}, False),
+)
+
+
+def _non_drivable_ways(
+    scale: float, sea_distance_at: Callable, node_id: np.ndarray, node_x: np.ndarray, node_y: np.ndarray,
+    next_id: int,
+) -> tuple[list[tuple[int, list[int], dict[str, str]]], list[np.ndarray], list[np.ndarray], int]:
+    """Rule 4: a hill footway (its ends joined to the nearest street nodes), a shore cycleway
+    and a railway, on new nodes every ~60 m >= 30 m from the sea; returns the ways, the new
+    nodes' x and y, and the next free node id."""
+    ways: list[tuple[int, list[int], dict[str, str]]] = []
     extra_x: list[np.ndarray] = []
     extra_y: list[np.ndarray] = []
-    specs = [
-        ((1_500.0, 1_900.0), (2_900.0, 3_300.0), {"highway": "footway", "name": "Summit Trail"}, True),
-        ((300.0, 5_350.0), (5_200.0, 5_350.0), {"highway": "cycleway", "name": "Bay Trail"}, False),
-        ((4_700.0, 0.0), (5_000.0, 5_200.0), {"railway": "rail", "name": "Peninsula Line", "usage": "main"}, False),
-    ]
-    for (x0, y0), (x1, y1), tags, join in specs:
+    for (x0, y0), (x1, y1), tags, join in _NON_DRIVABLE:
         length = np.hypot(x1 - x0, y1 - y0) * scale
         t = np.linspace(0.0, 1.0, max(int(length / 60.0), 2) + 1)
         px = ORIGIN_X_M + (x0 + t * (x1 - x0)) * scale
@@ -628,13 +652,49 @@ def synthetic_roads(dem: Dem, scale: float, seed: int) -> RoadNetwork:
             last = int(node_id[np.argmin(np.hypot(node_x - px[-1], node_y - py[-1]))])
             nodes = [first, *new_ids, last]
         ways.append((0, nodes, tags))
+    return ways, extra_x, extra_y, next_id
 
-    ways = [(k + 1, nodes, tags) for k, (_, nodes, tags) in enumerate(ways)]
+
+def synthetic_roads(dem: Dem, scale: float, seed: int) -> SyntheticRoads:
+    """A perturbed street grid on the land, plus a few non-drivable ways.
+
+    Grid rotated by 8°, 110 m between avenues (columns) and 80 m between streets (rows),
+    nodes jittered ±18 m; a node needs >= 45 m of land to the sea, a segment land under
+    its quarter points. Every 5th avenue / 6th street is an arterial (primary /
+    secondary / tertiary with ``lanes`` and ``maxspeed`` like "35 mph" or "50"); two
+    couplets of one-way arterials (``oneway=yes`` in opposite directions); 7 % of local
+    segments removed at random (irregular blocks); local streets ``residential``, some
+    without ``maxspeed`` / ``lanes``. Only the largest strongly connected component of
+    the drivable graph is kept, so every origin can reach the high ground. Non-drivable:
+    a hill footway, a shore cycleway, a railway (``railway=rail``, no ``highway``).
+    One named step per rule: :func:`_street_grid`, :func:`_keep_strong_component`,
+    :func:`_grid_ways` (with :func:`_line_tags`), :func:`_non_drivable_ways`.
+    """
+    rng = np.random.default_rng((seed, 3))
+    sea_distance_at = _sea_distance_lookup(dem)
+    grid = _street_grid(scale, rng, sea_distance_at)
+    h_ok, v_ok = _keep_strong_component(grid)
+    shape = grid.gx.shape
+    node_used = np.zeros(shape, bool)
+    node_used[:, :-1] |= h_ok
+    node_used[:, 1:] |= h_ok
+    node_used[:-1, :] |= v_ok
+    node_used[1:, :] |= v_ok
+    ids = np.zeros(shape, np.int64)
+    ids[node_used] = np.arange(1, int(node_used.sum()) + 1)
+    tag_draw = rng.random((2, max(shape), max(shape), 2))
+    ways, n_directed = _grid_ways(grid, h_ok, v_ok, ids, tag_draw)
+
+    node_x, node_y, node_id = grid.gx[node_used], grid.gy[node_used], ids[node_used]
+    next_id = int(node_id.max()) + 1 if node_id.size else 1
+    extra_ways, extra_x, extra_y, next_id = _non_drivable_ways(scale, sea_distance_at, node_id, node_x, node_y,
+                                                               next_id)
+    ways = [(k + 1, nodes, tags) for k, (_, nodes, tags) in enumerate(ways + extra_ways)]
     all_x = np.concatenate([node_x, *extra_x])
     all_y = np.concatenate([node_y, *extra_y])
     all_id = np.concatenate([node_id, np.arange(int(node_id.max()) + 1 if node_id.size else 1, next_id)])
     order = np.argsort(all_id, kind="stable")
-    return RoadNetwork(
+    return SyntheticRoads(
         node_id=all_id[order], x_m=all_x[order], y_m=all_y[order], ways=ways, n_directed_links=n_directed
     )
 
@@ -694,7 +754,7 @@ def write_population(path: Path, geoid: list[str], population: np.ndarray) -> No
     path.write_text(text, encoding="utf-8", newline="\n")
 
 
-def write_osm(path: Path, roads: RoadNetwork) -> tuple[float, float, float, float]:
+def write_osm(path: Path, roads: SyntheticRoads) -> tuple[float, float, float, float]:
     """Write OSM XML 0.6 (lon/lat, 7 decimals); returns the (minlon, minlat, maxlon, maxlat)."""
     to_ll = Transformer.from_crs(CRS_EPSG, TRACTS_EPSG, always_xy=True)
     lon, lat = to_ll.transform(roads.x_m, roads.y_m)
@@ -778,7 +838,7 @@ def generate_city(out_dir: Path, *, seed: int = 0, scale: float = 1.0) -> CityFi
     flooded = fit_level1_flood(elev, FLOOD_ELEVATION_M)
     h, w = elev.shape
     bbox = [ORIGIN_X_M, ORIGIN_Y_M, ORIGIN_X_M + w * CELL_M, ORIGIN_Y_M + h * CELL_M]
-    numbers = {
+    numbers: dict[str, Any] = {
         "n_tracts": int(len(tracts)),
         "population_total": int(population.sum()),
         "flooded_population": round(float(np.sum(population * share)), 1),
@@ -806,5 +866,10 @@ def generate_city(out_dir: Path, *, seed: int = 0, scale: float = 1.0) -> CityFi
     }
     paths["metadata"].write_text(json.dumps(meta, sort_keys=True, indent=2) + "\n", encoding="utf-8", newline="\n")
     return CityFiles(
-        out_dir=out_dir, **{k: paths[k] for k in FILE_NAMES}, seed=seed, scale=scale, **numbers
+        out_dir=out_dir, dem=paths["dem"], tracts=paths["tracts"], population=paths["population"],
+        roads=paths["roads"], metadata=paths["metadata"], seed=seed, scale=scale,
+        n_tracts=numbers["n_tracts"], population_total=numbers["population_total"],
+        flooded_population=numbers["flooded_population"], flooded_land_fraction=numbers["flooded_land_fraction"],
+        land_area_km2=numbers["land_area_km2"], n_nodes=numbers["n_nodes"], n_ways=numbers["n_ways"],
+        n_directed_links=numbers["n_directed_links"],
     )
