@@ -77,6 +77,20 @@ def test_build_without_crs_publishes_in_the_regions_utm_zone(tmp_path: Path, cap
     assert manifest["figures"]["people"]["population"] == 4000
 
 
+def test_unplaced_evacuees_are_one_warning_line_with_count_and_share(tmp_path: Path, capsys) -> None:
+    scn = write_tiny_city(tmp_path / "data", roadless_strip=True)
+    path = _scenario(tmp_path, scn)
+    assert main(["build", str(path), "--no-prefect"]) == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    warnings = [ln for ln in err.splitlines() if "WARNING" in ln and "cannot be placed" in ln]
+    assert len(warnings) == 1, err
+    figs = json.loads((tmp_path / "out" / "tiny" / "manifest.json").read_text())["figures"]["traffic"]
+    unplaced, placed = figs["persons_unplaced"], figs["persons_placed"]
+    assert unplaced == pytest.approx(300.0)  # the strip's 300 people, all in the flood, no road
+    share = 100 * unplaced / (unplaced + placed)
+    assert f"300 of {unplaced + placed:,.0f} evacuees ({share:.1f} %) cannot be placed on a road" in warnings[0]
+
+
 def test_derived_crs_north_and_south_and_recorded(tmp_path: Path) -> None:
     toml = ('name = "x"\n[region]\nbbox = [{}]\n[hazard]\ndem = "d.tif"\n[people]\ntracts = "t.gpkg"\n'
             '[roads]\npath = "r.osm"\n')

@@ -72,13 +72,15 @@ def write_tiny_city(
     tract_codes: tuple[str, ...] = TRACTS_2010,
     population_codes: tuple[str, ...] = TRACTS_2010,
     roads: str = "osm",
+    roadless_strip: bool = False,
 ) -> dict[str, Any]:
     """Write the city's files into ``folder`` and return a scenario dict (no ``crs``).
 
     ``n`` x ``n`` street nodes about 110 m apart; the flood covers the southern 40 %;
     ``tract_codes`` name the tracts on the layer, ``population_codes`` the CSV's rows (in
     that order: a vintage mismatch is two different tuples); ``roads`` is ``"osm"``
-    (OSM XML) or ``"pbf"``.
+    (OSM XML) or ``"pbf"``.  ``roadless_strip``: a fifth tract (``000500``, 300 people) along
+    the flooded south edge, south of every street: its evacuees cannot be placed on a road.
     """
     folder.mkdir(parents=True, exist_ok=True)
     lon_c, lat_c = centre
@@ -98,11 +100,19 @@ def write_tiny_city(
     flood_north = south + 0.4 * (north - south)
     (folder / "flood.geojson").write_text(_feature_collection([({"id": 1}, _polygon(west, south, east, flood_north))]))
     mid_lon, mid_lat = (west + east) / 2, (south + north) / 2
-    boxes = [(west, south, mid_lon, mid_lat), (mid_lon, south, east, mid_lat),
+    low = lat0 - 0.0004 if roadless_strip else south  # the strip ends 40 m short of the first street
+    boxes = [(west, low, mid_lon, mid_lat), (mid_lon, low, east, mid_lat),
              (west, mid_lat, mid_lon, north), (mid_lon, mid_lat, east, north)]
+    codes, pops = list(tract_codes), list(POPULATION)
+    pop_codes = list(population_codes)
+    if roadless_strip:
+        boxes.append((west, south, east, low))
+        codes.append("000500")
+        pop_codes.append("000500")
+        pops.append(300)
     (folder / "tracts.geojson").write_text(_feature_collection(
-        [({"GEOID": GEOID_PREFIX + code}, _polygon(*b)) for code, b in zip(tract_codes, boxes)]))
-    rows = [f"{GEOID_PREFIX}{code},{pop}" for code, pop in zip(population_codes, POPULATION)]
+        [({"GEOID": GEOID_PREFIX + code}, _polygon(*b)) for code, b in zip(codes, boxes)]))
+    rows = [f"{GEOID_PREFIX}{code},{pop}" for code, pop in zip(pop_codes, pops)]
     (folder / "population.csv").write_text("GEOID,P001001\n" + "\n".join(rows) + "\n")
     return {
         "name": "tiny",

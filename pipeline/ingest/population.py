@@ -317,12 +317,13 @@ def _check_join(
         return
     orphan_ids = sorted(pop_ids[orphan & in_scope].tolist()) or sorted(pop_ids[orphan].tolist())
     scope = f" with the tracts' id prefix {prefix!r}" if prefix else ""
+    share_text = (f" ({n_orphan} of them{scope}, holding {lost_people:,.0f} of its {scope_people:,.0f} people, "
+                  f"{100 * people_share:.1f} %)" if scope_people > 0 else f" (none{scope})")
     raise InputError(
         f"the join of tracts ({Path(str(path)).name}) and population table on GEOID left "
         f"{len(without_pop)} of {n_tracts} tracts ({100 * tract_share:.1f} %) without population, "
-        f"e.g. {without_pop[:2]}, and {int(orphan.sum())} population rows without a tract, e.g. {orphan_ids[:2]} "
-        f"({n_orphan} of them{scope}, holding {lost_people:,.0f} of its {scope_people:,.0f} people, "
-        f"{100 * people_share:.1f} %); more than the "
+        f"e.g. {without_pop[:2]}, and {int(orphan.sum())} population rows without a tract, e.g. {orphan_ids[:2]}"
+        f"{share_text}; more than the "
         f"{100 * max_share:g} % accepted (people.max_unjoined_share): a census vintage mismatch "
         "(2020 tracts, 2010 table) or ids that lost their leading zero (people.geoid_width)?",
         path=population_path,
