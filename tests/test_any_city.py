@@ -8,6 +8,7 @@ one line; an SRTM tile under another name reads by content.
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import shutil
@@ -80,10 +81,15 @@ def test_build_without_crs_publishes_in_the_regions_utm_zone(tmp_path: Path, cap
 def test_unplaced_evacuees_are_one_warning_line_with_count_and_share(tmp_path: Path, capsys) -> None:
     scn = write_tiny_city(tmp_path / "data", roadless_strip=True)
     path = _scenario(tmp_path, scn)
+    stream = io.StringIO()
+    handler = logging.StreamHandler(stream)  # the build's own handler is added only when none is there
+    handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
+    logging.getLogger("uavcover").addHandler(handler)
     assert main(["build", str(path), "--no-prefect"]) == 0, capsys.readouterr().err
-    err = capsys.readouterr().err
-    warnings = [ln for ln in err.splitlines() if "WARNING" in ln and "cannot be placed" in ln]
-    assert len(warnings) == 1, err
+    log_lines = stream.getvalue().splitlines()
+    warnings = [ln for ln in log_lines if ln.startswith("WARNING") and "cannot be placed" in ln]
+    assert len(warnings) == 1, log_lines
+    assert not [ln for ln in log_lines if ln.startswith("WARNING") and ln not in warnings]  # no other warning
     figs = json.loads((tmp_path / "out" / "tiny" / "manifest.json").read_text())["figures"]["traffic"]
     unplaced, placed = figs["persons_unplaced"], figs["persons_placed"]
     assert unplaced == pytest.approx(300.0)  # the strip's 300 people, all in the flood, no road
