@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 import shapely
 
+from pipeline import bounds
 from pipeline.config import ScenarioFile
 from pipeline.errors import ConfigError, InputError
 
@@ -178,7 +179,10 @@ def synthetic_city_ready(sf: ScenarioFile) -> bool:
         return False
     try:
         m = json.loads(meta.read_text())
-        return bool(m.get("seed") == syn.seed and float(m.get("scale", -1)) == float(syn.scale))
+        from pipeline.ingest.synthetic import CITY_VERSION
+
+        same = m.get("seed") == syn.seed and float(m.get("scale", -1)) == float(syn.scale)
+        return bool(same and m.get("city_version", 1) == CITY_VERSION)
     except (ValueError, TypeError, AttributeError):
         return False
 
@@ -203,19 +207,27 @@ def ensure_synthetic_city(sf: ScenarioFile) -> dict[str, Any]:
     return {"generated": True, **{k: v for k, v in files.summary().items() if not isinstance(v, str)}}
 
 
+def _file(sf: ScenarioFile, name: str | None, key: str) -> Path:
+    """The input file setting ``key`` names (resolved in data_dir); ConfigError when it names none."""
+    path = sf.input_path(name, key)
+    if path is None:
+        raise ConfigError("required input file not given", path=sf.path, field=key)
+    return path
+
+
 def _region(sf: ScenarioFile) -> Any:
     from pipeline.ingest.region import study_region
 
     r = sf.scenario.region
     if r.bbox is not None:
-        return study_region(bbox=r.bbox, bbox_crs=r.bbox_crs, crs=sf.scenario.crs)
+        return study_region(bbox=r.bbox, bbox_crs=r.bbox_crs, crs=sf.crs)
     if r.polygon is not None:
-        return study_region(polygon_path=sf.input_path(r.polygon, "region.polygon"), crs=sf.scenario.crs)
+        return study_region(polygon_path=sf.input_path(r.polygon, "region.polygon"), crs=sf.crs)
     meta = sf.data_dir / "city.json"
     if not meta.is_file():
         raise ConfigError("[region] gives no bbox and the data folder has no city.json", path=sf.path, field="region")
     m = json.loads(meta.read_text())
-    return study_region(bbox=m["bbox_m"], bbox_crs=m["crs"], crs=sf.scenario.crs)
+    return study_region(bbox=m["bbox_m"], bbox_crs=m["crs"], crs=sf.crs)
 
 
 # --------------------------------------------------------------------------- stages
@@ -223,24 +235,26 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
     """Stage 1: the flood extent (and the open water), clipped to the study region."""
     from pipeline.ingest import hazard
 
-    s, h = sf.scenario, sf.scenario.hazard
+    h = sf.scenario.hazard
     region = _region(sf)
     if h.method == "dem":
         src = None
         if h.source_polygon:
             from pipeline.ingest._vector import polygons_only, read_vector, to_projected
 
-            p = sf.input_path(h.source_polygon, "hazard.source_polygon")
-            g = polygons_only(to_projected(read_vector(p, what="flood source"), s.crs, p), p, "flood source")
+            p = _file(sf, h.source_polygon, "hazard.source_polygon")
+            g = polygons_only(to_projected(read_vector(p, what="flood source"), sf.crs, p), p, "flood source")
             src = shapely.union_all(g.geometry.to_numpy())
         res = hazard.flood_from_dem(
-            sf.input_path(h.dem, "hazard.dem"),
-            crs=s.crs,
+            _file(sf, h.dem, "hazard.dem"),
+            crs=sf.crs,
             region=region,
             flood_elevation_m=h.flood_elevation_m if h.water_surface is None else None,
             water_surface_path=sf.input_path(h.water_surface, "hazard.water_surface"),
             sea_level_m=h.sea_level_m,
             source_polygon=src,
+            resolution_m=h.resolution_m,
+            dem_tile=h.dem_tile,
         )
         flood, water = res.flood, res.water
         figures = {
@@ -254,13 +268,13 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
         }
     else:
         flood = hazard.read_flood_layer(
-            sf.input_path(h.flood_layer, "hazard.flood_layer"),
-            crs=s.crs,
+            _file(sf, h.flood_layer, "hazard.flood_layer"),
+            crs=sf.crs,
             region=region,
             layer=h.flood_layer_name,
             depth_column=h.depth_column,
         )
-        water = gpd.GeoDataFrame(geometry=[], crs=s.crs)
+        water = gpd.GeoDataFrame(geometry=[], crs=sf.crs)
         figures = {
             "flooded_area_km2": float(flood.area.sum()) / 1e6,
             "region_area_km2": region.area / 1e6,
@@ -268,7 +282,9 @@ def stage_hazard(sf: ScenarioFile) -> HazardOut:
             "flood_polygons": len(flood),
         }
     if len(flood) == 0:
-        raise InputError("the flood does not reach the study region: nothing to evacuate", field="hazard")
+        why = (f": no land below the flood elevation ({h.flood_elevation_m:g} m) is connected to open water "
+               "(ground <= hazard.sea_level_m); check that the DEM is in metres" if h.method == "dem" else "")
+        raise InputError(f"the flood does not reach the study region: nothing to evacuate{why}", field="hazard")
     return HazardOut(region=region, flood=flood, water=water, figures=figures)
 
 
@@ -276,10 +292,10 @@ def stage_people(sf: ScenarioFile, hz: HazardOut) -> PeopleOut:
     """Stage 2: tracts, population, flooded share and evacuees."""
     from pipeline.ingest import population
 
-    s, p = sf.scenario, sf.scenario.people
+    p = sf.scenario.people
     res = population.load_tracts(
-        sf.input_path(p.tracts, "people.tracts"),
-        crs=s.crs,
+        _file(sf, p.tracts, "people.tracts"),
+        crs=sf.crs,
         geoid_column=p.geoid_column,
         population_path=sf.input_path(p.population, "people.population"),
         population_column=p.population_column,
@@ -288,18 +304,25 @@ def stage_people(sf: ScenarioFile, hz: HazardOut) -> PeopleOut:
         geoid_width=p.geoid_width,
         layer=p.layer,
         region=hz.region,
+        max_unjoined_share=p.max_unjoined_share,
+        max_overlap_share=p.max_overlap_share,
     )
     tracts = population.evacuees(res.tracts, hz.flood, hz.water if len(hz.water) else None)
-    rep = res.report
     figures = {
         "tracts": len(tracts),
         "tracts_joined": int(res.joined),
         "population": int(tracts["population"].sum()),
         "evacuees": float(tracts["evacuees"].sum()),
         "tracts_flooded": int((tracts["flooded_fraction"] > 0).sum()),
-        "tracts_without_population": len(rep.get("tracts_without_population", [])),
-        "population_rows_without_tract": len(rep.get("population_without_tract", [])),
+        "tracts_without_population": len(res.tracts_without_population),
+        "population_rows_without_tract": len(res.population_without_tract),
     }
+    bounds.at_least(
+        figures["evacuees"], p.min_evacuees, what="evacuees (people living in the flooded land)",
+        setting="people.min_evacuees",
+        detail=(f"{figures['population']:,} people live in the region's {len(tracts)} tracts, "
+                f"{figures['tracts_flooded']} of them touched by the flood"),
+    )
     return PeopleOut(tracts=tracts, figures=figures)
 
 
@@ -309,8 +332,8 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
 
     s, r = sf.scenario, sf.scenario.roads
     net = roads.load_roads(
-        sf.input_path(r.path, "roads.path"),
-        crs=s.crs,
+        _file(sf, r.path, "roads.path"),
+        crs=sf.crs,
         region=hz.region,
         snap_tolerance_m=r.snap_tolerance_m,
         encoding=r.encoding,
@@ -322,18 +345,19 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
         from pipeline.ingest.hazard import sample_elevation_m
 
         elev = sample_elevation_m(
-            sf.input_path(s.hazard.dem, "hazard.dem"),
+            _file(sf, s.hazard.dem, "hazard.dem"),
             net.nodes["x_m"].to_numpy(),
             net.nodes["y_m"].to_numpy(),
-            s.crs,
+            sf.crs,
+            dem_tile=s.hazard.dem_tile,
         )
         flood_elev = s.hazard.flood_elevation_m
     points = None
     if r.destinations:
         from pipeline.ingest._vector import read_vector, to_projected
 
-        dp = sf.input_path(r.destinations, "roads.destinations")
-        points = to_projected(read_vector(dp, what="destinations"), s.crs, dp)
+        dp = _file(sf, r.destinations, "roads.destinations")
+        points = to_projected(read_vector(dp, what="destinations"), sf.crs, dp)
     dest = roads.safe_destinations(
         net.nodes,
         flood=hz.flood,
@@ -402,6 +426,17 @@ def traffic_input(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut) 
     tree = dm.routing_tree(net, dest_index)
     origin_tract = _link_origins(rd.links, pe.tracts, hz.flood)
     persons, unplaced = dm.persons_per_link(pe.tracts["evacuees"].to_numpy(), origin_tract, arr["length_m"])
+    _check_placed(float(persons.sum()), float(unplaced.sum()), t.max_unplaced_share)
+    bounds.within_limit(
+        float(persons.sum()) / t.persons_per_vehicle, bounds.MAX_VEHICLES, what="vehicles the evacuation would move",
+        limit_name="MAX_VEHICLES", field="traffic.persons_per_vehicle",
+        hint=f"{persons.sum():,.0f} evacuees at {t.persons_per_vehicle:g} persons per vehicle",
+    )
+    bounds.within_limit(
+        float(len(arr["length_m"])) * sf.scenario.time.steps, bounds.MAX_LINK_STEPS,
+        what=f"link-steps of the traffic result ({len(arr['length_m']):,} links x {sf.scenario.time.steps} steps)",
+        limit_name="MAX_LINK_STEPS", field="time.steps",
+    )
     nz = np.flatnonzero(persons > 0)
     demand = dm.build_demand(
         nz,
@@ -419,7 +454,24 @@ def traffic_input(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut) 
         "vehicles": int(demand.n_vehicles),
         "vehicles_excluded_unreachable": int(demand.report.get("excluded_vehicles", 0)),
     }
+    bounds.at_least(
+        figures["vehicles"], t.min_vehicles, what="vehicles leaving the flood", setting="traffic.min_vehicles",
+        detail=f"{figures['persons_placed']:,.0f} evacuees at {t.persons_per_vehicle:g} persons per vehicle",
+    )
     return TrafficInput(network=net, demand=demand, figures=figures)
+
+
+def _check_placed(placed: float, unplaced: float, max_share: float) -> None:
+    """Evacuees that no flooded road of their tract can take: one WARNING line, or a stop above ``max_share``."""
+    total = placed + unplaced
+    share = unplaced / total if total > 0 else 0.0
+    where = ("their tract has no road link whose midpoint lies in the flooded land (a flood or DEM in the "
+             "wrong unit, a sea_level_m too high, or roads that miss the flood)")
+    bounds.share_at_most(unplaced, total, max_share, what="evacuees cannot be placed on a road",
+                         setting="traffic.max_unplaced_share", detail=where)
+    if round(unplaced) >= 1:
+        log.warning("%s of %s evacuees (%.1f %%) cannot be placed on a road and are left out: %s",
+                    f"{unplaced:,.0f}", f"{total:,.0f}", 100 * share, where)
 
 
 def run_engine(sf: ScenarioFile, ti: TrafficInput, engine: str | None = None, progress=None) -> Any:
@@ -507,7 +559,7 @@ def stage_areas(sf: ScenarioFile, hz: HazardOut, rd: RoadsOut, tr: TrafficOut) -
     xy = np.column_stack([shapely.get_x(mid), shapely.get_y(mid)])
     length = rd.links["length_m"].to_numpy()
     labels = areas.kmeans_areas(xy, length, s.areas.n_areas, seed=s.areas.seed)
-    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=s.crs)
+    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=sf.crs)
     link_area = areas.link_area_ids(xy, labels, polys)
     veh = areas.vehicles_per_area(tr.link_vehicles, link_area, s.areas.n_areas)
     steps, k_last = areas.clearance_steps(veh, window_steps=s.fleet.window_steps, max_steps=s.time.steps)
@@ -536,7 +588,7 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     axy = ar.areas[["x_m", "y_m"]].to_numpy()
     weight = ar.vehicles.groupby("area_id")["vehicles"].sum().reindex(ar.areas["area_id"], fill_value=0).to_numpy()
     zones = zn.place_zones(
-        axy, weight, z.n_zones, seed=z.seed, altitude_m=z.altitude_m, rule=z.rule, region=hz.region, crs=s.crs
+        axy, weight, z.n_zones, seed=z.seed, altitude_m=z.altitude_m, rule=z.rule, region=hz.region, crs=sf.crs
     )
     zxy = zones[["x_m", "y_m"]].to_numpy()
     pts = shapely.points(zxy)
@@ -547,8 +599,8 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     if z.recharge_sites:
         from pipeline.ingest._vector import read_vector, to_projected
 
-        p = sf.input_path(z.recharge_sites, "zones.recharge_sites")
-        g = to_projected(read_vector(p, what="recharge sites"), s.crs, p)
+        p = _file(sf, z.recharge_sites, "zones.recharge_sites")
+        g = to_projected(read_vector(p, what="recharge sites"), sf.crs, p)
         given = np.column_stack([g.geometry.x, g.geometry.y])
     is_rech, rep = zn.choose_recharge_sites(
         zxy,
@@ -561,6 +613,13 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     zones = zones.assign(is_recharge=np.asarray(is_rech, dtype=bool))
     links = zn.zone_links(zxy, z.zone_link_max_m)
     _, comp = zn.zone_graph_components(len(zones), links)
+    usable = len(zones) - len(rep.unusable_zones)
+    bounds.share_at_least(
+        usable, len(zones), z.min_usable_share, what="zones are usable", setting="zones.min_usable_share",
+        detail=(f"a zone is usable when a UAV can fly there from a recharge site, cover it and fly back within "
+                f"the battery (2 e(z) + 1 <= B = {s.fleet.battery_steps}); {len(links)} zone links under "
+                f"zones.zone_link_max_m = {z.zone_link_max_m:g} m, {comp['n_components']} zone-graph components"),
+    )
     figures = {
         "zones": len(zones),
         "recharge_sites": int(np.sum(is_rech)),
