@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = PROJECT_ROOT.parent / "shared" / "data"
+# UAVCOVER_SHARED_DATA: for test runs from a copy of the project (``make mutate``,
+# scripts/plant_bugs.py), where ../shared is not beside the copy
+SHARED_DATA = Path(os.environ.get("UAVCOVER_SHARED_DATA") or PROJECT_ROOT.parent / "shared" / "data")
 
 
 @pytest.fixture(scope="session")
