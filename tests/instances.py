@@ -5,7 +5,10 @@ A support module (not a test file): the planner tests import it instead of each 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import reference as ref
 
 from pipeline.planning.instance import RECHARGE, TRAVEL, Allocation, Instance, Plan
 from pipeline.planning.random_instance import random_instance
@@ -55,3 +58,14 @@ def contract_violations(inst: Instance, plan: Plan, alloc: Allocation) -> list[s
     if len(alloc.share) and ((inst.T_mbps[alloc.area, alloc.zone] <= 0).any() or (alloc.share <= 0).any()):
         bad.append("share on a pair with T = 0 or share <= 0")
     return bad
+
+
+def reference_objective(inst: Instance, alloc: Allocation) -> float:
+    """Eq. (10) of an allocation by the contract's definitions in plain loops
+    (tests/reference.py), not the planner's μ̄ helpers; 0 when no pair is servable."""
+    T, N = inst.T_mbps.tolist(), inst.N.tolist()
+    rows = zip(alloc.step.tolist(), alloc.zone.tolist(), alloc.area.tolist(), alloc.share.tolist())
+    thr = ref.area_throughput(T, rows, inst.n_areas, inst.steps)
+    srv = ref.servable(T, N, inst.links.tolist(), inst.is_recharge.tolist(), inst.battery_steps, inst.window_steps)
+    value = ref.paper_objective(ref.mubar(thr, N, inst.window_steps), srv)
+    return 0.0 if math.isnan(value) else value

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from instances import reference_objective
 
 from pipeline.errors import InstanceError
-from pipeline.planning.allocation import allocate_spectrum, min_avg_per_vehicle_mbps
+from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Instance, Plan
 from pipeline.planning.random_instance import random_instance
 
@@ -51,10 +52,38 @@ def test_hand_made_max_min_and_lexicographic_total():
     np.add.at(tot, (a.step, a.zone), a.share)
     assert (tot <= np.minimum(1, cov) + 1e-9).all()
     assert (inst.T_mbps[a.area, a.zone] > 0).all()
-    assert min_avg_per_vehicle_mbps(inst, a) == pytest.approx(res.objective)
+    assert reference_objective(inst, a) == pytest.approx(5.0, rel=1e-6)
     flat = allocate_spectrum(inst, plan, lexicographic=False)
     assert flat.objective == pytest.approx(res.objective, rel=1e-6)
     assert flat.total_throughput_mbps <= res.total_throughput_mbps + 1e-6
+
+
+def test_window_mean_skips_steps_without_vehicles():
+    """H = 2, K = 3: the window mean runs over the steps with vehicles only (contract μ̄).
+
+    UAV 0 covers the site (zone 0) at steps 0 and 2 and recharges at 1; UAV 1 stays
+    idle.  N = [[0, 0, 1], [1, 1, 1]].  Step 0: area 1 alone gets the zone, μ(1,0) = 10;
+    step 1: nothing covered, μ(1,1) = 0; step 2: shares s and 1 − s of zone 0 (T = 10).
+    μ̄(0,2) = μ(0,2) = 10 s (its window's step 1 has no vehicles of area 0), μ̄(1,1) = (10
+    + 0) / 2 = 5, μ̄(1,2) = (0 + 10 (1 − s)) / 2.  Max-min: 10 s = 5 (1 − s), s = 1/3,
+    objective 10/3.  (Counting area 0's empty step as μ = 0 would give 2.5; H = 1 would
+    give μ̄(1,1) = 0.)"""
+    inst = two_zone_instance(N=np.array([[0.0, 0.0, 1.0], [1.0, 1.0, 1.0]]), H=2)
+    plan = plan_of(
+        [
+            [(COVER, 0, 0, 1), (RECHARGE, 0, 0, 2), (COVER, 0, 0, 1)],
+            [(RECHARGE, 0, 0, 2)] * 3,
+        ]
+    )
+    res = allocate_spectrum(inst, plan)
+    assert res.objective == pytest.approx(10.0 / 3.0, rel=1e-6)
+    assert reference_objective(inst, res.allocation) == pytest.approx(10.0 / 3.0, rel=1e-6)
+    a = res.allocation
+    share = {(int(k), int(z), int(ar)): float(v) for k, z, ar, v in zip(a.step, a.zone, a.area, a.share)}
+    assert share[(0, 0, 1)] == pytest.approx(1.0, rel=1e-6)
+    assert share[(2, 0, 0)] == pytest.approx(1.0 / 3.0, rel=1e-6)
+    assert share[(2, 0, 1)] == pytest.approx(2.0 / 3.0, rel=1e-6)
+    assert res.total_throughput_mbps == pytest.approx(20.0, rel=1e-6)  # both covered steps used
 
 
 def test_nothing_served_objective_zero_total_still_maximised():
@@ -110,6 +139,7 @@ def test_known_max_min_skips_stage_one_with_the_same_result():
     both = allocate_spectrum(inst, plan)
     lex = allocate_spectrum(inst, plan, known_max_min=one.stage1_objective)
     assert lex.objective == pytest.approx(both.objective, rel=1e-6, abs=1e-9)
+    assert reference_objective(inst, both.allocation) == pytest.approx(both.objective, rel=1e-6, abs=1e-9)
     assert lex.total_throughput_mbps == pytest.approx(both.total_throughput_mbps, rel=1e-6)
     assert lex.total_throughput_mbps >= one.total_throughput_mbps - 1e-6
     assert lex.info["algorithm"] in ("simplex", "ipm", "ipm+crossover")

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import contract_violations, small
+from instances import contract_violations, reference_objective, small
 
-from pipeline.planning.allocation import min_avg_per_vehicle_mbps
 from pipeline.planning.exact import paper_literal_model, plan_exact
 from pipeline.planning.flow_model import build_model, build_network, decompose_flow, lagrangian_bound, plan_to_flow
 
@@ -20,7 +19,7 @@ def test_exact_proves_optimality_and_obeys_contract(seed):
     assert res.objective > 0
     assert res.objective <= res.upper_bound * (1 + 1e-9)
     assert contract_violations(inst, res.plan, res.allocation) == []
-    assert res.objective == pytest.approx(min_avg_per_vehicle_mbps(inst, res.allocation))
+    assert res.objective == pytest.approx(reference_objective(inst, res.allocation), rel=1e-6)
     assert {"size", "method"} <= set(res.report)
 
 
@@ -31,6 +30,7 @@ def test_paper_literal_milp_has_the_same_optimum(seed):
     paper = plan_exact(inst, time_limit_s=60, formulation="paper")
     assert paper.status == "Optimal"
     assert paper.objective == pytest.approx(flow.objective, rel=1e-5, abs=1e-7)
+    assert paper.objective == pytest.approx(reference_objective(inst, paper.allocation), rel=1e-5, abs=1e-7)
     assert contract_violations(inst, paper.plan, paper.allocation) == []
 
 
