@@ -61,10 +61,10 @@ PUBLISH_LOOP = textwrap.dedent(
     while True:
         i += 1
         print("start", i, flush=True)
-        pub.publish(root, "%s", tables, {**man, "iteration": i}, keep_history=True)
+        pub.publish(root, "@NAME@", tables, {**man, "iteration": i}, keep_history=True)
         print("done", i, flush=True)
-    """ % NAME
-)
+    """
+).replace("@NAME@", NAME)
 
 
 def _env() -> dict[str, str]:
@@ -126,16 +126,23 @@ def _kill_builds(city: Path, tmp: Path, n: int, rng: random.Random) -> dict[str,
     subprocess.run(args, check=True, capture_output=True, env=_env(), timeout=300)
     full_s = time.perf_counter() - t0
     first = (target / "manifest.json").read_bytes()
-    seen = {"kills": 0, "new_build_after_kill": 0, "stale_staging_seen": 0}
+    seen = {"killed_running": 0, "finished_first": 0, "new_build_after_kill": 0, "stale_staging_seen": 0}
     for _ in range(n):
         before = (target / "manifest.json").read_bytes()
         proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=_env())
         time.sleep(rng.uniform(0.3, 1.1 * full_s))
         proc.kill()
-        proc.wait()
-        seen["kills"] += 1
+        rc = proc.wait()
+        # the build was either killed while running, or had finished (rc 0) before the kill
+        assert rc in (-signal.SIGKILL, 0), f"build exited {rc} on its own"
         _check_published(target)
-        seen["new_build_after_kill"] += (target / "manifest.json").read_bytes() != before
+        changed = (target / "manifest.json").read_bytes() != before
+        if rc == 0:
+            assert changed, "a build that finished did not publish"
+            seen["finished_first"] += 1
+        else:
+            seen["killed_running"] += 1
+            seen["new_build_after_kill"] += changed  # killed after its swap, before exiting
         seen["stale_staging_seen"] += bool(_stale(tmp / "out"))
     # the next build succeeds and sweeps the killed builds' staging folders
     assert main(["build", str(scn), "--no-prefect"]) == 0
@@ -149,7 +156,8 @@ def _kill_publish_loops(built: Path, tmp: Path, n: int, rng: random.Random) -> d
     root = tmp / "root"
     target = root / NAME
     shutil.copytree(built, target)  # the previous build
-    seen = {"kills": 0, "kills_mid_publish": 0, "stale_staging_seen": 0, "restored_fallback_gap": 0}
+    seen = {"kills_mid_publish": 0, "kills_mid_publish_fallback": 0, "publishes_done": 0,
+            "stale_staging_seen": 0, "restored_fallback_gap": 0}
     errlog = tmp / "loop.err"
     for k in range(n):
         fallback = k % 2 == 1
@@ -164,11 +172,12 @@ def _kill_publish_loops(built: Path, tmp: Path, n: int, rng: random.Random) -> d
         proc.wait()
         out = proc.stdout.read()  # the same buffered reader as readline (no lost read-ahead)
         proc.stdout.close()
-        seen["kills"] += 1
         lines = out.split()
         started = [int(x) for a, x in zip(lines, lines[1:]) if a == "start"]
         done = [int(x) for a, x in zip(lines, lines[1:]) if a == "done"]
         seen["kills_mid_publish"] += len(started) > len(done)
+        seen["kills_mid_publish_fallback"] += fallback and len(started) > len(done)
+        seen["publishes_done"] += len(done)
         if not target.exists():
             # only possible between the two renames of the fallback swap: the previous
             # build waits complete at .staging/<name>-<pid>-<n>.old, the next publish restores it
@@ -195,14 +204,14 @@ def _kill_publish_loops(built: Path, tmp: Path, n: int, rng: random.Random) -> d
 def test_killed_builds_leave_the_previous_or_the_new_build(city: Path, tmp_path: Path) -> None:
     seen = _kill_builds(city, tmp_path, n=4, rng=random.Random(SEED))
     print("build kills:", seen)
-    assert seen["kills"] == 4
+    assert seen["killed_running"] >= 1  # a kill really hit a running build, not only finished ones
 
 
 def test_killed_publishes_never_leave_a_partial_build(built: Path, tmp_path: Path) -> None:
     seen = _kill_publish_loops(built, tmp_path, n=14, rng=random.Random(SEED + 1))
     print("publish kills:", seen)
-    assert seen["kills"] == 14
     assert seen["kills_mid_publish"] >= 8  # the kills really hit publishing, not just start-up
+    assert seen["kills_mid_publish_fallback"] >= 1  # and the two-rename swap too
 
 
 @pytest.mark.slow
@@ -211,7 +220,8 @@ def test_many_kills(city: Path, built: Path, tmp_path: Path) -> None:
     a = _kill_builds(city, tmp_path / "builds", n=20, rng=rng)
     b = _kill_publish_loops(built, tmp_path / "loops", n=40, rng=rng)
     print("slow kills:", a, b)
-    assert a["kills"] + b["kills"] == 60
+    assert a["killed_running"] >= 5 and b["kills_mid_publish"] >= 20
+    assert b["kills_mid_publish_fallback"] >= 5
 
 
 def test_stale_staging_of_a_dead_pid_is_removed_and_a_live_one_kept(built: Path, tmp_path: Path) -> None:
