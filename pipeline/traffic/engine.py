@@ -57,7 +57,7 @@ class Network:
         u = np.ascontiguousarray(self.u, dtype=np.int32)
         v = np.ascontiguousarray(self.v, dtype=np.int32)
         n = len(u)
-        arrays = {"u": u, "v": v}
+        arrays: dict[str, np.ndarray] = {"u": u, "v": v}
         for name in ("length_m", "freespeed_mps", "lanes", "capacity_veh_per_h"):
             arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
             if arr.shape != (n,):
