@@ -194,6 +194,124 @@ def _float_attr(elem: etree._Element, attr: str, path: Path, what: str, default:
     return value
 
 
+def _parse_network_root(p: Path) -> etree._Element:
+    """The ``<network>`` root element of a (possibly gzipped) MATSim network file."""
+    with _open_maybe_gzip(p) as fh:
+        try:
+            root = etree.parse(fh, _secure_parser()).getroot()
+        except etree.XMLSyntaxError as exc:
+            raise InputError(f"not well-formed XML: {exc}", path=p) from None
+        except (EOFError, OSError, zlib.error) as exc:
+            raise InputError(f"truncated or corrupt compressed file: {exc}", path=p) from None
+    if root.tag != "network":
+        raise InputError(f"root element is <{root.tag}>, expected <network>", path=p, field="network")
+    return root
+
+
+def _read_nodes(root: etree._Element, p: Path) -> pd.DataFrame:
+    """``<nodes><node id x y/>``: one row per node, file order; ids unique."""
+    node_ids: list[str] = []
+    xs: list[float] = []
+    ys: list[float] = []
+    for node in root.iterfind("nodes/node"):
+        node_ids.append(_required(node, "id", p, "node"))
+        xs.append(_float_attr(node, "x", p, "node"))
+        ys.append(_float_attr(node, "y", p, "node"))
+    if not node_ids:
+        raise InputError("no <node> under <network><nodes>", path=p, field="nodes")
+    _check_unique(node_ids, p, "node.id")
+    return pd.DataFrame(
+        {
+            "node_id": pd.array(node_ids, dtype="string"),
+            "x_m": np.asarray(xs, dtype=np.float64),
+            "y_m": np.asarray(ys, dtype=np.float64),
+        }
+    )
+
+
+_LINK_FIELDS: tuple[str, ...] = (
+    "link_id", "from_node", "to_node", "length_m", "freespeed_mps", "capacity", "permlanes", "modes"
+)
+
+
+def _read_link_rows(links_elem: etree._Element, p: Path) -> dict[str, list[Any]]:
+    """``<link id from to length freespeed capacity permlanes modes/>`` as columns of text /
+    numbers (``permlanes`` defaults to 1, ``modes`` to MATSim's ``car``); ids unique."""
+    rows: dict[str, list[Any]] = {k: [] for k in _LINK_FIELDS}
+    for link in links_elem.iterfind("link"):
+        rows["link_id"].append(_required(link, "id", p, "link"))
+        rows["from_node"].append(_required(link, "from", p, "link"))
+        rows["to_node"].append(_required(link, "to", p, "link"))
+        rows["length_m"].append(_float_attr(link, "length", p, "link"))
+        rows["freespeed_mps"].append(_float_attr(link, "freespeed", p, "link"))
+        rows["capacity"].append(_float_attr(link, "capacity", p, "link"))
+        rows["permlanes"].append(_float_attr(link, "permlanes", p, "link", default="1"))
+        rows["modes"].append(link.get("modes", "car"))
+    if not rows["link_id"]:
+        raise InputError("no <link> under <network><links>", path=p, field="links")
+    _check_unique(rows["link_id"], p, "link.id")
+    return rows
+
+
+def _check_link_ends(rows: dict[str, list[Any]], node_ids: set[str], p: Path) -> None:
+    """Every link's ``from`` and ``to`` is a node of ``<nodes>``."""
+    for end in ("from_node", "to_node"):
+        bad = [(lid, n) for lid, n in zip(rows["link_id"], rows[end]) if n not in node_ids]
+        if bad:
+            shown = ", ".join(f"link {lid} → node {n}" for lid, n in bad[:5])
+            raise InputError(
+                f"{len(bad)} link(s) refer to nodes not in <nodes>: {shown}",
+                path=p,
+                field=f"link.{end.split('_')[0]}",
+            )
+
+
+def _check_link_values(link_ids: list[str], length_m: np.ndarray, freespeed: np.ndarray,
+                       capacity: np.ndarray, p: Path) -> None:
+    """Lengths and capacities >= 0, free speeds > 0 (a few offending ids named)."""
+    for name, bad_mask, expected in (
+        ("length", length_m < 0, ">= 0 m"),
+        ("freespeed", freespeed <= 0, "> 0 m/s"),
+        ("capacity", capacity < 0, ">= 0 veh per capperiod"),
+    ):
+        if bad_mask.any():
+            ids = [link_ids[i] for i in np.flatnonzero(bad_mask)[:5]]
+            raise InputError(
+                f"{int(bad_mask.sum())} link(s) with {name} not {expected}, e.g. ids {ids}",
+                path=p,
+                field=f"link.{name}",
+            )
+
+
+def _read_links(root: etree._Element, nodes: pd.DataFrame, p: Path) -> tuple[pd.DataFrame, float]:
+    """``<links capperiod>``: one row per link, file order, capacity per hour; and capperiod (s)."""
+    links_elem = root.find("links")
+    if links_elem is None:
+        raise InputError("no <links> element", path=p, field="links")
+    capperiod_s = parse_matsim_time_s(links_elem.get("capperiod", "01:00:00"), path=p, field="links.capperiod")
+    if capperiod_s <= 0:
+        raise InputError(f"capperiod must be > 0 s, got {capperiod_s}", path=p, field="links.capperiod")
+    rows = _read_link_rows(links_elem, p)
+    _check_link_ends(rows, set(nodes["node_id"].tolist()), p)
+    length_m = np.asarray(rows["length_m"], dtype=np.float64)
+    freespeed = np.asarray(rows["freespeed_mps"], dtype=np.float64)
+    capacity = np.asarray(rows["capacity"], dtype=np.float64)
+    _check_link_values(rows["link_id"], length_m, freespeed, capacity, p)
+    links = pd.DataFrame(
+        {
+            "link_id": pd.array(rows["link_id"], dtype="string"),
+            "from_node": pd.array(rows["from_node"], dtype="string"),
+            "to_node": pd.array(rows["to_node"], dtype="string"),
+            "length_m": length_m,
+            "freespeed_mps": freespeed,
+            "capacity_veh_per_h": capacity * 3600.0 / capperiod_s,
+            "permlanes": np.asarray(rows["permlanes"], dtype=np.float64),
+            "modes": pd.array(rows["modes"], dtype="string"),
+        }
+    )
+    return links, capperiod_s
+
+
 def read_network(path: str | os.PathLike[str]) -> MatsimNetwork:
     """Read a MATSim ``network_v1``/``network_v2`` file (``.xml`` or ``.xml.gz``).
 
@@ -209,98 +327,12 @@ def read_network(path: str | os.PathLike[str]) -> MatsimNetwork:
         non-positive freespeed, a negative length or capacity.
     """
     p = Path(path)
-    with _open_maybe_gzip(p) as fh:
-        try:
-            root = etree.parse(fh, _secure_parser()).getroot()
-        except etree.XMLSyntaxError as exc:
-            raise InputError(f"not well-formed XML: {exc}", path=p) from None
-        except (EOFError, OSError, zlib.error) as exc:
-            raise InputError(f"truncated or corrupt compressed file: {exc}", path=p) from None
-    if root.tag != "network":
-        raise InputError(f"root element is <{root.tag}>, expected <network>", path=p, field="network")
-
+    root = _parse_network_root(p)
     attributes: dict[str, str] = {}
     for attr in root.findall("attributes/attribute"):
         attributes[attr.get("name", "")] = "".join(attr.itertext())
-
-    node_ids: list[str] = []
-    xs: list[float] = []
-    ys: list[float] = []
-    for node in root.iterfind("nodes/node"):
-        node_ids.append(_required(node, "id", p, "node"))
-        xs.append(_float_attr(node, "x", p, "node"))
-        ys.append(_float_attr(node, "y", p, "node"))
-    if not node_ids:
-        raise InputError("no <node> under <network><nodes>", path=p, field="nodes")
-    _check_unique(node_ids, p, "node.id")
-    nodes = pd.DataFrame(
-        {
-            "node_id": pd.array(node_ids, dtype="string"),
-            "x_m": np.asarray(xs, dtype=np.float64),
-            "y_m": np.asarray(ys, dtype=np.float64),
-        }
-    )
-
-    links_elem = root.find("links")
-    if links_elem is None:
-        raise InputError("no <links> element", path=p, field="links")
-    capperiod_s = parse_matsim_time_s(links_elem.get("capperiod", "01:00:00"), path=p, field="links.capperiod")
-    if capperiod_s <= 0:
-        raise InputError(f"capperiod must be > 0 s, got {capperiod_s}", path=p, field="links.capperiod")
-
-    rows: dict[str, list[Any]] = {k: [] for k in ("link_id", "from_node", "to_node", "length_m", "freespeed_mps", "capacity", "permlanes", "modes")}
-    for link in links_elem.iterfind("link"):
-        rows["link_id"].append(_required(link, "id", p, "link"))
-        rows["from_node"].append(_required(link, "from", p, "link"))
-        rows["to_node"].append(_required(link, "to", p, "link"))
-        rows["length_m"].append(_float_attr(link, "length", p, "link"))
-        rows["freespeed_mps"].append(_float_attr(link, "freespeed", p, "link"))
-        rows["capacity"].append(_float_attr(link, "capacity", p, "link"))
-        rows["permlanes"].append(_float_attr(link, "permlanes", p, "link", default="1"))
-        rows["modes"].append(link.get("modes", "car"))
-    if not rows["link_id"]:
-        raise InputError("no <link> under <network><links>", path=p, field="links")
-    _check_unique(rows["link_id"], p, "link.id")
-
-    known = set(node_ids)
-    for end in ("from_node", "to_node"):
-        bad = [(lid, n) for lid, n in zip(rows["link_id"], rows[end]) if n not in known]
-        if bad:
-            shown = ", ".join(f"link {lid} → node {n}" for lid, n in bad[:5])
-            raise InputError(
-                f"{len(bad)} link(s) refer to nodes not in <nodes>: {shown}",
-                path=p,
-                field=f"link.{end.split('_')[0]}",
-            )
-
-    length_m = np.asarray(rows["length_m"], dtype=np.float64)
-    freespeed = np.asarray(rows["freespeed_mps"], dtype=np.float64)
-    capacity = np.asarray(rows["capacity"], dtype=np.float64)
-    for name, bad_mask, expected in (
-        ("length", length_m < 0, ">= 0 m"),
-        ("freespeed", freespeed <= 0, "> 0 m/s"),
-        ("capacity", capacity < 0, ">= 0 veh per capperiod"),
-    ):
-        if bad_mask.any():
-            ids = [rows["link_id"][i] for i in np.flatnonzero(bad_mask)[:5]]
-            raise InputError(
-                f"{int(bad_mask.sum())} link(s) with {name} not {expected}, e.g. ids {ids}",
-                path=p,
-                field=f"link.{name}",
-            )
-
-    links = pd.DataFrame(
-        {
-            "link_id": pd.array(rows["link_id"], dtype="string"),
-            "from_node": pd.array(rows["from_node"], dtype="string"),
-            "to_node": pd.array(rows["to_node"], dtype="string"),
-            "length_m": length_m,
-            "freespeed_mps": freespeed,
-            "capacity_veh_per_h": capacity * 3600.0 / capperiod_s,
-            "permlanes": np.asarray(rows["permlanes"], dtype=np.float64),
-            "modes": pd.array(rows["modes"], dtype="string"),
-        }
-    )
+    nodes = _read_nodes(root, p)
+    links, capperiod_s = _read_links(root, nodes, p)
     return MatsimNetwork(
         nodes=nodes,
         links=links,
@@ -367,7 +399,8 @@ def stream_events(path: str | os.PathLike[str], *, types: Iterable[str] | None =
                 ttext = attrib.get("time")
                 if etype is None or ttext is None:
                     raise InputError(
-                        f"event #{count + 1} (line {elem.sourceline}) lacks 'time' or 'type'; attributes present: {sorted(attrib)}",
+                        f"event #{count + 1} (line {elem.sourceline}) lacks 'time' or 'type'; "
+                        f"attributes present: {sorted(attrib)}",
                         path=p,
                         field="event",
                     )
@@ -477,7 +510,8 @@ def link_intervals_from_events(network: MatsimNetwork, events_path: str | os.Pat
         link_id = attrs.get("link")
         if vehicle is None or link_id is None:
             raise InputError(
-                f"event #{count} {etype!r} at {time_s} s lacks 'vehicle' or 'link'; attributes present: {sorted(attrs)}",
+                f"event #{count} {etype!r} at {time_s} s lacks 'vehicle' or 'link'; "
+                f"attributes present: {sorted(attrs)}",
                 path=p,
                 field="event",
             )
@@ -491,7 +525,8 @@ def link_intervals_from_events(network: MatsimNetwork, events_path: str | os.Pat
             if vehicle in on_link:
                 prev_li, _, _ = on_link[vehicle]
                 raise InputError(
-                    f"event #{count} at {time_s} s: vehicle {vehicle}: '{etype}' event for link {link_id} while still on link "
+                    f"event #{count} at {time_s} s: vehicle {vehicle}: '{etype}' event for link {link_id} "
+                    "while still on link "
                     f"{network.links['link_id'].iat[prev_li]} (no 'left link' in between)",
                     path=p,
                     field="event",
@@ -672,26 +707,27 @@ class VehicleTrip:
     arrival_s: float
 
 
-def vehicle_trips_from_events(events_path: str | os.PathLike[str]) -> list[VehicleTrip]:
-    """Recover every vehicle leg (departure, route, per-link entry times) from an events file.
+class _LegCollector:
+    """Builds vehicle legs from a stream of events, one handler per event type."""
 
-    Returns the legs sorted by ``(enters_traffic_s, vehicle)``; a vehicle with two legs
-    (home → work → home) gives two entries.
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.depart_time: dict[str, float] = {}  # person -> last departure time
+        self.open_legs: dict[str, dict[str, Any]] = {}  # vehicle -> leg under construction
+        self.person_vehicle: dict[str, str] = {}
+        self.done: list[VehicleTrip] = []
+        self.handlers = {
+            "departure": self.departure,
+            "vehicle enters traffic": self.enters_traffic,
+            "entered link": self.entered_link,
+            "vehicle leaves traffic": self.leaves_traffic,
+            "vehicle aborts": self.aborts,
+            "stuckAndAbort": self.stuck,
+        }
 
-    Raises
-    ------
-    InputError
-        An ``entered link`` for a vehicle not in traffic; the errors of :func:`stream_events`.
-    """
-    p = Path(events_path)
-    depart_time: dict[str, float] = {}  # person -> last departure time
-    open_legs: dict[str, dict[str, Any]] = {}  # vehicle -> leg under construction
-    person_vehicle: dict[str, str] = {}
-    done: list[VehicleTrip] = []
-
-    def close(vehicle: str, arrival_s: float) -> None:
-        leg = open_legs.pop(vehicle)
-        done.append(
+    def close(self, vehicle: str, arrival_s: float) -> None:
+        leg = self.open_legs.pop(vehicle)
+        self.done.append(
             VehicleTrip(
                 vehicle=vehicle,
                 person=leg["person"],
@@ -703,48 +739,69 @@ def vehicle_trips_from_events(events_path: str | os.PathLike[str]) -> list[Vehic
             )
         )
 
-    types = {"departure", "vehicle enters traffic", "entered link", "vehicle leaves traffic", "vehicle aborts", "stuckAndAbort"}
-    for n, (time_s, etype, attrs) in enumerate(stream_events(p, types=types), start=1):
-        if etype == "departure":
-            depart_time[attrs.get("person", "")] = time_s
-        elif etype == "vehicle enters traffic":
-            vehicle, person = attrs.get("vehicle", ""), attrs.get("person")
-            if vehicle in open_legs:
-                close(vehicle, math.nan)
-            open_legs[vehicle] = {
-                "person": person,
-                "depart_s": depart_time.pop(person, math.nan) if person is not None else math.nan,
-                "route": [attrs.get("link", "")],
-                "entry": [time_s],
-            }
-            if person is not None:
-                person_vehicle[person] = vehicle
-        elif etype == "entered link":
-            vehicle = attrs.get("vehicle", "")
-            leg = open_legs.get(vehicle)
-            if leg is None:
-                raise InputError(
-                    f"event {n} ({time_s} s): vehicle {vehicle} entered link {attrs.get('link')} without having entered traffic",
-                    path=p,
-                    field="event",
-                )
-            leg["route"].append(attrs.get("link", ""))
-            leg["entry"].append(time_s)
-        elif etype == "vehicle leaves traffic":
-            vehicle = attrs.get("vehicle", "")
-            if vehicle in open_legs:
-                close(vehicle, time_s)
-        elif etype == "vehicle aborts":
-            if attrs.get("vehicle", "") in open_legs:
-                close(attrs["vehicle"], math.nan)
-        elif etype == "stuckAndAbort":
-            vehicle = person_vehicle.get(attrs.get("person", ""), "")
-            if vehicle in open_legs:
-                close(vehicle, math.nan)
-    for vehicle in list(open_legs):
-        close(vehicle, math.nan)
-    done.sort(key=lambda t: (t.enters_traffic_s, t.vehicle, t.entry_times_s))
-    return done
+    def close_if_open(self, vehicle: str, arrival_s: float) -> None:
+        if vehicle in self.open_legs:
+            self.close(vehicle, arrival_s)
+
+    def departure(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        self.depart_time[attrs.get("person", "")] = time_s
+
+    def enters_traffic(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        """A leg starts on its departure link (a vehicle still on a leg ends that one)."""
+        vehicle, person = attrs.get("vehicle", ""), attrs.get("person")
+        self.close_if_open(vehicle, math.nan)
+        self.open_legs[vehicle] = {
+            "person": person,
+            "depart_s": self.depart_time.pop(person, math.nan) if person is not None else math.nan,
+            "route": [attrs.get("link", "")],
+            "entry": [time_s],
+        }
+        if person is not None:
+            self.person_vehicle[person] = vehicle
+
+    def entered_link(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        vehicle = attrs.get("vehicle", "")
+        leg = self.open_legs.get(vehicle)
+        if leg is None:
+            raise InputError(
+                f"event {n} ({time_s} s): vehicle {vehicle} entered link {attrs.get('link')} "
+                "without having entered traffic",
+                path=self.path,
+                field="event",
+            )
+        leg["route"].append(attrs.get("link", ""))
+        leg["entry"].append(time_s)
+
+    def leaves_traffic(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        self.close_if_open(attrs.get("vehicle", ""), time_s)
+
+    def aborts(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        self.close_if_open(attrs.get("vehicle", ""), math.nan)
+
+    def stuck(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        self.close_if_open(self.person_vehicle.get(attrs.get("person", ""), ""), math.nan)
+
+
+def vehicle_trips_from_events(events_path: str | os.PathLike[str]) -> list[VehicleTrip]:
+    """Recover every vehicle leg (departure, route, per-link entry times) from an events file.
+
+    Returns the legs sorted by ``(enters_traffic_s, vehicle)``; a vehicle with two legs
+    (home → work → home) gives two entries.  A leg without a ``vehicle leaves traffic``
+    (the vehicle aborts, its driver is stuck, or the file ends) has ``arrival_s = nan``.
+
+    Raises
+    ------
+    InputError
+        An ``entered link`` for a vehicle not in traffic; the errors of :func:`stream_events`.
+    """
+    p = Path(events_path)
+    legs = _LegCollector(p)
+    for n, (time_s, etype, attrs) in enumerate(stream_events(p, types=legs.handlers), start=1):
+        legs.handlers[etype](n, time_s, attrs)
+    for vehicle in list(legs.open_legs):
+        legs.close(vehicle, math.nan)
+    legs.done.sort(key=lambda t: (t.enters_traffic_s, t.vehicle, t.entry_times_s))
+    return legs.done
 
 
 # --------------------------------------------------------------------------- to our engines
