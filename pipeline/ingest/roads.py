@@ -106,7 +106,11 @@ LINK_COLUMNS: tuple[str, ...] = (
     "lanes",
     "capacity_veh_per_h",
     "highway",
+    "source_id",
 )
+
+#: Columns of a line layer that hold the OSM way id (ogr2ogr's OSM driver, osmnx).
+WAY_ID_COLUMNS: tuple[str, ...] = ("osm_id", "osmid")
 
 
 @dataclass(frozen=True)
@@ -119,7 +123,10 @@ class RoadNetwork:
         One row per directed link, sorted by ``link_id`` (0..L-1): ``link_id`` (int64),
         ``u``, ``v`` (int64 node ids), ``geometry`` (LineString from u to v),
         ``length_m``, ``freespeed_mps``, ``lanes`` (per direction),
-        ``capacity_veh_per_h`` (float64), and ``highway`` (string, the OSM class).
+        ``capacity_veh_per_h`` (float64), ``highway`` (string, the OSM class) and
+        ``source_id`` (string: the OSM way and the direction of travel along its digitised
+        node order, ``"<way id>:forward"`` or ``"<way id>:backward"``, several joined by
+        ``";"`` when one link runs along several ways; see :func:`source_keys`).
     nodes:
         One row per node used by a link, sorted by ``node_id``: ``node_id`` (int64),
         ``x_m``, ``y_m`` (float64), ``geometry`` (Point).
@@ -184,6 +191,21 @@ def _first_text(values: Any) -> pd.Series:
     """The first ``;``-separated item of each value (lower case), or ``None``."""
     s = _text_series(values)
     return s.map(lambda t: t.split(";")[0].strip().lower() if isinstance(t, str) else None)
+
+
+def source_keys(way_ids: Any, backward: Any) -> pd.Series:
+    """The ``source_id`` of each link piece: ``"<way>:forward"`` along the way's digitised
+    node order, ``"<way>:backward"`` against it (a ``;``-list of ways gives one key each)."""
+    suffix = np.where(np.asarray(backward, dtype=bool), ":backward", ":forward")
+    ways = _text_series(way_ids)
+    return pd.Series([None if w is None else ";".join(f"{x}{sfx}" for x in w.split(";"))
+                      for w, sfx in zip(ways, suffix)], dtype=object)
+
+
+def _join_keys(value: Any) -> str | None:
+    """One link's keys (osmnx lists those of the edges it merged): unique, sorted, ``;``-joined."""
+    text = _as_text(value)
+    return None if text is None else ";".join(sorted(set(text.split(";"))))
 
 
 def parse_maxspeed_mps(values: Any) -> np.ndarray:
@@ -444,6 +466,8 @@ def _read_osm_graph(path: Path, kind: str, drivable: Sequence[str], target: pypr
             "maxspeed_mps": parse_maxspeed_mps(tag("maxspeed")),
             "lanes_dir": lanes_dir,
             "oneway_flag": is_one.to_numpy(bool),
+            # not in edge_attrs_differ: simplification merges it into a list, links unchanged
+            "source_key": source_keys(tag("osmid"), rev.to_numpy(bool)).to_numpy(object),
         }
     )
     keys = list(zip(edges["u"], edges["v"], edges["key"]))
@@ -476,6 +500,7 @@ def _read_osm_graph(path: Path, kind: str, drivable: Sequence[str], target: pypr
             "highway": _first_text(edges_gdf["hw_class"]).to_numpy(object),
             "maxspeed_mps": edges_gdf["maxspeed_mps"].map(_mean_or_nan).to_numpy(float),
             "lanes_tag": edges_gdf["lanes_dir"].map(_mean_or_nan).to_numpy(float),
+            "source_id": edges_gdf["source_key"].map(_join_keys).to_numpy(object),
         }
     )
     return links, nodes
@@ -620,8 +645,12 @@ def _line_layer_links(path: Path, target: pyproj.CRS, *, drivable: Sequence[str]
                          path=path, field="highway")
     report["ways_read"] = int(len(gdf))
     report["ways_with_highway"] = int(gdf["highway"].notna().sum())
-    gdf = gdf[gdf.geometry.notna()].reset_index(drop=True)
+    id_col = next((c for c in WAY_ID_COLUMNS if c in gdf.columns), None)
+    way_id = gdf[id_col].map(_as_text) if id_col else pd.Series([f"feature{i}" for i in range(len(gdf))])
+    has_geometry = gdf.geometry.notna().to_numpy()
+    gdf = gdf[has_geometry].reset_index(drop=True)
     tags = _line_layer_tags(gdf)
+    tags["way_id"] = way_id[has_geometry].to_numpy(object)
     keep = drivable_mask(tags, drivable)
     has_hw = tags["highway"].notna().to_numpy()
     _report_classes(report, _first_text(tags["highway"][has_hw]), keep[has_hw])
@@ -664,6 +693,7 @@ def _line_layer_links(path: Path, target: pyproj.CRS, *, drivable: Sequence[str]
                         oneway=is_one[mask],
                         backward=np.full(int(mask.sum()), reverse) & ~is_one[mask],
                     ),
+                    "source_id": source_keys(t["way_id"][mask], np.full(int(mask.sum()), reverse)).to_numpy(object),
                 }
             )
         )
@@ -824,6 +854,7 @@ def _finish(links: pd.DataFrame, nodes: pd.DataFrame, *, path: Path, target: pyp
             "lanes": lanes,
             "capacity_veh_per_h": lanes * per_lane,
             "highway": pd.array(klass, dtype="string"),
+            "source_id": pd.array(links["source_id"].to_numpy(object), dtype="string"),
         }
     )
     out = out.iloc[np.lexsort((out["length_m"].to_numpy(), out["v"].to_numpy(),
