@@ -241,16 +241,22 @@ def stage_people(sf: ScenarioFile, hz: HazardOut) -> PeopleOut:
 def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
     """Stage 3: drivable links (largest strongly connected component) and safe destinations."""
     from pipeline.ingest import roads
+    from pipeline.traffic import matsim
 
     s, r = sf.scenario, sf.scenario.roads
-    net = roads.load_roads(
-        sf.input_path(r.path, "roads.path"),
-        crs=s.crs,
-        region=hz.region,
-        snap_tolerance_m=r.snap_tolerance_m,
-        encoding=r.encoding,
-        layer=r.layer,
-    )
+    road_path = sf.input_path(r.path, "roads.path")
+    net: Any
+    if road_path is not None and matsim.is_network_file(road_path):  # its links as they are, by MATSim id
+        net = matsim.roads_from_network(matsim.read_network(road_path), crs=s.crs)
+    else:
+        net = roads.load_roads(
+            road_path,
+            crs=s.crs,
+            region=hz.region,
+            snap_tolerance_m=r.snap_tolerance_m,
+            encoding=r.encoding,
+            layer=r.layer,
+        )
     elev = None
     flood_elev = None
     if s.hazard.method == "dem" and s.hazard.flood_elevation_m is not None:
@@ -405,32 +411,55 @@ def stage_traffic(sf: ScenarioFile, pe: PeopleOut, hz: HazardOut, rd: RoadsOut, 
         "on_network_at_end": int(res.on_network[-1]),
         "waiting_at_end": int(res.waiting[-1]),
         "vehicle_hours": res.vehicle_hours(),
-        "max_occupancy_ratio": float(np.nanmax(res.max_occupancy_ratio)) if len(res.max_occupancy_ratio) else 0.0,
-        "max_outflow_ratio": float(np.nanmax(res.max_outflow_ratio)) if len(res.max_outflow_ratio) else 0.0,
         "wall_s": float(res.report.get("wall_s", float("nan"))),
     }
+    for key in ("max_occupancy_ratio", "max_outflow_ratio"):  # the queue model reports them, UXsim not (NaN)
+        ratio = np.asarray(getattr(res, key), dtype=np.float64)
+        if ratio.size and np.isfinite(ratio).any():
+            figures[key] = float(np.nanmax(ratio))
     for key in ("platoons", "vehicles_simulated", "rounding_difference"):
         if key in res.report:
             figures[f"uxsim_{key}"] = res.report[key]
     return TrafficOut(link_vehicles=res.link_vehicles, figures=figures)
 
 
-def _imported_traffic(sf: ScenarioFile, rd: RoadsOut, step_s: float) -> TrafficOut:
-    """Traffic brought in: a link-count table keyed by our link ids."""
-    from pipeline.traffic.link_counts import align_counts, read_link_counts
+def _required_input(sf: ScenarioFile, name: str | None, key: str) -> Path:
+    p = sf.input_path(name, key)
+    if p is None:
+        raise ConfigError(f"setting {key} is needed by traffic.engine = {sf.scenario.traffic.engine!r}",
+                          path=sf.path, field=key)
+    return p
 
-    t = sf.scenario.traffic
+
+def _imported_traffic(sf: ScenarioFile, rd: RoadsOut, step_s: float) -> TrafficOut:
+    """Traffic brought in, matched to the roads by ``roads.source_id`` (never by our link_id).
+
+    ``counts``: a link-count table (:mod:`pipeline.traffic.link_counts`).  ``matsim``: the
+    time-average vehicles per MATSim link from a MATSim events file on its network, the
+    same table computed on the fly; the roads must carry that network's link ids (roads
+    read from the same ``network.xml``).
+    """
+    from pipeline.traffic import matsim
+    from pipeline.traffic.link_counts import counts_on_roads, read_link_counts
+
+    t, steps = sf.scenario.traffic, sf.scenario.time.steps
+    figures: dict[str, Any] = {"engine": t.engine}
     if t.engine == "matsim":
-        raise ConfigError(
-            "engine 'matsim' needs the roads to be the MATSim network; convert the events to a "
-            "counts table with `uavcover matsim-counts` and use engine 'counts' keyed by roads.link_id",
-            path=sf.path,
-            field="traffic.engine",
-        )
-    path = sf.input_path(t.counts, "traffic.counts")
-    counts = read_link_counts(path, step_s=step_s)
-    lv = align_counts(counts, rd.links["link_id"].to_numpy(), n_steps=sf.scenario.time.steps)
-    return TrafficOut(link_vehicles=lv, figures={"engine": "counts", "vehicle_hours": float(lv.sum() * step_s / 3600)})
+        source = _required_input(sf, t.matsim_events, "traffic.matsim_events")
+        network = matsim.read_network(_required_input(sf, t.matsim_network, "traffic.matsim_network"))
+        table = matsim.link_occupancy_from_events(network, source, step_s=step_s, horizon_s=steps * step_s)
+        figures["matsim_links"] = len(network.links)
+        figures["matsim_vehicle_hours"] = float(table["vehicles"].sum() * step_s / 3600)
+        table = table[table["vehicles"] > 0]
+    else:
+        source = _required_input(sf, t.counts, "traffic.counts")
+        table = read_link_counts(source, step_s=step_s)
+    lv, rep = counts_on_roads(
+        table, rd.links["source_id"].to_numpy(), rd.links["length_m"].to_numpy(), steps=steps, source=source
+    )
+    figures.update({f"counts_{k}": v for k, v in rep.items()})
+    figures["vehicle_hours"] = float(lv.sum() * step_s / 3600)
+    return TrafficOut(link_vehicles=lv, figures=figures)
 
 
 def stage_areas(sf: ScenarioFile, hz: HazardOut, rd: RoadsOut, tr: TrafficOut) -> AreasOut:

@@ -1,13 +1,24 @@
 """Plain link-count tables brought in from outside (loop detectors, another simulator).
 
-A link-count table has one row per (link, step): ``link_id`` (any text; MATSim's or
-OSM's ids), either ``step`` (integer, 0-based) or ``time_s`` (seconds from the start of
+A link-count table has one row per (link, step): ``link_id`` (text: an id *you* control,
+see below), either ``step`` (integer, 0-based) or ``time_s`` (seconds from the start of
 step 0, a multiple of the step length), and ``vehicles`` (the time-average number of
 vehicles on the link during the step, >= 0; the same quantity as
 :func:`pipeline.traffic.matsim.link_occupancy_from_events`). CSV or Parquet.
 
-:func:`read_link_counts` validates such a table; :func:`align_counts` turns it into a
-dense array over a network's links, the shape the queue model and ``areas`` use.
+Which road a ``link_id`` means (:func:`counts_on_roads`): it is matched to the roads
+table's ``source_id``, never to ``roads.link_id`` (our own 0..L-1 numbering, which
+changes with the region or the OSM extract):
+
+* roads from OSM: ``"<way id>:forward"`` / ``"<way id>:backward"`` (travel along /
+  against the way's digitised node order), or the bare ``"<way id>"`` for both
+  directions; a way the build cut into several links shares its count over them in
+  proportion to their length (vehicles spread evenly along the way);
+* roads from a MATSim network: the MATSim link id, one link each.
+
+An id that matches no road is an error naming a few of them, never a silent join.
+:func:`read_link_counts` validates a table; :func:`align_counts` places counts on links
+given one id per link (exact match).
 """
 
 from __future__ import annotations
@@ -21,7 +32,7 @@ import pandas as pd
 
 from pipeline.errors import InputError
 
-__all__ = ["read_link_counts", "align_counts", "COUNT_COLUMNS"]
+__all__ = ["read_link_counts", "align_counts", "counts_on_roads", "road_keys", "COUNT_COLUMNS"]
 
 #: Columns of a validated link-count table, in order.
 COUNT_COLUMNS: tuple[str, ...] = ("link_id", "step", "vehicles")
@@ -184,3 +195,126 @@ def align_counts(
     out = np.zeros((len(network_ids), n_steps), dtype=np.float64)
     np.add.at(out, (row, step), counts["vehicles"].to_numpy(dtype=np.float64))
     return out
+
+
+_DIRECTIONS = (":forward", ":backward")
+
+
+def road_keys(source_id: Sequence[str] | np.ndarray | pd.Series) -> pd.DataFrame:
+    """Every id a count may use for each road link: ``(link, key)`` rows.
+
+    A link's ``source_id`` is one id or a ``;``-list; each id is a key, and an OSM id
+    ``"<way>:forward|backward"`` is also reachable by its bare ``"<way>"`` (both
+    directions).  ``link`` is the row position of the link.
+    """
+    ids = pd.Series(np.asarray(source_id, dtype=object)).astype("string")
+    if ids.isna().any():
+        raise InputError(f"{int(ids.isna().sum())} road link(s) without a source_id", field="roads.source_id")
+    parts = ids.str.split(";").explode()
+    link = parts.index.to_numpy(dtype=np.int64)
+    key = parts.str.strip().to_numpy(dtype=object)
+    directed = np.array([k.endswith(_DIRECTIONS) for k in key], dtype=bool)
+    bare = np.array([k.rsplit(":", 1)[0] for k in key[directed]], dtype=object)
+    out = pd.DataFrame({"link": np.r_[link, link[directed]], "key": np.r_[key, bare]})
+    return out.drop_duplicates(ignore_index=True)
+
+
+def _unknown_ids_error(
+    unknown: np.ndarray, n_rows: int, examples: pd.Series, source: str | os.PathLike[str] | None
+) -> InputError:
+    shown = sorted(unknown.tolist(), key=lambda s: (len(s), s))[:_MAX_SHOWN]
+    like = ", ".join(repr(x) for x in examples.head(3).tolist())
+    return InputError(
+        f"{unknown.size} link id(s) match no road ({n_rows} rows), e.g. {shown}; link_id must be a "
+        f"roads.source_id (here like {like}), an OSM way id alone, or a MATSim link id when the "
+        "roads are that MATSim network: counts for another network, or links the build dropped "
+        "(outside the region, not drivable, not in the largest strongly connected component)?",
+        path=source,
+        field="link_id",
+    )
+
+
+def counts_on_roads(
+    counts: pd.DataFrame,
+    source_id: Sequence[str] | np.ndarray | pd.Series,
+    length_m: Sequence[float] | np.ndarray | pd.Series,
+    *,
+    steps: int,
+    source: str | os.PathLike[str] | None = None,
+) -> tuple[np.ndarray, dict[str, int]]:
+    """Dense ``float64[L, K]`` of vehicles on the road links from a link-count table.
+
+    Parameters
+    ----------
+    counts:
+        A validated table (:func:`read_link_counts`): ``link_id``, ``step``, ``vehicles``.
+    source_id, length_m:
+        Per road link (the roads table's rows, in order): its ``source_id`` and length.
+    steps:
+        K; a count at a step ``>= steps`` is an error.
+    source:
+        The file the counts came from (labels errors).
+
+    Each count id ``c`` is matched to the links ``L_c`` whose keys (:func:`road_keys`)
+    include it, and its vehicles are spread over them in proportion to length (one link:
+    all of it), so Σ_l n[l, k] = Σ_c vehicles(c, k) for every step k.
+
+    Returns
+    -------
+    (n, report)
+        ``report``: ``ids`` (count ids), ``links_counted`` (links that got a count),
+        ``ids_on_several_links`` (ids spread over more than one link).
+
+    Raises
+    ------
+    InputError
+        Ids that match no road (how many, a few of them, what roads' ids look like); an
+        id given both bare and with a direction (its vehicles would count twice); a step
+        ``>= steps``; a road link without ``source_id``.
+    """
+    missing = [c for c in COUNT_COLUMNS if c not in counts.columns]
+    if missing:
+        raise InputError(f"counts lack column(s) {missing}", path=source, field=", ".join(missing))
+    keys = road_keys(source_id)
+    length = np.asarray(length_m, dtype=np.float64)
+    ids = counts["link_id"].astype("string").str.strip()
+    uniq = pd.Index(pd.unique(ids.to_numpy(dtype=object)))
+    known = uniq.isin(keys["key"])
+    if not known.all():
+        unknown = uniq[~known].to_numpy(dtype=object)
+        n_rows = int(ids.isin(unknown).sum())
+        raise _unknown_ids_error(unknown, n_rows, pd.Series(source_id).astype("string"), source)
+    directed_ways = {i.rsplit(":", 1)[0] for i in uniq if i.endswith(_DIRECTIONS)}
+    both = sorted(i for i in uniq if i in directed_ways)
+    if both:
+        raise InputError(
+            f"{len(both)} way id(s) given both alone and with a direction, e.g. {both[:_MAX_SHOWN]}: "
+            "their vehicles would count twice",
+            path=source,
+            field="link_id",
+        )
+    step = counts["step"].to_numpy(dtype=np.int64)
+    if step.size and (step.min() < 0 or step.max() >= steps):
+        raise InputError(
+            f"{int(((step < 0) | (step >= steps)).sum())} row(s) with step outside 0..{steps - 1}",
+            path=source,
+            field="step",
+        )
+    pairs = keys[keys["key"].isin(uniq)].copy()
+    pairs["length"] = length[pairs["link"].to_numpy()]
+    total = pairs.groupby("key")["length"].transform("sum")
+    n_links = pairs.groupby("key")["length"].transform("size")
+    pairs["share"] = np.where(total > 0, pairs["length"] / total.where(total > 0, 1.0), 1.0 / n_links)
+    rows = pd.DataFrame({"key": ids.to_numpy(dtype=object), "step": step,
+                         "vehicles": counts["vehicles"].to_numpy(dtype=np.float64)})
+    spread = rows.merge(pairs[["key", "link", "share"]], on="key", how="inner", validate="many_to_many")
+    out = np.zeros((len(length), steps), dtype=np.float64)
+    np.add.at(out, (spread["link"].to_numpy(), spread["step"].to_numpy()),
+              spread["vehicles"].to_numpy() * spread["share"].to_numpy())
+    per_key = pairs.groupby("key").size()
+    report = {
+        "ids": int(len(uniq)),
+        "links_counted": int(pairs["link"].nunique()),
+        "ids_on_several_links": int((per_key > 1).sum()),
+    }
+    return out, report

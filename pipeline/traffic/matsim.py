@@ -23,6 +23,7 @@ from __future__ import annotations
 import gzip
 import math
 import os
+import re
 import tempfile
 import zlib
 from collections.abc import Iterable, Iterator, Sequence
@@ -56,6 +57,9 @@ __all__ = [
     "parse_matsim_time_s",
     "to_traffic_network",
     "demand_from_trips",
+    "is_network_file",
+    "roads_from_network",
+    "MatsimRoads",
 ]
 
 #: Event types that move a vehicle onto or off a link.
@@ -859,6 +863,116 @@ def demand_from_trips(
     routes = [np.fromiter((index[lid] for lid in t.route), dtype=np.int64, count=len(t.route)) for t in trips]
     depart = np.array([getattr(t, use) for t in trips], dtype=np.float64)
     return Demand.from_routes(routes, depart, to_traffic_network(network))
+
+
+# --------------------------------------------------------------------------- as the roads table
+
+_FIRST_ELEMENT = re.compile(rb"<(?![?!])([A-Za-z_][\w.-]*)")
+
+
+def is_network_file(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a MATSim network (its XML root element is ``<network>``, plain or
+    gzipped), read from its first 64 KiB only."""
+    p = Path(path)
+    if not p.is_file():
+        return False
+    try:
+        with _open_maybe_gzip(p) as fh:
+            head = fh.read(65536)
+    except (InputError, OSError, EOFError, zlib.error):
+        return False
+    m = _FIRST_ELEMENT.search(head)
+    return m is not None and m.group(1) == b"network"
+
+
+@dataclass(frozen=True)
+class MatsimRoads:
+    """A MATSim network in the shape of the roads stage's output (``links``, ``nodes``,
+    ``report``), like :class:`pipeline.ingest.roads.RoadNetwork`."""
+
+    links: Any  # GeoDataFrame
+    nodes: Any  # GeoDataFrame
+    report: dict[str, Any]
+
+
+def roads_from_network(network: MatsimNetwork, *, crs: Any, mode: str = "car") -> MatsimRoads:
+    """The links of a MATSim network that allow ``mode``, as the roads table.
+
+    One road link per MATSim link, in file order: ``link_id`` 0..L-1, ``u``/``v`` the row
+    of its nodes in ``<nodes>``, a straight ``geometry`` between them, MATSim's
+    ``length`` (not the geometry's), ``freespeed``, ``permlanes`` as ``lanes``, the
+    capacity per hour, ``highway`` = ``"matsim"`` and ``source_id`` = the MATSim link id
+    (what link counts and events are matched by).  Nothing is clipped, merged or dropped
+    but links without ``mode``: the ids must stay those of the file.  Coordinates are
+    taken to be in ``crs`` unless the network's ``coordinateReferenceSystem`` attribute
+    names another CRS, which is then transformed to ``crs``.
+
+    Raises
+    ------
+    InputError
+        No link allows ``mode``; a CRS attribute that pyproj cannot read.
+    """
+    import geopandas as gpd
+    import pyproj
+    import shapely
+
+    target = pyproj.CRS.from_user_input(crs)
+    path = Path(network.path) if network.path else None
+    nodes = network.nodes
+    xy = nodes[["x_m", "y_m"]].to_numpy(dtype=np.float64)
+    given = network.attributes.get("coordinateReferenceSystem")
+    if given:
+        try:
+            source_crs = pyproj.CRS.from_user_input(given.strip())
+        except pyproj.exceptions.CRSError:
+            raise InputError(f"coordinateReferenceSystem {given!r} is not a CRS pyproj knows",
+                             path=path, field="network.attributes") from None
+        if source_crs != target:
+            tr = pyproj.Transformer.from_crs(source_crs, target, always_xy=True)
+            xy = np.column_stack(tr.transform(xy[:, 0], xy[:, 1]))
+    links = network.links
+    allowed = links["modes"].astype("string").str.split(",").map(lambda ms: mode in [m.strip() for m in ms])
+    keep = allowed.to_numpy(dtype=bool)
+    if not keep.any():
+        raise InputError(f"no link allows mode {mode!r}", path=path, field="link.modes")
+    kept = links[keep].reset_index(drop=True)
+    row = pd.Index(nodes["node_id"])
+    u = row.get_indexer(kept["from_node"]).astype(np.int64)
+    v = row.get_indexer(kept["to_node"]).astype(np.int64)
+    geometry = shapely.linestrings(np.stack([xy[u], xy[v]], axis=1))
+    out = gpd.GeoDataFrame(
+        {
+            "link_id": np.arange(len(kept), dtype=np.int64),
+            "u": u,
+            "v": v,
+            "geometry": geometry,
+            "length_m": kept["length_m"].to_numpy(dtype=np.float64),
+            "freespeed_mps": kept["freespeed_mps"].to_numpy(dtype=np.float64),
+            "lanes": kept["permlanes"].to_numpy(dtype=np.float64),
+            "capacity_veh_per_h": kept["capacity_veh_per_h"].to_numpy(dtype=np.float64),
+            "highway": pd.array(["matsim"] * len(kept), dtype="string"),
+            "source_id": pd.array(kept["link_id"].to_numpy(dtype=object), dtype="string"),
+        },
+        geometry="geometry",
+        crs=target,
+    )
+    used = np.unique(np.r_[u, v])
+    node_table = gpd.GeoDataFrame(
+        {"node_id": used.astype(np.int64), "x_m": xy[used, 0], "y_m": xy[used, 1]},
+        geometry=gpd.points_from_xy(xy[used, 0], xy[used, 1]),
+        crs=target,
+    )
+    report = {
+        "source": network.path,
+        "source_format": "matsim_network",
+        "crs": target.to_string(),
+        "matsim_links": int(len(links)),
+        "links_built": int(len(kept)),
+        "links_without_mode_dropped": int((~keep).sum()),
+        "nodes": int(len(used)),
+        "total_length_km": float(out["length_m"].sum() / 1000.0),
+    }
+    return MatsimRoads(links=out, nodes=node_table, report=report)
 
 
 # --------------------------------------------------------------------------- CLI backend
