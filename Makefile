@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
-.PHONY: install run test test-slow lint sf bench clean
+.PHONY: install run test test-slow lint sf bench clean mutate
 install: $(STAMP)
 
 run: $(STAMP)
@@ -26,6 +26,13 @@ lint: $(STAMP)
 	$(BIN)/ruff check pipeline flows schemas tests benchmarks scripts notebooks
 	$(BIN)/mypy
 
+# mutation testing (docs/mutation.md): SCOPE=traffic|publish|planning, all three by default
+# (planning last: it is being rewritten); long, not part of `make test` or CI
+SCOPE ?= traffic publish planning
+mutate: $(STAMP)
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,mutate]'
+	for s in $(SCOPE); do $(BIN)/python scripts/mutate.py $$s || exit 1; done
+
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow -q
 
@@ -33,4 +40,4 @@ sf: $(STAMP)
 	$(BIN)/uavcover build scenarios/san-francisco.toml
 
 clean:
-	rm -rf out data/synthetic .pytest_cache
+	rm -rf out data/synthetic .pytest_cache .mutate
