@@ -496,7 +496,8 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
     )
     zxy = zones[["x_m", "y_m"]].to_numpy()
     pts = shapely.points(zxy)
-    wet = shapely.union_all(np.r_[hz.flood.geometry.values, hz.water.geometry.values]) if len(hz.water) else shapely.union_all(hz.flood.geometry.values)
+    wet_parts = np.r_[hz.flood.geometry.values, hz.water.geometry.values] if len(hz.water) else hz.flood.geometry.values
+    wet = shapely.union_all(wet_parts)
     dry = ~shapely.contains(wet, pts) if wet is not None and not wet.is_empty else np.ones(len(zxy), bool)
     given = None
     if z.recharge_sites:
@@ -526,7 +527,8 @@ def stage_zones(sf: ScenarioFile, hz: HazardOut, ar: AreasOut) -> ZonesOut:
         "dry_zones": int(dry.sum()),
     }
     if rep.unusable_zones:
-        log.warning("%d zones cannot be reached and left within the battery: %s", len(rep.unusable_zones), rep.unusable_zones[:20])
+        log.warning("%d zones cannot be reached and left within the battery: %s", len(rep.unusable_zones),
+                    rep.unusable_zones[:20])
     return ZonesOut(zones=zones, zone_links=links, figures=figures)
 
 
