@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from flows import stages
+from flows import registry, stages
 from pipeline import __version__
 from pipeline.config import ScenarioFile
 from pipeline.dataset.publish import check_root, file_sha256, publish, scenario_lock
@@ -26,7 +26,8 @@ log = logging.getLogger("uavcover")
 #: a runner calls ``fn(*args)`` for stage ``name``; it may cache, log, show progress
 Runner = Callable[..., Any]
 
-STAGES = ("hazard", "people", "roads", "traffic", "areas", "zones", "radio", "plan", "publish")
+#: the stages run, in order (the registry's)
+STAGES = registry.STAGE_NAMES
 
 MAIN_PACKAGES = (
     "numpy", "scipy", "pandas", "pyarrow", "geopandas", "shapely", "pyproj", "pyogrio", "rasterio",
@@ -59,11 +60,6 @@ def _figures_line(figs: Mapping[str, Any]) -> str:
     return ", ".join(parts)
 
 
-#: the settings section a stage's unqualified errors belong to
-_STAGE_SECTION = {"hazard": "hazard", "people": "people", "roads": "roads", "traffic": "traffic",
-                  "areas": "areas", "zones": "zones", "radio": "radio", "plan": "planning"}
-
-
 def execute_build(sf: ScenarioFile, runner: Runner = plain_runner, *, on_stage=None) -> dict[str, Any]:
     """Run every stage of ``sf`` through ``runner`` and publish; return a summary.
 
@@ -76,39 +72,39 @@ def execute_build(sf: ScenarioFile, runner: Runner = plain_runner, *, on_stage=N
         return _execute(sf, runner, on_stage)
 
 
-def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
-    s = sf.scenario
-    timings: dict[str, float] = {}
-    figures: dict[str, Any] = {}
+def run_stages(sf: ScenarioFile, runner: Runner, on_stage=None) -> tuple[dict[str, Any], dict[str, float]]:
+    """Run the computing stages of :data:`flows.registry.STAGES` in order; return results and seconds.
 
-    def run(name: str, fn: Callable[..., Any], *args: Any) -> Any:
+    Each stage gets the scenario and the results of its ``upstream`` stages (by name, in
+    the registry's order); a stage whose ``runs(scenario)`` is false is left out.
+    """
+    results: dict[str, Any] = {}
+    timings: dict[str, float] = {}
+    for st in registry.STAGES:
+        if st.fn is None or not st.runs(sf.scenario):
+            continue
         t0 = time.perf_counter()
         try:
-            out = runner(name, fn, *args)
+            out = runner(st.name, st.fn, sf, *(results[u] for u in st.upstream))
         except ConfigError as exc:  # a setting the stage refused: name the file and section
             if exc.path is None:
                 exc.path = str(sf.path)
-                if exc.field and "." not in exc.field and name in _STAGE_SECTION:
-                    exc.field = f"{_STAGE_SECTION[name]}.{exc.field}"
+                if exc.field and "." not in exc.field and st.section:
+                    exc.field = f"{st.section}.{exc.field}"
             raise
         secs = time.perf_counter() - t0
-        timings[name] = round(secs, 3)
+        timings[st.name] = round(secs, 3)
+        results[st.name] = out
         figs = getattr(out, "figures", {}) or {}
-        figures[name] = figs
-        log.info("stage %-8s %6.1f s  %s", name, secs, _figures_line(figs))
+        log.info("stage %-8s %6.1f s  %s", st.name, secs, _figures_line(figs))
         if on_stage is not None:
-            on_stage(name, secs, figs)
-        return out
+            on_stage(st.name, secs, figs)
+    return results, timings
 
-    synthetic = stages.ensure_synthetic_city(sf)
-    inputs = stages.input_files(sf)
-    hz = run("hazard", stages.stage_hazard, sf)
-    pe = run("people", stages.stage_people, sf, hz)
-    rd = run("roads", stages.stage_roads, sf, hz)
-    tr = run("traffic", stages.stage_traffic, sf, pe, hz, rd)
-    ar = run("areas", stages.stage_areas, sf, hz, rd, tr)
-    zo = run("zones", stages.stage_zones, sf, hz, ar)
-    ra = run("radio", stages.stage_radio, sf, ar, zo)
+
+def _tables(results: Mapping[str, Any]) -> dict[str, Any]:
+    """The contract's tables from the stages' results."""
+    hz, pe, rd, ar, zo, ra = (results[n] for n in ("hazard", "people", "roads", "areas", "zones", "radio"))
     tables: dict[str, Any] = {
         "flood": hz.flood,
         "tracts": pe.tracts[["geoid", "geometry", "population", "flooded_fraction", "evacuees"]],
@@ -119,9 +115,20 @@ def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
         "throughput": ra.throughput,
         "vehicles": ar.vehicles,
     }
-    if s.planning.enabled and s.planning.strategies:
-        pl = run("plan", stages.stage_plan, sf, ar, zo, ra)
+    if "plan" in results:
+        pl = results["plan"]
         tables.update(plans=pl.plans, allocation=pl.allocation, service=pl.service, metrics=pl.metrics)
+    return tables
+
+
+def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
+    s = sf.scenario
+    synthetic = stages.ensure_synthetic_city(sf)
+    inputs = stages.input_files(sf)
+    results, timings = run_stages(sf, runner, on_stage)
+    figures = {name: getattr(out, "figures", {}) or {} for name, out in results.items()}
+    ra = results["radio"]
+    tables = _tables(results)
 
     manifest = {
         "scenario": s.name,

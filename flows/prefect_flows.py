@@ -64,7 +64,8 @@ from prefect.artifacts import create_markdown_artifact, create_table_artifact  #
 from prefect.cache_policies import NO_CACHE  # noqa: E402
 from pydantic import BaseModel, PrivateAttr  # noqa: E402
 
-from flows import stages  # noqa: E402
+from flows import registry, stages  # noqa: E402
+from flows.digest import code_digest  # noqa: E402
 from flows.build import _figures_line, execute_build  # noqa: E402
 from flows.progress import PlainDisplay, make_display  # noqa: E402
 from pipeline.config import ScenarioFile, load_scenario  # noqa: E402
@@ -74,77 +75,10 @@ from pipeline.errors import PublishError  # noqa: E402
 #: bump to invalidate every cached stage (e.g. after a change of pickled result layout)
 CACHE_VERSION = "1"
 
-#: stage -> (stage function, upstream stages, settings that matter, input-file setting keys, pipeline modules)
-STAGE_SPECS: dict[str, dict[str, Any]] = {
-    "hazard": dict(
-        fn=stages.stage_hazard,
-        helpers=(stages._region,),
-        upstream=(),
-        settings=("crs", "region", "hazard"),
-        files=("region.polygon", "hazard.dem", "hazard.water_surface", "hazard.source_polygon", "hazard.flood_layer"),
-        modules=("pipeline.ingest.hazard", "pipeline.ingest.region", "pipeline.ingest._vector"),
-    ),
-    "people": dict(
-        fn=stages.stage_people,
-        helpers=(),
-        upstream=("hazard",),
-        settings=("people",),
-        files=("people.tracts", "people.population"),
-        modules=("pipeline.ingest.population", "pipeline.ingest._vector"),
-    ),
-    "roads": dict(
-        fn=stages.stage_roads,
-        helpers=(),
-        upstream=("hazard",),
-        settings=("roads",),
-        files=("roads.path", "roads.destinations"),
-        modules=("pipeline.ingest.roads", "pipeline.ingest.road_defaults", "pipeline.ingest._xml", "pipeline.ingest._vector"),
-    ),
-    "traffic": dict(
-        fn=stages.stage_traffic,
-        helpers=(stages._link_origins, stages._imported_traffic),
-        upstream=("people", "hazard", "roads"),
-        settings=("traffic", "time"),
-        files=("traffic.matsim_network", "traffic.matsim_events", "traffic.counts"),
-        modules=("pipeline.traffic.demand", "pipeline.traffic.engine", "pipeline.traffic.queue_model", "pipeline.traffic.uxsim_engine",
-                 "pipeline.traffic.link_counts", "pipeline.ingest.roads"),
-    ),
-    "areas": dict(
-        fn=stages.stage_areas,
-        helpers=(),
-        upstream=("hazard", "roads", "traffic"),
-        settings=("areas", "time"),
-        files=(),
-        modules=("pipeline.coverage.areas",),
-    ),
-    "zones": dict(
-        fn=stages.stage_zones,
-        helpers=(),
-        upstream=("hazard", "areas"),
-        settings=("zones", "fleet.battery_steps"),
-        files=("zones.recharge_sites",),
-        modules=("pipeline.coverage.zones", "pipeline.planning.instance"),
-    ),
-    "radio": dict(
-        fn=stages.stage_radio,
-        helpers=(),
-        upstream=("areas", "zones"),
-        settings=("radio",),
-        files=("radio.snr_table",),
-        modules=("pipeline.coverage.radio",),
-    ),
-    "plan": dict(
-        fn=stages.stage_plan,
-        helpers=(),
-        upstream=("areas", "zones", "radio"),
-        settings=("fleet", "planning", "time"),
-        files=(),
-        modules=("pipeline.planning",),
-    ),
-}
-
-#: the stages shown and run, in order
-STAGE_NAMES = (*STAGE_SPECS, "publish")
+#: the stages shown and run, in order (see :mod:`flows.registry`)
+STAGE_NAMES = registry.STAGE_NAMES
+#: the cached stages that compute (every stage but publish)
+COMPUTED = tuple(s.name for s in registry.STAGES if s.cached and s.fn is not None)
 
 
 # --------------------------------------------------------------------------- cache keys
@@ -152,33 +86,18 @@ def _sha256(text: str | bytes) -> str:
     return hashlib.sha256(text.encode() if isinstance(text, str) else text).hexdigest()
 
 
-def _module_files(name: str) -> list[Path]:
-    """The source files of a module, or of every module of a package (sorted)."""
-    mod = importlib.import_module(name)
-    path = Path(inspect.getfile(mod))
-    if path.name == "__init__.py":
-        return sorted(path.parent.rglob("*.py"))
-    return [path]
-
-
 def stage_code_digest(stage: str) -> str:
-    """sha256 of the stage's source: its function (and helpers) in flows.stages and its pipeline modules."""
-    spec = STAGE_SPECS[stage]
-    h = hashlib.sha256()
-    for fn in (spec["fn"], *spec["helpers"]):
-        h.update(inspect.getsource(fn).encode())
-    for m in spec["modules"]:
-        for p in _module_files(m):
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
-    return h.hexdigest()
+    """sha256 of the code the stage runs (derived from its imports: :func:`flows.digest.code_digest`)."""
+    fn = registry.stage(stage).fn
+    assert fn is not None, stage
+    return code_digest(fn)
 
 
 def stage_settings(sf: ScenarioFile, stage: str) -> dict[str, Any]:
     """The settings that matter to ``stage``, as JSON values (``section`` or ``section.key``)."""
     s = sf.scenario.model_dump(mode="json")
     out: dict[str, Any] = {}
-    for item in STAGE_SPECS[stage]["settings"]:
+    for item in registry.stage(stage).settings:
         node: Any = s
         for part in item.split("."):
             node = node[part]
@@ -195,13 +114,14 @@ def stage_keys(sf: ScenarioFile, files: Mapping[str, Path] | None = None) -> dic
     files = stages.input_files(sf) if files is None else files
     hashes = {k: file_sha256(p) for k, p in files.items() if p.is_file()}
     keys: dict[str, str] = {}
-    for stage, spec in STAGE_SPECS.items():
+    for stage in COMPUTED:
+        spec = registry.stage(stage)
         doc: dict[str, Any] = {
             "cache_version": CACHE_VERSION,
             "stage": stage,
             "settings": stage_settings(sf, stage),
-            "inputs": {k: hashes[k] for k in spec["files"] if k in hashes},
-            "upstream": {u: keys[u] for u in spec["upstream"]},
+            "inputs": {k: hashes[k] for k in spec.files if k in hashes},
+            "upstream": {u: keys[u] for u in spec.upstream},
             "code": stage_code_digest(stage),
         }
         if stage == "hazard" and sf.scenario.region.bbox is None and sf.scenario.region.polygon is None:
@@ -253,7 +173,8 @@ _DISPLAY: list[PlainDisplay] = []
 )
 def stage_task(stage: str, key: str, sf: ScenarioFile, upstream: list[StageResult]) -> Any:
     """Run one stage of :mod:`flows.stages` on the upstream stages' values (cached by ``key``)."""
-    fn = STAGE_SPECS[stage]["fn"]
+    fn = registry.stage(stage).fn
+    assert fn is not None, stage
     args = [sf, *(u.value for u in upstream)]
     cb = _PROGRESS.get(stage)
     if cb is not None and "progress" in inspect.signature(fn).parameters:
@@ -283,7 +204,7 @@ def _make_stage_flow(stage: str) -> Any:
     return flow(name=stage, validate_parameters=False, persist_result=False, retries=0, log_prints=False)(body)
 
 
-STAGE_FLOWS: dict[str, Any] = {name: _make_stage_flow(name) for name in STAGE_SPECS}
+STAGE_FLOWS: dict[str, Any] = {name: _make_stage_flow(name) for name in COMPUTED}
 
 
 def _lock_held(task: Any, task_run: Any, state: Any) -> bool:
@@ -317,8 +238,8 @@ def publish_flow(dataset: str, output_root: str, payload: StageResult) -> StageR
 class PrefectRunner:
     """An :data:`flows.build.Runner` that sends each stage to its Prefect subflow.
 
-    Keys are computed at the first stage (after the synthetic city exists); upstream values
-    are recognised by identity and passed on as their :class:`StageResult` handles.
+    Keys are computed at the first stage (after the synthetic city exists); a stage's
+    upstream handles are those of the registry's ``upstream`` stages.
     ``cached`` lists the stages served from the cache, ``handles`` every stage's handle.
     """
 
@@ -327,7 +248,6 @@ class PrefectRunner:
         self.display = display or PlainDisplay(STAGE_NAMES)
         self.keys: dict[str, str] | None = None
         self.handles: dict[str, StageResult] = {}
-        self._by_id: dict[int, StageResult] = {}
 
     @property
     def cached(self) -> list[str]:
@@ -343,10 +263,7 @@ class PrefectRunner:
         else:
             if name not in STAGE_FLOWS:
                 raise KeyError(f"no Prefect flow for stage {name!r}; stages: {list(STAGE_FLOWS)}")
-            upstream = [self._by_id[id(a)] for a in args[1:]]
-            if [u.stage for u in upstream] != list(STAGE_SPECS[name]["upstream"]):
-                raise RuntimeError(f"stage {name}: upstream {[u.stage for u in upstream]} does not match "
-                                   f"its cache key's {STAGE_SPECS[name]['upstream']}")
+            upstream = [self.handles[u] for u in registry.stage(name).upstream]
             if name == "traffic":
                 _PROGRESS["traffic"] = lambda f: self.display.progress("traffic", f)
             try:
@@ -354,7 +271,6 @@ class PrefectRunner:
             finally:
                 _PROGRESS.pop("traffic", None)
         self.handles[name] = h
-        self._by_id[id(h.value)] = h
         self.display.done(name, h.seconds, getattr(h.value, "figures", {}) or {}, cached=h.cached)
         return h.value
 

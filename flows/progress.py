@@ -18,10 +18,12 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from flows.registry import STAGE_NAMES
+
 log = logging.getLogger("uavcover")
 
-#: the stages shown, in build order
-DEFAULT_STAGES = ("hazard", "people", "roads", "traffic", "areas", "zones", "radio", "plan", "publish")
+#: the stages shown, in build order (the registry's)
+DEFAULT_STAGES = STAGE_NAMES
 
 #: stages whose bar is a fraction (traffic) or a pulse (the solver)
 FRACTION_STAGES = ("traffic",)

@@ -98,24 +98,24 @@ class _TaskRunner:
     def __init__(self, sf: Any) -> None:
         self.sf = sf
         self.keys: dict[str, str] | None = None
-        self._by_id: dict[int, Any] = {}
+        self.handles: dict[str, Any] = {}
         self.cached: list[str] = []
 
     def __call__(self, name: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
         from flows import prefect_flows as pf
+        from flows import registry
 
-        if name == "publish" or name not in pf.STAGE_SPECS:
+        if name not in pf.COMPUTED:
             return fn(*args, **kwargs)
         if self.keys is None:
             self.keys = pf.stage_keys(self.sf)
-        upstream = [self._by_id[id(a)] for a in args[1:]]
+        upstream = [self.handles[u] for u in registry.stage(name).upstream]
         state = pf.stage_task.with_options(name=f"{name}-stage")(name, self.keys[name], self.sf, upstream,
                                                                  return_state=True)
         value = state.result()
         if state.name == "Cached":
             self.cached.append(name)
-        h = pf._handle(name, self.keys[name], value, cached=state.name == "Cached")
-        self._by_id[id(value)] = h
+        self.handles[name] = pf._handle(name, self.keys[name], value, cached=state.name == "Cached")
         return value
 
 

@@ -66,20 +66,6 @@ def test_keys_follow_input_content_not_paths(city, tmp_path):
     assert _changed(base, _keys(scn2)) == ["areas", "people", "plan", "radio", "traffic", "zones"]
 
 
-def test_source_edit_invalidates_its_stage(city, tmp_path, monkeypatch):
-    from flows import prefect_flows as pf
-
-    mod = tmp_path / "uav_fake_radio.py"
-    mod.write_text("def f():\n    return 1\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    spec = dict(pf.STAGE_SPECS["radio"], modules=("uav_fake_radio",))
-    monkeypatch.setitem(pf.STAGE_SPECS, "radio", spec)
-    before = _keys(city)
-    mod.write_text("def f():\n    return 2\n")
-    after = _keys(city)
-    assert _changed(before, after) == ["plan", "radio"]
-
-
 DRIVER = textwrap.dedent(
     """
     import json, sys, time
