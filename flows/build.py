@@ -16,6 +16,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from flows import registry, stages
+from flows.inputs import manifest_inputs, resolve_inputs
 from pipeline import __version__
 from pipeline.config import ScenarioFile
 from pipeline.dataset.publish import check_root, file_sha256, publish, scenario_lock
@@ -124,7 +125,7 @@ def _tables(results: Mapping[str, Any]) -> dict[str, Any]:
 def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
     s = sf.scenario
     synthetic = stages.ensure_synthetic_city(sf)
-    inputs = stages.input_files(sf)
+    inputs = resolve_inputs(sf, stages.input_files(sf))  # every file a reader opens, VRT sources checked
     results, timings = run_stages(sf, runner, on_stage)
     figures = {name: getattr(out, "figures", {}) or {} for name, out in results.items()}
     ra = results["radio"]
@@ -137,10 +138,12 @@ def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
         "settings": s.model_dump(mode="json"),
         "scenario_file": {"path": str(sf.path), "sha256": file_sha256(sf.path)},
         "data_dir": str(sf.data_dir),
-        "inputs": {k: {"path": str(p), "sha256": file_sha256(p)} for k, p in inputs.items() if p.is_file()},
+        "inputs": manifest_inputs(inputs),
         "synthetic": synthetic,
         "versions": versions(),
         "stage_seconds": timings,
+        # the stages served by the stage cache (flows.cache) rather than computed by this build
+        "stages_from_cache": list(getattr(runner, "cached", [])),
         "figures": figures,
         "crs": s.crs,
     }
