@@ -43,6 +43,12 @@ def _parser() -> argparse.ArgumentParser:
         metavar="SECTION.KEY=VALUE",
         help="override one setting, e.g. --set fleet.drones=10 (TOML value syntax)",
     )
+    b.add_argument(
+        "--name",
+        default=None,
+        help="dataset name to publish under (default: the scenario's; with --set overrides a derived "
+        "name such as default-drones-10, so that a variant never replaces the base build)",
+    )
     b.add_argument("--quiet", action="store_true", help="plain log lines, no live display")
     b.add_argument("--no-prefect", action="store_true", help=argparse.SUPPRESS)
 
@@ -108,6 +114,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
         output_root=args.out,
         data_dir=args.data_dir,
         overrides=_parse_set(args.set),
+        name=args.name,
         quiet=args.quiet or not sys.stderr.isatty(),
         use_prefect=not args.no_prefect,
         verbose=args.verbose,

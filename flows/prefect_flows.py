@@ -18,20 +18,23 @@ The stage bodies are :mod:`flows.stages`; the one code path is
 :class:`PrefectRunner` here sends it to its subflow.  Stage flows are subflows (Prefect
 flows cannot be cached themselves), so the caching sits on the task inside each.
 
-Cache keys (:func:`stage_keys`) are built from INPUTS only: the sha256 of the content of
-the input files the stage reads, the settings that matter to the stage (e.g. zones:
+Cache keys (:func:`flows.cache.stage_keys`) are built from INPUTS only: the sha256 of the
+content of every file the stage's readers open (a shapefile's ``.dbf``, a ``.vrt``'s
+sources: :mod:`flows.inputs`), the settings that matter to the stage (e.g. zones:
 ``[zones]`` and ``fleet.battery_steps``, which chooses the recharge sites; not
-``fleet.drones``), the keys of the upstream stages, and a hash of the stage's source code
-(the stage function in :mod:`flows.stages` and the ``pipeline`` modules it calls).  No
-file paths, names or times: re-running an unchanged scenario reuses every stage, and
-changing only ``fleet.drones`` re-runs only ``plan`` and ``publish``.  No
-``result_storage_key`` (it would override the cache key and stop source edits from
-invalidating).
+``fleet.drones``), the keys of the upstream stages, the code the stage runs (derived from
+its imports: :mod:`flows.digest`) and the versions of the main dependencies.  No file
+paths, names or times: re-running an unchanged scenario reuses every stage, and changing
+only ``fleet.drones`` re-runs only ``plan`` and ``publish``.
 
-Results are pickled on local disk under ``PREFECT_RESULTS_LOCAL_STORAGE_PATH`` (default
-``<output_root>/.prefect-results``).  Retries: none for the stages (deterministic: the
-same inputs fail the same way); the publish task retries twice (5 s apart) only when
-another build holds the scenario's publish lock.
+The cache belongs to the flow, not to the process: results are stored as data
+(Parquet, ``.npy``, JSON; never pickles: :mod:`flows.cache`) in the folder given by the
+flow's ``cache_dir`` parameter, by default ``<output_root>/.stage-cache`` of the scenario
+the flow loads.  Prefect persists no result (``persist_result=False``, no Prefect cache
+policy), so the CLI, a served deployment, a work-pool worker and a Dask task building the
+same scenario read and fill the same records whatever their Prefect settings.  Retries:
+none for the stages (deterministic: the same inputs fail the same way); the publish task
+retries twice (5 s apart) only when another build holds the scenario's publish lock.
 
 Big values (GeoDataFrames, arrays) never become flow parameters: between flows a stage
 result travels as a :class:`StageResult` whose public fields (stage, key, cached) are
@@ -49,91 +52,35 @@ os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
 os.environ.setdefault("PREFECT_UI_ENABLED", "false")
 
 import contextlib  # noqa: E402
-import hashlib  # noqa: E402
-import importlib  # noqa: E402
 import inspect  # noqa: E402
 import json  # noqa: E402
 import re  # noqa: E402
 import time  # noqa: E402
+import tomllib  # noqa: E402
 from collections.abc import Callable, Iterator, Mapping  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+from typing import Any, cast  # noqa: E402
 
 from prefect import flow, get_run_logger, task  # noqa: E402
 from prefect.artifacts import create_markdown_artifact, create_table_artifact  # noqa: E402
 from prefect.cache_policies import NO_CACHE  # noqa: E402
+from prefect.states import Completed  # noqa: E402
 from pydantic import BaseModel, PrivateAttr  # noqa: E402
 
-from flows import registry, stages  # noqa: E402
-from flows.digest import code_digest  # noqa: E402
+from flows import registry  # noqa: E402
 from flows.build import _figures_line, execute_build  # noqa: E402
+from flows.cache import StageCache, cache_dir, cached_call, stage_keys  # noqa: E402
 from flows.progress import PlainDisplay, make_display  # noqa: E402
-from pipeline.config import ScenarioFile, load_scenario  # noqa: E402
-from pipeline.dataset.publish import file_sha256  # noqa: E402
+from flows.variants import overrides_text, resolve_variant  # noqa: E402
+from pipeline.config import ScenarioFile  # noqa: E402
 from pipeline.errors import PublishError  # noqa: E402
 
-#: bump to invalidate every cached stage (e.g. after a change of pickled result layout)
-CACHE_VERSION = "1"
+__all__ = ["build_scenario", "build_scenario_flow", "stage_keys", "stage_task", "PrefectRunner", "StageResult"]
 
 #: the stages shown and run, in order (see :mod:`flows.registry`)
 STAGE_NAMES = registry.STAGE_NAMES
 #: the cached stages that compute (every stage but publish)
 COMPUTED = tuple(s.name for s in registry.STAGES if s.cached and s.fn is not None)
-
-
-# --------------------------------------------------------------------------- cache keys
-def _sha256(text: str | bytes) -> str:
-    return hashlib.sha256(text.encode() if isinstance(text, str) else text).hexdigest()
-
-
-def stage_code_digest(stage: str) -> str:
-    """sha256 of the code the stage runs (derived from its imports: :func:`flows.digest.code_digest`)."""
-    fn = registry.stage(stage).fn
-    assert fn is not None, stage
-    return code_digest(fn)
-
-
-def stage_settings(sf: ScenarioFile, stage: str) -> dict[str, Any]:
-    """The settings that matter to ``stage``, as JSON values (``section`` or ``section.key``)."""
-    s = sf.scenario.model_dump(mode="json")
-    out: dict[str, Any] = {}
-    for item in registry.stage(stage).settings:
-        node: Any = s
-        for part in item.split("."):
-            node = node[part]
-        out[item] = node
-    return out
-
-
-def stage_keys(sf: ScenarioFile, files: Mapping[str, Path] | None = None) -> dict[str, str]:
-    """The cache key of every cached stage of ``sf``: inputs' content, settings, upstream keys, code.
-
-    ``files`` is :func:`flows.stages.input_files` (computed when not given; the input files
-    must exist, so call it after the synthetic city is generated).
-    """
-    files = stages.input_files(sf) if files is None else files
-    hashes = {k: file_sha256(p) for k, p in files.items() if p.is_file()}
-    keys: dict[str, str] = {}
-    for stage in COMPUTED:
-        spec = registry.stage(stage)
-        doc: dict[str, Any] = {
-            "cache_version": CACHE_VERSION,
-            "stage": stage,
-            "settings": stage_settings(sf, stage),
-            "inputs": {k: hashes[k] for k in spec.files if k in hashes},
-            "upstream": {u: keys[u] for u in spec.upstream},
-            "code": stage_code_digest(stage),
-        }
-        if stage == "hazard" and sf.scenario.region.bbox is None and sf.scenario.region.polygon is None:
-            meta = sf.data_dir / "city.json"  # the region is the synthetic city's extent
-            doc["inputs"]["city.json"] = file_sha256(meta) if meta.is_file() else None
-        keys[stage] = _sha256(json.dumps(doc, sort_keys=True))
-    return keys
-
-
-def _cache_key_fn(context: Any, parameters: Mapping[str, Any]) -> str:
-    """Prefect cache key of a stage task: the precomputed input key (see :func:`stage_keys`)."""
-    return f"uavcover-{parameters['stage']}-{parameters['key']}"
 
 
 # --------------------------------------------------------------------------- handles
@@ -164,44 +111,46 @@ _DISPLAY: list[PlainDisplay] = []
 
 
 # --------------------------------------------------------------------------- tasks and flows
-@task(
-    name="stage",
-    cache_key_fn=_cache_key_fn,
-    persist_result=True,
-    retries=0,  # deterministic: a retry fails the same way
-    log_prints=False,
-)
-def stage_task(stage: str, key: str, sf: ScenarioFile, upstream: list[StageResult]) -> Any:
-    """Run one stage of :mod:`flows.stages` on the upstream stages' values (cached by ``key``)."""
+@task(name="stage", cache_policy=NO_CACHE, persist_result=False, retries=0, log_prints=False)
+def stage_task(stage: str, key: str, sf: ScenarioFile, upstream: list[StageResult], cache: str) -> Any:
+    """Run one stage of :mod:`flows.stages` on the upstream stages' values, through the stage
+    cache in folder ``cache`` (:mod:`flows.cache`); a hit ends in the state ``Cached``."""
     fn = registry.stage(stage).fn
-    assert fn is not None, stage
+    if fn is None:
+        raise ValueError(f"stage {stage!r} has no function")
     args = [sf, *(u.value for u in upstream)]
     cb = _PROGRESS.get(stage)
-    if cb is not None and "progress" in inspect.signature(fn).parameters:
-        return fn(*args, progress=cb)
-    return fn(*args)
+    kwargs = {"progress": cb} if cb is not None and "progress" in inspect.signature(fn).parameters else {}
+    value, hit = cached_call(StageCache(cache), stage, key, fn, *args, **kwargs)
+    h = _handle(stage, key, value, cached=hit)
+    return Completed(name="Cached", data=h, message="from the stage cache") if hit else h
 
 
-def _run_stage_flow(stage: str, sf: ScenarioFile, key: str, upstream: list[StageResult]) -> StageResult:
+def run_stage_task(stage: str, key: str, sf: ScenarioFile, upstream: list[StageResult], cache: str) -> StageResult:
+    """Call :func:`stage_task` (named ``<stage>-stage``) and return its handle."""
+    state = stage_task.with_options(name=f"{stage}-stage")(stage, key, sf, upstream, cache, return_state=True)
+    return cast(StageResult, state.result())
+
+
+def _run_stage_flow(stage: str, sf: ScenarioFile, key: str, upstream: list[StageResult], cache: str) -> StageResult:
     logger = get_run_logger()
     t0 = time.perf_counter()
-    state = stage_task.with_options(name=f"{stage}-stage")(stage, key, sf, upstream, return_state=True)
-    value = state.result()
-    cached = state.name == "Cached"
+    h = run_stage_task(stage, key, sf, upstream, cache)
     secs = time.perf_counter() - t0
-    figs = getattr(value, "figures", {}) or {}
-    logger.info("%s %s in %.1f s (key %s): %s", stage, "cached" if cached else "computed", secs, key[:12],
+    figs = getattr(h.value, "figures", {}) or {}
+    logger.info("%s %s in %.1f s (key %s): %s", stage, "cached" if h.cached else "computed", secs, key[:12],
                 _figures_line(figs) or json.dumps(figs, default=str)[:500])
-    return _handle(stage, key, value, cached=cached, seconds=secs)
+    return _handle(stage, key, h.value, cached=h.cached, seconds=secs)
 
 
 def _make_stage_flow(stage: str) -> Any:
-    def body(sf: ScenarioFile, key: str, upstream: list[StageResult]) -> StageResult:
-        return _run_stage_flow(stage, sf, key, upstream)
+    def body(sf: ScenarioFile, key: str, upstream: list[StageResult], cache: str) -> StageResult:
+        return _run_stage_flow(stage, sf, key, upstream, cache)
 
     body.__name__ = f"{stage}_flow"
     body.__doc__ = f"Stage flow '{stage}': runs the cached task {stage}-stage (see flows.stages.stage_{stage})."
-    return flow(name=stage, validate_parameters=False, persist_result=False, retries=0, log_prints=False)(body)
+    return flow(name=stage, flow_run_name=stage, validate_parameters=False, persist_result=False, retries=0,
+                log_prints=False)(body)
 
 
 STAGE_FLOWS: dict[str, Any] = {name: _make_stage_flow(name) for name in COMPUTED}
@@ -226,7 +175,8 @@ def publish_task(payload: StageResult) -> Any:
     return fn(*args, **kwargs)
 
 
-@flow(name="publish", validate_parameters=False, persist_result=False, retries=0, log_prints=False)
+@flow(name="publish", flow_run_name="publish", validate_parameters=False, persist_result=False, retries=0,
+      log_prints=False)
 def publish_flow(dataset: str, output_root: str, payload: StageResult) -> StageResult:
     """Stage flow 'publish': write ``output_root/dataset`` (see :func:`pipeline.dataset.publish.publish`)."""
     t0 = time.perf_counter()
@@ -243,8 +193,9 @@ class PrefectRunner:
     ``cached`` lists the stages served from the cache, ``handles`` every stage's handle.
     """
 
-    def __init__(self, sf: ScenarioFile, display: PlainDisplay | None = None) -> None:
+    def __init__(self, sf: ScenarioFile, display: PlainDisplay | None = None, cache: str | Path | None = None) -> None:
         self.sf = sf
+        self.cache = str(cache or cache_dir(sf.output_root))
         self.display = display or PlainDisplay(STAGE_NAMES)
         self.keys: dict[str, str] | None = None
         self.handles: dict[str, StageResult] = {}
@@ -267,7 +218,7 @@ class PrefectRunner:
             if name == "traffic":
                 _PROGRESS["traffic"] = lambda f: self.display.progress("traffic", f)
             try:
-                h = STAGE_FLOWS[name](self.sf, self.keys[name], upstream)
+                h = STAGE_FLOWS[name](self.sf, self.keys[name], upstream, self.cache)
             finally:
                 _PROGRESS.pop("traffic", None)
         self.handles[name] = h
@@ -300,39 +251,68 @@ def _publish_artifacts(name: str, runner: PrefectRunner, summary: Mapping[str, A
                              description=f"Metrics of build {name}")
 
 
-@flow(name="build-scenario", validate_parameters=True, persist_result=False, retries=0, log_prints=False)
+def _scenario_name(scenario: str) -> str:
+    """The ``name`` of a scenario file, read cheaply (the file's stem when unreadable)."""
+    try:
+        return str(tomllib.loads(Path(scenario).read_text(encoding="utf-8")).get("name") or Path(scenario).stem)
+    except (OSError, ValueError):
+        return Path(scenario).stem
+
+
+def build_run_name(parameters: Mapping[str, Any]) -> str:
+    """The flow run's name: ``default``, ``default · drones=20``, ``named-build · drones=20``."""
+    name = parameters.get("name") or _scenario_name(str(parameters.get("scenario", "build")))
+    ov = overrides_text(parameters.get("overrides") or {})
+    return f"{name} · {ov}" if ov else str(name)
+
+
+def _run_name() -> str:
+    from prefect.runtime import flow_run
+
+    return build_run_name(flow_run.parameters)
+
+
+@flow(name="build-scenario", flow_run_name=_run_name, validate_parameters=True, persist_result=False, retries=0,
+      log_prints=False)
 def build_scenario(
     scenario: str,
     output_root: str | None = None,
     data_dir: str | None = None,
     overrides: dict[str, Any] | None = None,
+    name: str | None = None,
+    cache_dir: str | None = None,
     quiet: bool = True,
 ) -> dict[str, Any]:
     """Build one scenario file: every stage flow, then publish; return the build summary.
 
     Parameters are plain (a deployment carries them): the scenario TOML path, the output
     root and data folder (default: the file's own), ``--set`` style overrides as a nested
-    dict.  Returns ``{"path", "stage_seconds", "figures", "cached", "keys"}``.
+    dict, the dataset ``name`` (default: the scenario's, or for overrides that change a
+    setting a derived ``<name>-<label>``: a variant never replaces the base build, see
+    :mod:`flows.variants`), and the stage cache folder (default
+    ``<output_root>/.stage-cache``).  Returns ``{"path", "stage_seconds", "figures",
+    "cached", "keys", "name", "variant"}``.
     """
-    sf = load_scenario(scenario, data_dir=data_dir, output_root=output_root, overrides=dict(overrides or {}))
+    variant = resolve_variant(scenario, data_dir=data_dir, output_root=output_root, overrides=overrides,
+                              name=name)
+    sf = variant.sf
+    logger = get_run_logger()
+    if variant.how != "base":
+        logger.info("%s", variant.note())
     display = _DISPLAY[-1] if _DISPLAY else PlainDisplay(STAGE_NAMES)
-    runner = PrefectRunner(sf, display)
+    runner = PrefectRunner(sf, display, cache=cache_dir)
     summary = execute_build(sf, runner)
     summary["cached"] = runner.cached
     summary["keys"] = dict(runner.keys or {})
-    get_run_logger().info("build %s: %d stages from cache (%s)", sf.scenario.name, len(runner.cached),
-                          ", ".join(runner.cached) or "none")
+    summary["name"] = sf.scenario.name
+    summary["variant"] = variant.how
+    logger.info("build %s: %d stages from cache (%s)", sf.scenario.name, len(runner.cached),
+                ", ".join(runner.cached) or "none")
     _publish_artifacts(sf.scenario.name, runner, summary)
     return summary
 
 
 # --------------------------------------------------------------------------- CLI entry
-def results_dir(output_root: str | Path) -> Path:
-    """Where stage results are persisted: ``PREFECT_RESULTS_LOCAL_STORAGE_PATH`` or ``<output_root>/.prefect-results``."""
-    env = os.environ.get("PREFECT_RESULTS_LOCAL_STORAGE_PATH")
-    return Path(env) if env else Path(output_root) / ".prefect-results"
-
-
 class _NoUserErrorTraceback:
     """Logging filter: a user mistake (UavcoverError) is logged without its traceback.
 
@@ -382,24 +362,22 @@ def build_scenario_flow(
     output_root: str | None = None,
     data_dir: str | None = None,
     overrides: Mapping[str, Any] | None = None,
+    name: str | None = None,
+    cache_dir: str | None = None,
     quiet: bool = True,
 ) -> dict[str, Any]:
-    """What ``uavcover build`` calls: run :func:`build_scenario` with the results path set and a display.
+    """What ``uavcover build`` calls: run :func:`build_scenario` with a progress display.
 
-    Uses ``PREFECT_API_URL`` when set, else Prefect's ephemeral API.  Stage results go to
-    :func:`results_dir`.  With ``quiet=False`` on a terminal: the rich live display.
+    Uses ``PREFECT_API_URL`` when set, else Prefect's ephemeral API.  The stage cache is
+    the flow's (its ``cache_dir`` parameter).  With ``quiet=False`` on a terminal: the rich
+    live display.
     """
-    from prefect.settings import PREFECT_RESULTS_LOCAL_STORAGE_PATH, temporary_settings
-
-    sf = load_scenario(scenario, data_dir=data_dir, output_root=output_root, overrides=dict(overrides or {}))
-    store = results_dir(sf.output_root)
     display = make_display(live=not quiet, stages=STAGE_NAMES)
-    with display, _quiet_prefect_console(display.live), \
-            temporary_settings({PREFECT_RESULTS_LOCAL_STORAGE_PATH: str(store)}):
+    with display, _quiet_prefect_console(display.live):
         display.note("starting Prefect" + ("" if os.environ.get("PREFECT_API_URL") else " (ephemeral API)"))
         _DISPLAY.append(display)
         try:
             return build_scenario(scenario, output_root=output_root, data_dir=data_dir,
-                                  overrides=dict(overrides or {}), quiet=quiet)
+                                  overrides=dict(overrides or {}), name=name, cache_dir=cache_dir, quiet=quiet)
         finally:
             _DISPLAY.pop()

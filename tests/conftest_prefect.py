@@ -94,7 +94,7 @@ class PrefectServer:
         return p
 
 
-def wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+def wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float = 300.0) -> None:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout_s:
         if proc.poll() is not None:

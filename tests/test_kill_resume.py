@@ -412,7 +412,7 @@ def test_exact_stopped_by_its_time_limit_publishes_a_feasible_plan_with_its_gap(
 ) -> None:
     scn = bi.setup(tmp_path, city)
     rc = main(["build", str(scn), "--no-prefect", "--set", "planning.time_limit_s=0.05",
-               "--set", 'planning.strategies=["exact"]'])
+               "--set", 'planning.strategies=["exact"]', "--name", NAME])
     err = capsys.readouterr().err
     if rc == 2:  # not even a feasible plan in time: must then be the clear solver error
         assert "uavcover: solver error: exact" in err and not (tmp_path / "out" / NAME).exists()

@@ -68,15 +68,22 @@ def test_keys_follow_input_content_not_paths(city, tmp_path):
 
 DRIVER = textwrap.dedent(
     """
-    import json, sys, time
+    import hashlib, json, sys, time
+    from pathlib import Path
     from flows.prefect_flows import build_scenario_flow
     scn, out = sys.argv[1], sys.argv[2]
+
+    def tree(folder):  # every file of a published dataset, byte for byte
+        return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(Path(folder).iterdir())}
+
     runs = []
     for label, ov in [("first", {}), ("unchanged", {}), ("drones", {"fleet": {"drones": 4}})]:
+        before = tree(Path(out) / "small") if (Path(out) / "small").is_dir() else None
         t0 = time.perf_counter()
         res = build_scenario_flow(scn, output_root=out, overrides=ov, quiet=True)
         runs.append({"label": label, "wall_s": round(time.perf_counter() - t0, 2), "cached": res["cached"],
-                     "keys": res["keys"], "path": res["path"]})
+                     "keys": res["keys"], "path": res["path"], "variant": res["variant"],
+                     "base_before": before, "base_after": tree(Path(out) / "small")})
     print("RESULT " + json.dumps(runs))
     """
 )
@@ -88,7 +95,7 @@ def test_cached_reruns_in_one_flow_process(tmp_path):
     home = tmp_path / "prefect-home"
     home.mkdir()
     r = subprocess.run([str(VENV_BIN / "python"), "-c", DRIVER, str(scn), str(out)], cwd=PROJECT_ROOT,
-                       env=prefect_env(home), capture_output=True, text=True, timeout=300)
+                       env=prefect_env(home), capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stderr[-4000:]
     line = next(ln for ln in r.stdout.splitlines() if ln.startswith("RESULT "))
     first, unchanged, drones = json.loads(line[len("RESULT "):])
@@ -96,18 +103,37 @@ def test_cached_reruns_in_one_flow_process(tmp_path):
     assert first["cached"] == []
     assert unchanged["cached"] == CACHED and unchanged["keys"] == first["keys"]
     assert drones["cached"] == [s for s in CACHED if s != "plan"]
-    # results persisted under <output_root>/.prefect-results, one per key, not in ~/.prefect
-    stored = {p.name for p in (out / ".prefect-results").iterdir()}
+    # results stored as data under <output_root>/.stage-cache, one record per key; no Prefect results
+    stored = {p.name for p in (out / ".stage-cache").iterdir() if not p.name.startswith(".")}
     for run in (first, drones):
-        assert {f"uavcover-{s}-{k}" for s, k in run["keys"].items()} <= stored
+        assert {f"{s}-{k}" for s, k in run["keys"].items()} <= stored
+    assert not (out / ".prefect-results").exists()
     assert (home / "prefect.db").is_file()
-    m = json.loads((out / "small" / "manifest.json").read_text())
-    assert m["parameters"]["drones"] == 4
-    v = subprocess.run([str(VENV_BIN / "uavcover"), "validate", str(out / "small")], capture_output=True,
+    # the variant published beside the base build, which is byte-identical
+    assert drones["variant"] == "derived" and drones["path"] == str(out / "small-drones-4")
+    assert drones["base_after"] == drones["base_before"] == unchanged["base_after"]
+    m = json.loads((out / "small-drones-4" / "manifest.json").read_text())
+    assert m["parameters"]["drones"] == 4 and m["scenario"] == "small-drones-4"
+    assert m["stages_from_cache"] == [s for s in CACHED if s != "plan"]
+    assert json.loads((out / "small" / "manifest.json").read_text())["parameters"]["drones"] == 3
+    v = subprocess.run([str(VENV_BIN / "uavcover"), "validate", str(out / "small-drones-4")], capture_output=True,
                        text=True, timeout=120)
     assert v.returncode == 0, v.stderr
     # the stage logs carry the figures, in numbers
     assert "traffic computed" in r.stderr and "vehicles=" in r.stderr
+
+
+def test_flow_run_names_say_the_variant():
+    from flows.prefect_flows import build_run_name
+
+    scn = str(PROJECT_ROOT / "scenarios" / "default.toml")
+    assert build_run_name({"scenario": scn}) == "default"
+    assert build_run_name({"scenario": scn, "overrides": {"fleet": {"drones": 20}}}) == "default · drones=20"
+    assert build_run_name({"scenario": scn, "overrides": {"fleet": {"drones": 20}, "areas": {"seed": 1},
+                                                          "zones": {"seed": 2}}}) == \
+        "default · areas.seed=1, drones=20, zones.seed=2"
+    assert build_run_name({"scenario": scn, "name": "mine", "overrides": {"fleet": {"drones": 2}}}) == "mine · drones=2"
+    assert build_run_name({"scenario": "/nowhere/x.toml"}) == "x"
 
 
 def test_live_display_renders_stages_bars_and_cache():

@@ -225,7 +225,7 @@ def test_report_on_a_tiny_real_build(tmp_path: Path) -> None:
         "planning": {"strategies": ["relaxed", "baseline"], "time_limit_s": 30.0},
     }
     run_build(root / "scenarios" / "default.toml", output_root=tmp_path / "out",
-              data_dir=tmp_path / "data", overrides=overrides)
+              data_dir=tmp_path / "data", overrides=overrides, name="default")
     dataset = tmp_path / "out" / "default"
     out = report.render_report(dataset)
     assert out == tmp_path / "out" / "default-report"
