@@ -61,10 +61,10 @@ PUBLISH_LOOP = textwrap.dedent(
     while True:
         i += 1
         print("start", i, flush=True)
-        pub.publish(root, "%s", tables, {**man, "iteration": i}, keep_history=True)
+        pub.publish(root, NAME, tables, {**man, "iteration": i}, keep_history=True)
         print("done", i, flush=True)
-    """ % NAME
-)
+    """
+).replace("NAME, tables", f"{NAME!r}, tables")
 
 
 def _env() -> dict[str, str]:
