@@ -240,20 +240,25 @@ class StageCache:
         final = self.record_dir(stage, key)
         if (final / RECORD).is_file():
             return final
-        self.root.mkdir(parents=True, exist_ok=True)
-        self._clean_tmp()
         tmp = self.root / f".tmp-{os.getpid()}-{next(_counter)}"
-        tmp.mkdir()
         try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            self._clean_tmp()
+            tmp.mkdir()
             record = self._write(stage, key, value, tmp)
+            (tmp / RECORD).write_text(json.dumps(record, allow_nan=True))
         except TypeError as exc:
             shutil.rmtree(tmp, ignore_errors=True)
             log.warning("stage %s: result not cached (%s cannot be stored as data)", stage, exc)
             return None
+        except OSError as exc:  # a full disk, a file size limit: the build goes on without the record
+            shutil.rmtree(tmp, ignore_errors=True)
+            log.warning("stage %s: result not cached (cannot write %s: %s)", stage, self.root,
+                        exc.strerror or str(exc).splitlines()[0])
+            return None
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        (tmp / RECORD).write_text(json.dumps(record, allow_nan=True))
         try:
             os.rename(tmp, final)
         except OSError:  # another build stored the same key first: keep theirs
@@ -291,6 +296,10 @@ class StageCache:
         except CacheRecordError as exc:
             log.warning("stage %s: cache record %s refused (%s); recomputing", stage, folder, exc)
             shutil.rmtree(folder, ignore_errors=True)
+            return None
+        except OSError as exc:  # unreadable (permissions, I/O error): recompute, leave it to its owner
+            log.warning("stage %s: cache record %s unreadable (%s); recomputing", stage, folder,
+                        exc.strerror or exc.__class__.__name__)
             return None
 
     def _read(self, stage: str, key: str, folder: Path) -> Any:

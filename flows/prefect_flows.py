@@ -237,7 +237,7 @@ def _publish_artifacts(name: str, runner: PrefectRunner, summary: Mapping[str, A
         rows.append({"stage": stage, "seconds": h.seconds, "cached": h.cached, "key": h.key[:12],
                      "figures": _figures_line(figs)[:300]})
     create_table_artifact(rows, key=_artifact_key(f"{name}-stages"), description=f"Stages of build {name}")
-    lines = [f"# Build `{name}`", "", f"Published: `{summary['path']}`", "",
+    lines = [f"# Build `{name}`", "", f"Published: `{summary['path']}`", "", str(summary.get("note", "")), "",
              f"Stages from cache: {', '.join(runner.cached) or 'none'}", ""]
     plan = runner.handles.get("plan")
     if plan is not None and hasattr(plan.value, "metrics"):
@@ -297,7 +297,7 @@ def build_scenario(
                               name=name)
     sf = variant.sf
     logger = get_run_logger()
-    if variant.how != "base":
+    if variant.how != "base" and not _DISPLAY:  # from the CLI (a display is set), run_build said it already
         logger.info("%s", variant.note())
     display = _DISPLAY[-1] if _DISPLAY else PlainDisplay(STAGE_NAMES)
     runner = PrefectRunner(sf, display, cache=cache_dir)
@@ -306,6 +306,7 @@ def build_scenario(
     summary["keys"] = dict(runner.keys or {})
     summary["name"] = sf.scenario.name
     summary["variant"] = variant.how
+    summary["note"] = variant.note()
     logger.info("build %s: %d stages from cache (%s)", sf.scenario.name, len(runner.cached),
                 ", ".join(runner.cached) or "none")
     _publish_artifacts(sf.scenario.name, runner, summary)

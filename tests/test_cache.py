@@ -308,3 +308,19 @@ def test_records_of_concurrent_writers_do_not_clash(built, tmp_path):
     got = cache.load("radio", "k")
     assert got.figures == {"n": 3} and type(got.figures["n"]) is int
     assert not list((tmp_path / "c").glob(".tmp-*"))
+
+
+def test_a_cache_that_cannot_be_written_does_not_fail_the_build(tmp_path, caplog, monkeypatch):
+    cache = StageCache(tmp_path / "c")
+    value = stages.RadioOut(throughput=pd.DataFrame({"a": np.arange(3)}), parameters={}, figures={})
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", full)
+    with caplog.at_level(logging.WARNING, logger="uavcover"):
+        assert cache.store("radio", "k", value) is None
+    assert [r.getMessage() for r in caplog.records] == [
+        f"stage radio: result not cached (cannot write {tmp_path / 'c'}: No space left on device)"]
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == []  # no partial record, no temporary folder
+    assert cache.load("radio", "k") is None
