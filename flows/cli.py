@@ -134,6 +134,10 @@ def _parser() -> argparse.ArgumentParser:
                         "--set planning.strategies='[\"baseline\"]'")
     b.add_argument("--quiet", "-q", action="store_true",
                    help="print warnings and errors only (no stage lines, no live display), e.g. --quiet")
+    b.add_argument("--name", default=None,
+                   help="dataset name to publish under, e.g. --name ten-uavs (default: the scenario's; with "
+                        "--set overrides a derived name such as default-drones-10, so that a variant never "
+                        "replaces the base build)")
     b.add_argument("--no-prefect", action="store_true", help=argparse.SUPPRESS)
 
     v = command("validate", "check a published build against the contract and its hashes",
@@ -214,6 +218,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
         output_root=args.out,
         data_dir=args.data_dir,
         overrides=_parse_set(args.set),
+        name=args.name,
         live=not args.quiet and sys.stderr.isatty(),
         quiet=args.quiet,
         use_prefect=not args.no_prefect,

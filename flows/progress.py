@@ -34,14 +34,15 @@ import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from flows.registry import STAGE_NAMES
 from flows.stages import summary_line
 
 log = logging.getLogger("uavcover")
 #: the logger of the lines every build shows (stage lines, notes)
 progress_log = logging.getLogger("uavcover.progress")
 
-#: the stages shown, in build order
-DEFAULT_STAGES = ("hazard", "people", "roads", "traffic", "areas", "zones", "radio", "plan", "publish")
+#: the stages shown, in build order (the registry's)
+DEFAULT_STAGES = STAGE_NAMES
 
 #: stages whose bar is a fraction (traffic) or a pulse (the solver)
 FRACTION_STAGES = ("traffic",)

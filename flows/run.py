@@ -3,7 +3,12 @@
 Kept apart from :mod:`flows.build` (the one build code path) so that the Prefect wiring
 (:mod:`flows.prefect_flows`, which calls :func:`flows.build.execute_build`) and the plain
 build never import each other.  The build's log is :class:`flows.progress.BuildLogging`:
-one line per stage, warnings as they come, details only with ``verbose``.
+one line per stage, warnings as they come, details only with ``verbose``.  Both read and
+fill the same stage cache (:mod:`flows.cache`, ``<output_root>/.stage-cache``).
+
+A build with overrides that change a setting publishes under a derived name
+(``default-drones-10``) or the ``name`` given, never over the base build
+(:mod:`flows.variants`); the build says which, in one line, before it starts.
 """
 
 from __future__ import annotations
@@ -14,8 +19,10 @@ from typing import Any
 
 from flows import stages
 from flows.build import execute_build
-from flows.progress import BuildLogging, PlainDisplay, make_display
-from pipeline.config import load_scenario
+from flows.cache import CachingRunner, StageCache, cache_dir
+from flows.inputs import resolve_inputs
+from flows.progress import BuildLogging, PlainDisplay, make_display, progress_log
+from flows.variants import resolve_variant
 from pipeline.dataset.publish import check_replaceable
 
 
@@ -25,6 +32,7 @@ def run_build(
     output_root: str | Path | None = None,
     data_dir: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
+    name: str | None = None,
     live: bool = False,
     quiet: bool = False,
     use_prefect: bool = False,
@@ -32,16 +40,20 @@ def run_build(
 ) -> dict[str, Any]:
     """Load the scenario file and build it (through Prefect when ``use_prefect``).
 
-    ``live``: the rich live display when stderr is a terminal; ``quiet``: show warnings and
-    errors only; ``verbose``: every figure, the planner's details and Prefect's own logs.
+    ``name``: publish under this name (see :mod:`flows.variants`); ``live``: the rich live
+    display when stderr is a terminal; ``quiet``: show warnings and errors only;
+    ``verbose``: every figure, the planner's details and Prefect's own logs.
     """
-    sf = load_scenario(scenario, data_dir=data_dir, output_root=output_root, overrides=dict(overrides or {}))
+    variant = resolve_variant(scenario, data_dir=data_dir, output_root=output_root, overrides=overrides, name=name)
+    sf = variant.sf
     with BuildLogging(verbose=verbose, quiet=quiet) as build_log:
+        if variant.how != "base":
+            progress_log.info("%s", variant.note())
         # fail fast, before a Prefect server is started for nothing: a user's folder at the
-        # target, missing inputs (once the synthetic city, if any, is there to be checked)
+        # target, missing or escaping inputs (once the synthetic city, if any, is there)
         check_replaceable(sf.output_root / sf.scenario.name)
         if stages.synthetic_city_ready(sf):
-            stages.input_files(sf)
+            resolve_inputs(sf, stages.input_files(sf))
         show_live = live and not quiet and not verbose
         if use_prefect:
             try:
@@ -57,11 +69,19 @@ def run_build(
                     output_root=None if output_root is None else str(output_root),
                     data_dir=None if data_dir is None else str(data_dir),
                     overrides=dict(overrides or {}),
+                    name=name,
                     quiet=not show_live,
                 )
         display = make_display(live=show_live)
+        runner = CachingRunner(sf, StageCache(cache_dir(sf.output_root)), inner=_display_runner(display))
+
+        def on_stage(stage: str, seconds: float, figures: Mapping[str, Any]) -> None:
+            display.done(stage, seconds, figures, cached=stage in runner.cached)
+
         with display:
-            return execute_build(sf, _display_runner(display), on_stage=display.done)
+            summary = execute_build(sf, runner, on_stage=on_stage)
+        summary.update(cached=runner.cached, keys=dict(runner.keys or {}), name=sf.scenario.name, variant=variant.how)
+        return summary
 
 
 def _display_runner(display: PlainDisplay) -> Callable[..., Any]:

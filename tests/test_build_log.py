@@ -43,12 +43,15 @@ DRIVER = textwrap.dedent(
     run("build", ["build", scn])
     run("quiet", ["build", scn, "--quiet"])
     run("user-error", ["build", scn, "--set", "hazard.flood_elevation_m=3000"])
-    import flows.prefect_flows as pf
+    import dataclasses
+
+    from flows import registry
 
     def zones_stage_with_a_bug(*args, **kwargs):
         raise KeyError("x")
 
-    pf.STAGE_SPECS["zones"]["fn"] = zones_stage_with_a_bug
+    registry.BY_NAME["zones"] = dataclasses.replace(registry.BY_NAME["zones"], fn=zones_stage_with_a_bug)
+    registry.STAGES = tuple(registry.BY_NAME[s.name] for s in registry.STAGES)
     run("internal-error", ["build", scn, "--set", "zones.n_zones=11"])
     """
 )

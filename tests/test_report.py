@@ -230,7 +230,7 @@ def test_report_on_a_tiny_real_build(tmp_path: Path) -> None:
         "planning": {"strategies": ["relaxed", "baseline"], "time_limit_s": 30.0},
     }
     run_build(root / "scenarios" / "default.toml", output_root=tmp_path / "out",
-              data_dir=tmp_path / "data", overrides=overrides)
+              data_dir=tmp_path / "data", overrides=overrides, name="default")
     dataset = tmp_path / "out" / "default"
     # this build generated the city (16.5: it was recorded false) and names its data folder once
     man = json.loads((dataset / "manifest.json").read_text())
