@@ -83,7 +83,7 @@ def load_case(case: str, *, instance_dir: str, size: str, steps: int | None = No
 def run_one(args) -> dict:
     """One (case, method) in this process; returns the figures as a dict."""
     from pipeline.planning.allocation import allocate_spectrum
-    from pipeline.planning.baseline import plan_baseline
+    from pipeline.planning.baseline import baseline_flights
     from pipeline.planning.network import build_network
     from pipeline.planning.metrics import strategy_metrics
     from pipeline.planning.relaxed import plan_relaxed
@@ -99,7 +99,7 @@ def run_one(args) -> dict:
     ub = gap = float("nan")
     detail: dict = {}
     if meth == "baseline":
-        plan = plan_baseline(inst)
+        plan = baseline_flights(inst).plan
         alloc = allocate_spectrum(inst, plan, time_limit_s=args.time_limit)
         allocation, objective = alloc.allocation, alloc.objective
         detail = {"allocation_s": round(alloc.solve_seconds, 1), "share_vars": alloc.size["share_vars"]}

@@ -103,9 +103,9 @@ def test_plan_shape_mismatch_is_an_instance_error():
 def test_known_max_min_skips_stage_one_with_the_same_result():
     inst = random_instance(n_areas=12, n_zones=9, n_sites=2, steps=12, drones=3, battery_steps=5,
                            window_steps=3, seed=4, spacing_m=700)
-    from pipeline.planning.baseline import plan_baseline
+    from pipeline.planning.baseline import baseline_flights
 
-    plan = plan_baseline(inst)
+    plan = baseline_flights(inst).plan
     one = allocate_spectrum(inst, plan, lexicographic=False)
     both = allocate_spectrum(inst, plan)
     lex = allocate_spectrum(inst, plan, known_max_min=one.stage1_objective)

@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from pipeline.errors import InstanceError, SolverError
 from pipeline.planning import highs
-from pipeline.planning.allocation import allocate_spectrum
+from pipeline.planning.allocation import AllocationResult, allocate_spectrum
 from pipeline.planning.flow_model import build_model
 from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Allocation, Instance, Plan, window_counts
 from pipeline.planning.network import decompose_flow
@@ -40,7 +41,10 @@ class PlanResult:
     vehicle; ``upper_bound``: a proven bound on the optimum (MILP dual bound or LP
     relaxation); ``gap`` = 1 − objective/upper_bound (0 when both are 0);
     ``status``: solver status string; ``proven_optimal``: the gap is closed;
-    ``report``: LP size, method, repair counts, timings.
+    ``report``: LP size, method, repair counts, timings; ``levels``: one dict per
+    objective level (level, value, bound or None); ``bound_reason``: why
+    ``upper_bound`` is not a finite number, when it is not (the metrics then leave the
+    bound and gap rows out).
     """
 
     plan: Plan
@@ -53,6 +57,28 @@ class PlanResult:
     proven_optimal: bool = False
     total_throughput_mbps: float = float("nan")
     report: dict = field(default_factory=dict)
+    levels: list[dict[str, Any]] = field(default_factory=list)
+    bound_reason: str = ""
+
+
+def final_allocation(
+    instance: Instance, plan: Plan, objective: Any = None, *, time_limit_s: float | None = None
+) -> AllocationResult:
+    """The allocation stage every strategy ends with, on the flights of ``plan``.
+
+    ``objective`` is the build's objective (``objectives.Objective``): when the
+    objectives module is present its ``allocate`` runs; until then (and for
+    ``objective=None``) the paper's lexicographic allocation
+    :func:`~pipeline.planning.allocation.allocate_spectrum` (eq. 10, then fair totals,
+    then total throughput)."""
+    if objective is not None:
+        try:
+            from pipeline.planning import objectives  # type: ignore[attr-defined]
+        except ImportError:
+            objectives = None
+        if objectives is not None:
+            return objectives.allocate(instance, plan, objective, time_limit_s=time_limit_s)
+    return allocate_spectrum(instance, plan, time_limit_s=time_limit_s)
 
 
 def relative_gap(objective: float, upper_bound: float) -> float:

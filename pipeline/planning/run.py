@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from pipeline.errors import InstanceError
@@ -47,21 +48,10 @@ class PlanningTables:
 def run_strategy(instance: Instance, name: str, *, time_limit_s: float = 600.0) -> StrategyOutcome:
     """Plan ``instance`` with one strategy; the result is feasible by construction."""
     if name == "baseline":
-        from pipeline.planning.allocation import allocate_spectrum
         from pipeline.planning.baseline import plan_baseline
 
-        t0 = time.perf_counter()
-        plan = plan_baseline(instance)
-        alloc = allocate_spectrum(instance, plan, time_limit_s=time_limit_s)
-        secs = time.perf_counter() - t0
-        return StrategyOutcome(
-            name,
-            plan,
-            alloc.allocation,
-            {"solve_seconds": secs},
-            {"allocation_lp": alloc.size, "status": alloc.status},
-        )
-    if name == "relaxed":
+        res = plan_baseline(instance, time_limit_s=time_limit_s)
+    elif name == "relaxed":
         from pipeline.planning.relaxed import plan_relaxed
 
         res = plan_relaxed(instance, time_limit_s=time_limit_s)
@@ -71,7 +61,9 @@ def run_strategy(instance: Instance, name: str, *, time_limit_s: float = 600.0) 
         res = plan_exact(instance, time_limit_s=time_limit_s)
     else:
         raise InstanceError(f"unknown strategy {name!r}; expected one of {list(STRATEGIES)}", field="strategy")
-    extra = {"upper_bound": res.upper_bound, "gap": res.gap, "solve_seconds": res.solve_seconds}
+    extra = {"solve_seconds": res.solve_seconds}
+    if np.isfinite(res.upper_bound):  # an unknown bound is left out of the metrics
+        extra.update(upper_bound=res.upper_bound, gap=res.gap)
     return StrategyOutcome(name, res.plan, res.allocation, extra, {"status": res.status, **res.report})
 
 
