@@ -13,7 +13,8 @@ Instances: ``city`` (the published default city, ``--instance``, read with
 seeded ``random_instance`` of the same size with radio ``decay`` (T decaying with
 distance, the hard case) or ``paper`` (nearly flat T), e.g. ``decay:0``; ``late-decay:0``
 is that instance with no vehicle before step 60 (a bottleneck away from the start).  Methods: ``relaxed`` (the
-default ``plan_relaxed``), ``relaxed-full`` / ``relaxed-pooled`` (the LP routes),
+the paper's method, ``plan_relaxed``), ``relaxed-full`` (the same LP solved directly, IPM),
+``optimized`` (the dual planner, ``plan_relaxed(model="dual")``),
 ``baseline`` (``plan_baseline`` + ``allocate_spectrum``).  Each (instance, method) runs
 in its own child process so that its peak RSS (``ru_maxrss``) and CPU time are its own.
 Prints figures only (no assertions).
@@ -104,8 +105,8 @@ def run_one(args) -> dict:
         allocation, objective = alloc.allocation, alloc.objective
         detail = {"allocation_s": round(alloc.solve_seconds, 1), "share_vars": alloc.size["share_vars"]}
     else:
-        model = {"relaxed": "auto", "relaxed-full": "full", "relaxed-pooled": "pooled"}[meth]
-        kw = {} if model == "auto" else {"method": "ipm", "run_crossover": False}
+        model = {"relaxed": "paths", "relaxed-full": "full", "optimized": "dual"}[meth]
+        kw = {"method": "ipm"} if model == "full" else {}
         res = plan_relaxed(inst, time_limit_s=args.time_limit, model=model, **kw)
         plan, allocation, objective, ub, gap = res.plan, res.allocation, res.objective, res.upper_bound, res.gap
         r = res.report

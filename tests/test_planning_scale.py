@@ -26,7 +26,7 @@ from pipeline.planning.lagrangian import (
 )
 from pipeline.planning.network import build_network
 from pipeline.planning.random_instance import random_instance
-from pipeline.planning.relaxed import choose_model, estimated_share_vars, plan_relaxed
+from pipeline.planning.relaxed import plan_relaxed
 
 
 @functools.cache
@@ -36,14 +36,14 @@ def exact_optimum(seed: int, radio: str = "decay") -> float:
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 @pytest.mark.parametrize("radio", ["decay", "paper"])
-def test_default_planner_within_5_percent_of_exact_with_valid_bound(seed, radio):
+def test_dual_planner_bound_valid_and_plan_feasible(seed, radio):
+    # (the 5 % claim belonged to the old default: full LP + MILP polish; `optimized` owns it now)
     inst = small(seed, radio=radio)
     opt = exact_optimum(seed, radio)
-    res = plan_relaxed(inst)
+    res = plan_relaxed(inst, model="dual")
     assert res.upper_bound >= opt * (1 - 1e-6)
-    assert res.objective >= 0.95 * opt - 1e-9
     assert res.objective <= opt * (1 + 1e-6)
-    assert res.gap <= 0.05 + 1e-9
+    assert res.gap == pytest.approx(1 - res.objective / res.upper_bound, abs=1e-9)
     assert contract_violations(inst, res.plan, res.allocation) == []
 
 
@@ -128,15 +128,6 @@ def test_dual_planner_certifies_gap_on_flat_radio_mid_size():
     assert out["history"] and out["history"][-1]["bound"] == out["bound"]
 
 
-def test_choose_model_small_is_full_and_estimate_counts_pairs():
-    inst = small(0)
-    net = build_network(inst)
-    assert choose_model(inst, net) == "full"
-    served = inst.servable().any(axis=1)
-    brute = sum(int((inst.N[a] > 0).sum()) * int((inst.T_mbps[a] > 0).sum()) for a in range(inst.n_areas) if served[a])
-    assert estimated_share_vars(inst) == brute
-
-
 @pytest.mark.parametrize("seed", [0, 2])
 def test_prefix_bounds_are_valid_and_non_increasing_in_prefix_length(seed):
     from pipeline.planning.lagrangian import prefix_bound
@@ -147,8 +138,8 @@ def test_prefix_bounds_are_valid_and_non_increasing_in_prefix_length(seed):
     assert all(b >= opt * (1 - 1e-6) for b in bounds)
     assert all(b2 <= b1 * (1 + 1e-6) for b1, b2 in zip(bounds, bounds[1:]))
     # the whole-horizon "prefix" is the full LP relaxation
-    full = plan_relaxed(inst, model="full", method="simplex", improve_rounds=0, milp_polish=False)
-    assert bounds[-1] == pytest.approx(full.report["bounds"]["lp"], rel=1e-6)
+    full = plan_relaxed(inst, model="full", method="simplex", tie_break="none")
+    assert bounds[-1] == pytest.approx(full.report["lp_value"], rel=1e-6)
 
 
 def test_dual_planner_when_no_vehicle_appears_before_a_late_step():

@@ -104,7 +104,9 @@ def plan_exact(
         raise InstanceError(f"formulation={formulation!r}; expected 'flow' or 'paper'", field="formulation")
     t0 = time.perf_counter()
     if formulation == "paper":
-        plan, status, ub, secs, size = _solve_paper(instance, time_limit_s=time_limit_s, mip_gap=mip_gap, verbose=verbose)
+        plan, status, ub, secs, size = _solve_paper(
+            instance, time_limit_s=time_limit_s, mip_gap=mip_gap, verbose=verbose
+        )
         report = {"method": "exact-paper-cvxpy", "size": size, "milp_seconds": secs}
     else:
         model = build_model(instance, integral=True)
@@ -116,6 +118,7 @@ def plan_exact(
         if r.x is None:
             raise SolverError(f"MILP ended without a feasible plan: {r.status}", field="exact")
         arcs = model.block(r.x, "arc")
+        assert model.network is not None  # a flight model always has its network
         plan = decompose_flow(model.network, arcs, instance.drones)
         status, ub, secs = r.status, r.dual_bound, r.solve_seconds
         report = {
@@ -215,16 +218,16 @@ def paper_literal_model(instance: Instance):
         mu = cp.multiply(thr, invN)  # eq. (8)
         mu_vec = cp.reshape(mu, (K * A_,), order="C")  # index k*A + a
         # eq. (9) with the contract's mean over the window's steps with N > 0
-        rows, cols = [], []
+        row_parts, col_parts = [], []
         n = window_counts(N, H)[srv_a, srv_k].astype(float)
         for j in range(H):
             h = srv_k - j
             ok = h >= 0
             ok[ok] = N[srv_a[ok], h[ok]] > 0
-            rows.append(np.flatnonzero(ok))
-            cols.append(h[ok] * A_ + srv_a[ok])
-        rows = np.concatenate(rows)
-        cols = np.concatenate(cols)
+            row_parts.append(np.flatnonzero(ok))
+            col_parts.append(h[ok] * A_ + srv_a[ok])
+        rows = np.concatenate(row_parts)
+        cols = np.concatenate(col_parts)
         vals = 1.0 / n[rows]
         W = sp.csr_matrix((vals, (rows, cols)), shape=(len(srv_a), K * A_))
         cons.append(W @ mu_vec >= t)  # eq. (10): t = min μ̄

@@ -108,18 +108,29 @@ def hops_to_recharge(instance: Instance) -> np.ndarray:
 
 
 def build_network(
-    instance: Instance, start_zone: np.ndarray | None = None, *, free_start: bool = False
+    instance: Instance,
+    start_zone: np.ndarray | None = None,
+    *,
+    free_start: bool = False,
+    horizon_steps: int | None = None,
 ) -> FlightNetwork:
     """The pruned (step, zone, battery) graph (see the module docstring).
 
     ``start_zone`` (D,): the recharge site each UAV starts at (default: the one rule of
     :func:`pipeline.planning.start.start_sites`, the same for every strategy).
     ``free_start=True`` lets the fleet leave from any sites (one row Σ = D): only for
-    relaxations (a window of the horizon whose fleet may be anywhere at its start)."""
+    relaxations (a window of the horizon whose fleet may be anywhere at its start).
+    ``horizon_steps`` (≥ the instance's K): the horizon the *alive* rule looks at, for a
+    network over the first K steps of a longer horizon (a cut instance, see
+    :func:`pipeline.planning.relaxation.cut_horizon`): every path of it then continues feasibly to that
+    horizon.  Default: the instance's own K."""
     start = start_sites(instance) if start_zone is None else np.asarray(start_zone, dtype=np.int64)
     if start.shape != (instance.drones,) or not instance.is_recharge[start].all():
         raise SolverError(f"start zones {start.tolist()} must be {instance.drones} recharge sites", field="start_sites")
     K, Z, B = instance.steps, instance.n_zones, instance.battery_steps
+    K_alive = K if horizon_steps is None else int(horizon_steps)
+    if K_alive < K:
+        raise SolverError(f"horizon_steps = {K_alive} is shorter than the instance's {K} steps", field="horizon_steps")
     e_from = instance.earliest_reach()  # links from a site to z
     e_to = hops_to_recharge(instance)  # links from z to a site
     k = np.arange(K + 1)[:, None, None]
@@ -127,7 +138,7 @@ def build_network(
     ef = np.where(e_from == UNREACHABLE, B + 1, e_from)[None, :, None]
     et = np.where(e_to == UNREACHABLE, B + 1, e_to)[None, :, None]
     reachable = (ef <= B - b) & (k >= B - b)
-    alive = (K - k <= b) | (et <= b)
+    alive = (K_alive - k <= b) | (et <= b)
     keep = reachable & alive
     state_id = np.full(keep.shape, -1, dtype=np.int64)
     n = int(keep.sum())
@@ -292,8 +303,8 @@ def decompose_flow(net: FlightNetwork, flow: np.ndarray, drones: int):
     return Plan(action=action, zone=zone, to_zone=to_zone, battery_after=battery)
 
 
-def plan_to_flow(net: FlightNetwork, plan) -> np.ndarray:
-    """The arc flow of a plan (inverse of :func:`decompose_flow`); raises
+def plan_arcs(net: FlightNetwork, plan: Plan) -> np.ndarray:
+    """int64 (D, K): the arc each UAV of ``plan`` takes at each step; raises
     :class:`~pipeline.errors.SolverError` if a step leaves the pruned network."""
     D, K = plan.action.shape
     B = net.battery_steps
@@ -310,8 +321,14 @@ def plan_to_flow(net: FlightNetwork, plan) -> np.ndarray:
     arc = order[idx]
     if not np.array_equal(key_arc[arc], key.ravel()):
         raise SolverError("plan uses an action that is not an arc of the network", field="plan")
+    return arc.reshape(D, K).astype(np.int64)
+
+
+def plan_to_flow(net: FlightNetwork, plan: Plan) -> np.ndarray:
+    """The arc flow of a plan (inverse of :func:`decompose_flow`); raises
+    :class:`~pipeline.errors.SolverError` if a step leaves the pruned network."""
     flow = np.zeros(net.n_arcs)
-    np.add.at(flow, arc, 1.0)
+    np.add.at(flow, plan_arcs(net, plan).ravel(), 1.0)
     return flow
 
 

@@ -1,0 +1,395 @@
+"""The LP relaxation of the whole problem (eqs. 1-10) at full size, with a certified bound.
+
+The paper relaxes γ, τ, ρ ∈ {0,1} to [0, 1].  Its exact equivalent is the LP of the
+fleet-flow model (:mod:`pipeline.planning.flow_model`: the flow polytope of the
+(step, zone, battery) network is integral, so the relaxed per-UAV polytope summed over
+the UAVs is the relaxed flow polytope).  At the paper's size that LP has ~2M flight arcs
+(city: 1.92M arcs, 250k states, 198k shares) and HiGHS' interior point needs 10-15 s
+per iteration on this machine (docs/benchmarks.md).  So the same LP is solved here by
+column generation over flight paths (Dantzig-Wolfe: the flow polytope is the convex
+hull of its paths, so the master LP over all paths *is* the LP relaxation):
+
+* **Master** (:class:`PathMaster`): the allocation part of the LP as it is (shares s,
+  running sums S, t; blocks ``shares_eq6_7`` with Σ_a s ≤ 1, ``running_sum_eq8``,
+  ``maxmin_eq9_10``), plus block ``capacity_eq6``: Σ_a s(a,k,z) − Σ_p cov_p(k,z)·λ_p ≤ 0
+  (a zone hands out spectrum only as far as UAVs cover it; u = Σ_a s eliminated), and
+  block ``convexity_eq1_5``: Σ_{p from site r} λ_p = n_r, the UAVs starting at r.
+  λ_p ≥ 0 is the (fractional) number of UAVs flying path p.
+* **Pricing**: a path's reduced cost is Σ_{(k,z) it covers} α(k,z) − π_r (α, π the
+  duals of the two blocks), so the best path of every site is one longest-path pass
+  over the flight network with weight α on cover arcs
+  (:func:`~pipeline.planning.network.longest_path`).
+* **Bound** at every round: U(α, w) of :func:`~pipeline.planning.lagrangian.lagrangian_bound`
+  at the master's duals (α, w = the ``maxmin_eq9_10`` duals), which is ≥ the optimum of
+  the whole problem for *any* α ≥ 0, w ≥ 0: solver tolerances cannot make it invalid.
+  It equals the LP value once no path has a positive reduced cost.  The reported
+  bound is the smallest U seen.
+
+Exact pruning before the LP: pairs with T = 0, areas and steps without vehicles and
+(k,z) no share can use get no columns or rows; the horizon is cut after the last step
+with a servable pair (:func:`cut_horizon`: later steps enter no μ̄) with the flight
+network's *alive* rule kept for the full horizon, so every path continues feasibly;
+identical UAVs are pooled per start site.
+
+Which LP: the paper's objective is eq. (10), max min μ̄.  Its LP optimum is degenerate
+after the bottleneck pair: the optimal face leaves every other pair's service free, and
+the paper's rounding would then follow whatever values the solver's vertex happens to
+have.  So the relaxation is solved in two stages, both over the same master and paths:
+stage 1 is eq. (10) (its value is the bound); stage 2 (``tie_break``) keeps t within a
+relative 1e-6 of stage 1's value and maximises, among those LP optima,
+
+* ``"throughput"``: Σ T(a,z)·s(a,k,z), the total throughput (the paper's Fig. "total
+  throughput"; the same last tie-break as the allocation stage), or
+* ``"worst-share"``: the mean μ̄ of the worst ``worst_share`` of the servable pairs
+  (Ogryczak's LP for the sum of the m smallest values: max m·r − Σ d, d ≥ r − μ̄,
+  d ≥ 0), the leximin objective's next levels in one LP,
+
+so the rounding follows an LP optimum chosen for a reason.  Still the paper's method:
+the relaxed variables of an optimal solution of eq. (10)'s LP, rounded by its rule.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.errors import InstanceError, SolverError
+from pipeline.planning import highs
+from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES, FlowModel, build_model
+from pipeline.planning.instance import COVER, Instance
+from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights, prefix_instance
+from pipeline.planning.network import FlightNetwork, build_network, fleet_value, longest_path, plan_arcs
+from pipeline.planning.start import start_sites
+
+ROW_PATH_CAPACITY = "capacity_eq6"
+ROW_CONVEXITY = "convexity_eq1_5"
+TIE_BREAKS = ("none", "throughput", "worst-share")
+
+#: relative tolerance kept on stage 1's value t* in stage 2
+STAGE2_T_TOL = 1e-6
+
+
+def cut_horizon(instance: Instance) -> tuple[Instance, int]:
+    """The instance cut after its last step with a servable pair, and that step count.
+
+    μ̄(a,k) and the servable rule for k < K' depend on steps < K' only, so the cut has
+    the same objective over the same pairs; with the flight network's alive rule kept
+    for the full horizon (``build_network(..., horizon_steps=K)``) every plan of the
+    cut continues feasibly to step K, so both problems have the same optimum."""
+    ks = np.flatnonzero(instance.servable().any(axis=0))
+    K_cut = int(ks.max()) + 1 if len(ks) else 1
+    if K_cut >= instance.steps:
+        return instance, instance.steps
+    return prefix_instance(instance, K_cut), K_cut
+
+
+def useful_capacity(instance: Instance, net: FlightNetwork) -> np.ndarray:
+    """bool (K, Z): coverable (k,z) where some servable-area pair with T > 0 has N > 0
+    (elsewhere a covering UAV hands out nothing: no capacity row is needed)."""
+    served: np.ndarray = np.asarray(instance.servable().any(axis=1))
+    need = ((instance.N > 0) & served[:, None]).T.astype(float) @ (instance.T_mbps > 0).astype(float)
+    return net.coverable() & (need > 0)
+
+
+@dataclass
+class MasterDuals:
+    """The master's duals read by block: α(k,z) ≥ 0, π per start site, w(a,k) ≥ 0."""
+
+    alpha: np.ndarray  # (K, Z)
+    pi: np.ndarray  # (n_sites,)
+    w: np.ndarray  # (A, K)
+
+
+class PathMaster:
+    """The restricted master LP over flight paths (module docstring), kept in one
+    ``highspy.Highs`` object so that every re-solve starts from the last basis."""
+
+    def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False) -> None:
+        self.instance, self.net = instance, net
+        self.useful = useful_capacity(instance, net)
+        model = build_model(instance, fixed_capacity=self.useful.astype(float))
+        self.model: FlowModel = model
+        K, Z = instance.steps, instance.n_zones
+        self.kz_id = np.full((K, Z), -1, dtype=np.int64)
+        self.kz_id[model.kz_k, model.kz_z] = np.arange(len(model.kz_k))
+        self.sites, self.site_uavs = np.unique(net.start_zone, return_counts=True)
+        n_kz, n_sites = len(model.kz_k), len(self.sites)
+        m0, n0 = model.A.shape
+        s_lo, _ = model.cols["s"]
+        # capacity_eq6: Σ_a s(a,k,z) − Σ_p cov_p(k,z) λ_p ≤ 0 (path terms added with the paths)
+        cap = sp.csr_matrix(
+            (np.ones(len(model.s_a)), (self.kz_id[model.s_k, model.s_z], s_lo + np.arange(len(model.s_a)))),
+            shape=(n_kz, n0),
+        )
+        A = sp.vstack([model.A, cap, sp.csr_matrix((n_sites, n0))], format="csc")
+        self.rows = dict(model.rows)
+        self.rows[ROW_PATH_CAPACITY] = (m0, m0 + n_kz)
+        self.rows[ROW_CONVEXITY] = (m0 + n_kz, m0 + n_kz + n_sites)
+        row_lo = np.r_[model.row_lo, np.full(n_kz, -np.inf), self.site_uavs.astype(float)]
+        row_hi = np.r_[model.row_hi, np.zeros(n_kz), self.site_uavs.astype(float)]
+        self.n_base_cols = n0
+        self.h = highs.new_highs(verbose)
+        highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
+        self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, model.col_hi))
+        self.path_arcs: list[np.ndarray] = []
+        self.path_site: list[int] = []
+        self._seen: set[bytes] = set()
+
+    # columns ------------------------------------------------------------------------
+    def add_paths(self, paths: list[tuple[int, np.ndarray]]) -> int:
+        """Add path columns (site index, arcs (K,)); duplicates are skipped.  Returns the
+        number added."""
+        net = self.net
+        starts, index, values = [0], [], []
+        r_cap, _ = self.rows[ROW_PATH_CAPACITY]
+        r_conv, _ = self.rows[ROW_CONVEXITY]
+        added = 0
+        for site, arcs in paths:
+            key = arcs.tobytes()
+            if key in self._seen:
+                continue
+            self._seen.add(key)
+            cov = arcs[net.arc_kind[arcs] == COVER]
+            ids = self.kz_id[net.arc_k[cov], net.arc_z[cov]]
+            ids = np.unique(ids[ids >= 0])
+            index.extend((r_cap + ids).tolist() + [r_conv + site])
+            values.extend([-1.0] * len(ids) + [1.0])
+            starts.append(len(index))
+            self.path_arcs.append(arcs)
+            self.path_site.append(int(site))
+            added += 1
+        if added:
+            self.h.addCols(
+                added, np.zeros(added), np.zeros(added), np.full(added, highs._INF), len(index),
+                np.asarray(starts[:-1], dtype=np.int32), np.asarray(index, dtype=np.int32),
+                np.asarray(values, dtype=np.float64),
+            )
+        return added
+
+    # solving ------------------------------------------------------------------------
+    def solve(self, time_limit_s: float | None = None) -> highs.HighsResult:
+        if time_limit_s is not None:
+            self.h.setOptionValue("time_limit", float(max(time_limit_s, 1.0)))
+        n = self.h.getNumCol()
+        return highs.run(self.h, is_mip=False, size=(self.h.getNumRow(), n, 0))
+
+    def duals(self, row_dual: np.ndarray) -> MasterDuals:
+        """α, π, w from HiGHS' row duals (maximisation: a binding ≤ row has a dual ≥ 0)."""
+        K, Z = self.instance.steps, self.instance.n_zones
+        lo, hi = self.rows[ROW_PATH_CAPACITY]
+        alpha = np.zeros((K, Z))
+        alpha[self.model.kz_k, self.model.kz_z] = np.maximum(row_dual[lo:hi], 0.0)
+        lo, hi = self.rows[ROW_CONVEXITY]
+        pi = row_dual[lo:hi].copy()
+        w = np.zeros((self.instance.n_areas, K))
+        srv_a, srv_k = np.nonzero(self.instance.servable())
+        lo, hi = self.rows[ROW_MAXMIN]
+        w[srv_a, srv_k] = np.abs(row_dual[lo:hi])
+        return MasterDuals(alpha=alpha, pi=pi, w=w)
+
+    def path_flows(self, x: np.ndarray) -> np.ndarray:
+        """λ: the (fractional) number of UAVs on each path column."""
+        return np.clip(x[self.n_base_cols :], 0.0, None)
+
+    def arc_flow(self, lam: np.ndarray) -> np.ndarray:
+        """x*: the fleet flow on every arc, Σ_p λ_p·[arc on p]."""
+        flow = np.zeros(self.net.n_arcs)
+        for w, arcs in zip(lam, self.path_arcs, strict=True):
+            if w > 0:
+                flow[arcs] += w
+        return flow
+
+
+# ---------------------------------------------------------------------------------------
+# pricing and the bound
+# ---------------------------------------------------------------------------------------
+def _trace(net: FlightNetwork, weight: np.ndarray, V: np.ndarray, s: int) -> np.ndarray:
+    """The arcs of a best path from state s for ``weight`` given its value to go V."""
+    first = np.searchsorted(net.arc_from, np.arange(net.n_states), side="left")
+    stop = np.searchsorted(net.arc_from, np.arange(net.n_states), side="right")
+    arcs = np.empty(net.steps, dtype=np.int64)
+    gain = weight + V[net.arc_to]
+    for k in range(net.steps):
+        lo, hi = first[s], stop[s]
+        a = lo + int(np.argmax(gain[lo:hi]))
+        arcs[k] = a
+        s = int(net.arc_to[a])
+    return arcs
+
+
+@dataclass
+class Pricing:
+    """One pricing round: per site its best path and reduced cost; the bound U(α, w)."""
+
+    paths: list[tuple[int, np.ndarray]]
+    reduced_cost: np.ndarray  # (n_sites,)
+    bound: float
+
+
+def price(master: PathMaster, d: MasterDuals) -> Pricing:
+    """Best path of every start site for the duals, and U(α, w) at them (valid for any
+    α ≥ 0, w ≥ 0: :func:`~pipeline.planning.lagrangian.lagrangian_bound`'s formula)."""
+    net, inst = master.net, master.instance
+    weight = np.where(net.arc_kind == COVER, d.alpha[net.arc_k, net.arc_z], 0.0)
+    _, V = longest_path(net, weight)
+    paths, rc = [], np.zeros(len(master.sites))
+    for i, z0 in enumerate(master.sites):
+        s = int(net.state_id[0, int(z0), net.battery_steps])
+        rc[i] = V[s] - d.pi[i]
+        paths.append((i, _trace(net, weight, V, s)))
+    bound = float("inf")
+    srv = inst.servable()
+    if d.w[srv].sum() > 0:
+        m, _ = capacity_value(inst, normalise_weights(inst, d.w, srv), net.coverable())
+        bound = fleet_value(net, V) + float(np.sum(np.maximum(m - d.alpha, 0.0)))
+    return Pricing(paths=paths, reduced_cost=rc, bound=bound)
+
+
+# ---------------------------------------------------------------------------------------
+# the two stages
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Relaxation:
+    """The solved LP relaxation.
+
+    ``instance`` / ``network``: the (cut) instance and its flight network the LP ran on;
+    ``paths`` [(λ, arcs)] its optimal path flows (the per-UAV relaxed values are dealt
+    from them), ``x_star`` the arc flows; ``lp_value`` stage 1's value t* (eq. 10);
+    ``bound`` the smallest certified U(α, w) (valid for the whole problem; inf if none);
+    ``gap`` 1 − lp_value/bound at the end of stage 1; ``history`` one row per round."""
+
+    instance: Instance
+    network: FlightNetwork
+    steps_full: int
+    paths: list[tuple[float, np.ndarray]]
+    x_star: np.ndarray
+    lp_value: float
+    bound: float
+    gap: float
+    converged: bool
+    tie_break: str
+    stage2_value: float
+    stage2_converged: bool
+    seconds: dict[str, float]
+    size: dict[str, Any]
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _initial_paths(inst: Instance, net: FlightNetwork, master: PathMaster) -> list[tuple[int, np.ndarray]]:
+    """Greedy spread paths (each UAV from its site on the longest path over uncovered
+    (k,z), priced by the capacity values of uniform weights) as first columns."""
+    m, _ = capacity_value(inst, normalise_weights(inst, np.ones_like(inst.N)), net.coverable())
+    plan = greedy_fleet(inst, net, m)
+    site_index = {int(z): i for i, z in enumerate(master.sites)}
+    arcs = plan_arcs(net, plan)
+    return [(site_index[int(net.start_zone[d])], arcs[d]) for d in range(inst.drones)]
+
+
+def _column_generation(
+    master: PathMaster, *, stage: int, deadline: float, gap_tol: float, rc_tol: float,
+    history: list[dict[str, Any]], best_bound: float,
+) -> tuple[highs.HighsResult, float, bool]:
+    """Re-solve and price until no path improves (stage 2: reduced costs ≤ rc_tol·|obj|),
+    the certified gap ≤ gap_tol (stage 1), or the deadline.  Returns (last master
+    solution, best bound, converged)."""
+    t0 = time.perf_counter()
+    while True:
+        r = master.solve(deadline - time.perf_counter())
+        if r.x is None or r.row_dual is None:
+            raise SolverError(f"LP relaxation master: {r.status}", field="relaxed")
+        d = master.duals(r.row_dual)
+        pr = price(master, d)
+        if stage == 1:
+            best_bound = min(best_bound, pr.bound)
+        obj = float(r.objective)
+        scale = max(abs(obj), 1e-12)
+        improving = [p for p, rc in zip(pr.paths, pr.reduced_cost, strict=True) if rc > rc_tol * scale]
+        gap = 1.0 - obj / best_bound if stage == 1 and np.isfinite(best_bound) and best_bound > 1e-15 else float("nan")
+        history.append({
+            "stage": stage, "objective": obj, "bound": best_bound if stage == 1 else float("nan"),
+            "columns": len(master.path_arcs), "max_reduced_cost": float(pr.reduced_cost.max(initial=0.0)),
+            "master_seconds": r.solve_seconds, "seconds": time.perf_counter() - t0,
+        })
+        done = not improving or (stage == 1 and gap <= gap_tol)
+        if done:
+            return r, best_bound, True
+        if time.perf_counter() >= deadline or master.add_paths(improving) == 0:
+            return r, best_bound, False
+
+
+def _stage2_objective(master: PathMaster, t_star: float, tie_break: str, worst_share: float) -> None:
+    """Keep t ≥ t*(1 − 1e-6) and set stage 2's objective (module docstring)."""
+    model, h = master.model, master.h
+    t_col = model.t_col
+    h.changeColBounds(t_col, max(0.0, t_star * (1 - STAGE2_T_TOL)), highs._INF)
+    n = h.getNumCol()
+    cost = np.zeros(n)
+    if tie_break == "throughput":
+        lo, hi = model.cols["s"]
+        cost[lo:hi] = model.s_T
+    else:
+        raise InstanceError(f"tie_break={tie_break!r}; expected one of {TIE_BREAKS}", field="tie_break")
+    h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
+
+
+def solve_relaxation(
+    instance: Instance,
+    *,
+    time_limit_s: float | None = 600.0,
+    tie_break: str = "throughput",
+    worst_share: float = 0.1,
+    gap_tol: float = 1e-6,
+    stage1_share: float = 0.7,
+    verbose: bool = False,
+) -> Relaxation:
+    """The LP relaxation by column generation (module docstring).
+
+    Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
+    the rest.  Raises :class:`~pipeline.errors.SolverError` if the master LP fails."""
+    if tie_break not in TIE_BREAKS:
+        raise InstanceError(f"tie_break={tie_break!r}; expected one of {TIE_BREAKS}", field="tie_break")
+    t0 = time.perf_counter()
+    budget = float("inf") if time_limit_s is None else float(time_limit_s)
+    cut, K_cut = cut_horizon(instance)
+    net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
+    master = PathMaster(cut, net, verbose=verbose)
+    master.add_paths(_initial_paths(cut, net, master))
+    build_s = time.perf_counter() - t0
+    history: list[dict[str, Any]] = []
+    r, bound, converged = _column_generation(
+        master, stage=1, deadline=t0 + stage1_share * budget, gap_tol=gap_tol, rc_tol=1e-9,
+        history=history, best_bound=float("inf"),
+    )
+    t_star = float(r.objective)
+    stage1_s = time.perf_counter() - t0 - build_s
+    stage2_value, stage2_conv = float("nan"), False
+    x = r.x
+    if tie_break != "none" and cut.servable().any():
+        _stage2_objective(master, t_star, tie_break, worst_share)
+        r2, _, stage2_conv = _column_generation(
+            master, stage=2, deadline=t0 + budget, gap_tol=gap_tol, rc_tol=1e-7, history=history, best_bound=bound,
+        )
+        if r2.x is not None:
+            x, stage2_value = r2.x, float(r2.objective)
+    assert x is not None
+    lam = master.path_flows(x)
+    keep = lam > 1e-9
+    paths = [(float(w), a) for w, a, k in zip(lam, master.path_arcs, keep, strict=True) if k]
+    gap = 1.0 - t_star / bound if np.isfinite(bound) and bound > 1e-15 else (0.0 if bound <= 1e-15 else float("nan"))
+    return Relaxation(
+        instance=cut, network=net, steps_full=instance.steps, paths=paths, x_star=master.arc_flow(lam),
+        lp_value=t_star, bound=bound, gap=float(max(gap, 0.0)) if np.isfinite(gap) else gap,
+        converged=converged, tie_break=tie_break, stage2_value=stage2_value, stage2_converged=stage2_conv,
+        seconds={"build": build_s, "stage1": stage1_s, "stage2": time.perf_counter() - t0 - build_s - stage1_s},
+        size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states, "share_vars": int(len(master.model.s_a)),
+              "capacity_rows": int(len(master.model.kz_k)), "servable_pairs": int(master.model.servable_pairs),
+              "path_columns": len(master.path_arcs), "rounds": len(history)},
+        history=history,
+    )
+
+
+__all__ = ["ROW_SHARES", "PathMaster", "Relaxation", "cut_horizon", "solve_relaxation", "useful_capacity"]
