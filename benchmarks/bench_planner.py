@@ -85,8 +85,8 @@ def run_one(args) -> dict:
     """One (case, method) in this process; returns the figures as a dict."""
     from pipeline.planning.allocation import allocate_spectrum
     from pipeline.planning.baseline import baseline_flights
-    from pipeline.planning.network import build_network
     from pipeline.planning.metrics import strategy_metrics
+    from pipeline.planning.network import build_network
     from pipeline.planning.relaxed import plan_relaxed
 
     inst = load_case(args.one_case, instance_dir=args.instance, size=args.size, steps=args.steps,

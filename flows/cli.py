@@ -51,7 +51,7 @@ def _parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plan", help="plan an instance (zones, zone_links, throughput, vehicles)")
     pl.add_argument("instance", type=Path, help="dataset folder holding the four instance tables")
-    pl.add_argument("--strategy", action="append", choices=["exact", "relaxed", "baseline"], required=True)
+    pl.add_argument("--strategy", action="append", choices=["exact", "relaxed", "baseline", "optimized"], required=True)
     pl.add_argument("--drones", type=int, required=True)
     pl.add_argument("--battery-steps", type=int, required=True)
     pl.add_argument("--window-steps", type=int, required=True)

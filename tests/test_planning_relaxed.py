@@ -246,3 +246,18 @@ def test_bad_options_are_instance_errors():
         plan_relaxed(small(0), model="pooled")
     with pytest.raises(InstanceError, match="tie_break"):
         solve_relaxation(small(0), tie_break="random")
+
+
+def test_worst_share_tie_break_is_the_sum_of_the_smallest_mubar():
+    """Ogryczak's LP: with m = 1 the sum of the m smallest μ̄ is the min, i.e. stage 1's
+    t* (kept within 1e-6); with every pair it is the largest Σ μ̄ with min μ̄ ≥ t*."""
+    inst = small(1, **MID)
+    one = solve_relaxation(inst, tie_break="worst-share", worst_share=1e-9)
+    assert one.stage2_converged
+    assert one.stage2_value == pytest.approx(one.lp_value, rel=2e-6)
+    pairs = int(inst.servable().sum())
+    every = solve_relaxation(inst, tie_break="worst-share", worst_share=1.0)
+    assert every.stage2_value >= pairs * every.lp_value * (1 - 1e-6)
+    tenth = solve_relaxation(inst, tie_break="worst-share", worst_share=0.1)
+    m = int(np.ceil(0.1 * pairs))
+    assert one.stage2_value * m * (1 - 2e-6) <= tenth.stage2_value <= every.stage2_value * (1 + 1e-9)

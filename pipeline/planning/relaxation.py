@@ -135,8 +135,10 @@ class PathMaster:
         self.h = highs.new_highs(verbose)
         highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
         self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, model.col_hi))
+        self.worst: dict[str, int] = {}
         self.path_arcs: list[np.ndarray] = []
         self.path_site: list[int] = []
+        self.path_cols: list[int] = []
         self._seen: set[bytes] = set()
 
     # columns ------------------------------------------------------------------------
@@ -147,7 +149,7 @@ class PathMaster:
         starts, index, values = [0], [], []
         r_cap, _ = self.rows[ROW_PATH_CAPACITY]
         r_conv, _ = self.rows[ROW_CONVEXITY]
-        added = 0
+        added, first_col = 0, self.h.getNumCol()
         for site, arcs in paths:
             key = arcs.tobytes()
             if key in self._seen:
@@ -161,6 +163,7 @@ class PathMaster:
             starts.append(len(index))
             self.path_arcs.append(arcs)
             self.path_site.append(int(site))
+            self.path_cols.append(first_col + added)
             added += 1
         if added:
             self.h.addCols(
@@ -193,7 +196,7 @@ class PathMaster:
 
     def path_flows(self, x: np.ndarray) -> np.ndarray:
         """λ: the (fractional) number of UAVs on each path column."""
-        return np.clip(x[self.n_base_cols :], 0.0, None)
+        return np.clip(x[np.asarray(self.path_cols, dtype=np.int64)], 0.0, None)
 
     def arc_flow(self, lam: np.ndarray) -> np.ndarray:
         """x*: the fleet flow on every arc, Σ_p λ_p·[arc on p]."""
@@ -321,16 +324,53 @@ def _column_generation(
             return r, best_bound, False
 
 
+def _add_worst_share_rows(master: PathMaster, worst_share: float) -> np.ndarray:
+    """Ogryczak's LP for the sum of the m smallest μ̄ over the servable pairs
+    (m = ⌈worst_share · pairs⌉): columns r (free) and d_i ≥ 0, rows μ̄_i + d_i − r ≥ 0
+    (the ``maxmin_eq9_10`` rows with d_i − r in place of −t).  Returns the stage-2 costs
+    of the new columns (m on r, −1 on every d_i), in the order they were added."""
+    model, h = master.model, master.h
+    lo, hi = model.rows[ROW_MAXMIN]
+    M = sp.csr_matrix(model.A)[lo:hi].tolil()
+    M[:, model.t_col] = 0.0
+    M = sp.csr_matrix(M)
+    n_pairs = hi - lo
+    n_cols = h.getNumCol()
+    m = max(1, int(np.ceil(worst_share * n_pairs)))
+    h.addCols(1 + n_pairs, np.zeros(1 + n_pairs), np.r_[-highs._INF, np.zeros(n_pairs)],
+              np.full(1 + n_pairs, highs._INF), 0, np.zeros(1 + n_pairs, np.int32), np.zeros(0, np.int32),
+              np.zeros(0))
+    r_col, d0 = n_cols, n_cols + 1
+    extra = sp.csr_matrix(
+        (np.r_[np.ones(n_pairs), -np.ones(n_pairs)],
+         (np.r_[np.arange(n_pairs), np.arange(n_pairs)], np.r_[np.arange(n_pairs), np.full(n_pairs, n_pairs)])),
+        shape=(n_pairs, n_pairs + 1),
+    )  # columns: d_0..d_{n-1}, then r
+    rows = sp.hstack([M, sp.csr_matrix((n_pairs, n_cols - M.shape[1]))], format="csr")
+    # reorder the extra block to the added columns (r first, then the d's)
+    full = sp.hstack([rows, extra[:, n_pairs:], extra[:, :n_pairs]], format="csr")
+    h.addRows(n_pairs, np.zeros(n_pairs), np.full(n_pairs, highs._INF), full.nnz,
+              full.indptr[:-1].astype(np.int32), full.indices.astype(np.int32), full.data.astype(np.float64))
+    cost = np.r_[float(m), -np.ones(n_pairs)]
+    master.worst = {"r_col": r_col, "d0": d0, "m": m, "pairs": n_pairs}
+    return cost
+
+
 def _stage2_objective(master: PathMaster, t_star: float, tie_break: str, worst_share: float) -> None:
     """Keep t ≥ t*(1 − 1e-6) and set stage 2's objective (module docstring)."""
     model, h = master.model, master.h
     t_col = model.t_col
     h.changeColBounds(t_col, max(0.0, t_star * (1 - STAGE2_T_TOL)), highs._INF)
-    n = h.getNumCol()
-    cost = np.zeros(n)
     if tie_break == "throughput":
+        n = h.getNumCol()
+        cost = np.zeros(n)
         lo, hi = model.cols["s"]
         cost[lo:hi] = model.s_T
+    elif tie_break == "worst-share":
+        n0 = h.getNumCol()
+        extra = _add_worst_share_rows(master, worst_share)
+        n = h.getNumCol()
+        cost = np.r_[np.zeros(n0), extra]
     else:
         raise InstanceError(f"tie_break={tie_break!r}; expected one of {TIE_BREAKS}", field="tie_break")
     h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)

@@ -22,7 +22,7 @@ from pipeline.planning.instance import Allocation, Instance, Plan
 
 log = logging.getLogger("uavcover")
 
-STRATEGIES = ("exact", "relaxed", "baseline")
+STRATEGIES = ("exact", "relaxed", "baseline", "optimized")
 
 
 @dataclass
@@ -51,10 +51,10 @@ def run_strategy(instance: Instance, name: str, *, time_limit_s: float = 600.0) 
         from pipeline.planning.baseline import plan_baseline
 
         res = plan_baseline(instance, time_limit_s=time_limit_s)
-    elif name == "relaxed":
+    elif name in ("relaxed", "optimized"):  # optimized: the dual planner until its own lands
         from pipeline.planning.relaxed import plan_relaxed
 
-        res = plan_relaxed(instance, time_limit_s=time_limit_s)
+        res = plan_relaxed(instance, time_limit_s=time_limit_s, model="paths" if name == "relaxed" else "dual")
     elif name == "exact":
         from pipeline.planning.exact import plan_exact
 
@@ -64,6 +64,8 @@ def run_strategy(instance: Instance, name: str, *, time_limit_s: float = 600.0) 
     extra = {"solve_seconds": res.solve_seconds}
     if np.isfinite(res.upper_bound):  # an unknown bound is left out of the metrics
         extra.update(upper_bound=res.upper_bound, gap=res.gap)
+    if "rounding_repairs" in res.report:  # contract 2: relaxed reports its rounding's repairs
+        extra["rounding_repairs"] = float(res.report["rounding_repairs"])
     return StrategyOutcome(name, res.plan, res.allocation, extra, {"status": res.status, **res.report})
 
 
