@@ -93,6 +93,7 @@ def relative_gap(objective: float, upper_bound: float) -> float:
 def plan_exact(
     instance: Instance,
     *,
+    objective: Any = None,
     time_limit_s: float = 60,
     mip_gap: float = 1e-6,
     formulation: str = "flow",
@@ -129,14 +130,14 @@ def plan_exact(
             "milp_objective": r.objective,
             "mip_gap": r.gap,
         }
-    alloc = allocate_spectrum(instance, plan)
-    objective = alloc.objective
-    ub = max(float(ub), objective)  # the dual bound is never below a feasible value
-    gap = relative_gap(objective, ub)
+    alloc = final_allocation(instance, plan, objective)
+    value = alloc.objective
+    ub = max(float(ub), value)  # the dual bound is never below a feasible value
+    gap = relative_gap(value, ub)
     return PlanResult(
         plan=plan,
         allocation=alloc.allocation,
-        objective=objective,
+        objective=value,
         upper_bound=ub,
         gap=gap,
         solve_seconds=time.perf_counter() - t0,

@@ -174,9 +174,14 @@ class PathMaster:
         return added
 
     # solving ------------------------------------------------------------------------
-    def solve(self, time_limit_s: float | None = None) -> highs.HighsResult:
+    def solve(self, time_limit_s: float | None = None, *, cold: bool = False) -> highs.HighsResult:
+        """Re-solve from the last basis (``cold``: from scratch, with presolve: measured
+        faster right after a master whose t was 0, where the new paths change the whole
+        optimal face: 24 s cold against 151 s warm on a 150-area random instance)."""
         if time_limit_s is not None:
             self.h.setOptionValue("time_limit", float(max(time_limit_s, 1.0)))
+        if cold:
+            self.h.clearSolver()
         n = self.h.getNumCol()
         return highs.run(self.h, is_mip=False, size=(self.h.getNumRow(), n, 0))
 
@@ -196,7 +201,11 @@ class PathMaster:
 
     def path_flows(self, x: np.ndarray) -> np.ndarray:
         """λ: the (fractional) number of UAVs on each path column."""
-        return np.clip(x[np.asarray(self.path_cols, dtype=np.int64)], 0.0, None)
+        cols = np.asarray(self.path_cols, dtype=np.int64)
+        lam = np.zeros(len(cols))
+        ok = cols < len(x)  # paths added after the solution x was found carry no flow in it
+        lam[ok] = np.clip(x[cols[ok]], 0.0, None)
+        return lam
 
     def arc_flow(self, lam: np.ndarray) -> np.ndarray:
         """x*: the fleet flow on every arc, Σ_p λ_p·[arc on p]."""
@@ -292,35 +301,61 @@ def _initial_paths(inst: Instance, net: FlightNetwork, master: PathMaster) -> li
     return [(site_index[int(net.start_zone[d])], arcs[d]) for d in range(inst.drones)]
 
 
+def _solve_master(master: PathMaster, deadline: float, cold_s: float | None) -> highs.HighsResult:
+    """Re-solve the master from its last basis within twice the last solve from scratch
+    (at least 10 s); if that does not finish, solve from scratch with presolve.
+
+    Measured on a 150-area random instance (masters of 100k+ share columns): a warm
+    re-solve after new paths took 1-3 s in most rounds but 112-151 s in some, where a
+    solve from scratch took 10-36 s."""
+    left = deadline - time.perf_counter()
+    if cold_s is not None:
+        r = master.solve(min(left, max(10.0, 2.0 * cold_s)))
+        if r.optimal or time.perf_counter() >= deadline:
+            return r
+        left = deadline - time.perf_counter()
+    r = master.solve(left, cold=True)
+    r.iterations["cold"] = 1
+    return r
+
+
 def _column_generation(
     master: PathMaster, *, stage: int, deadline: float, gap_tol: float, rc_tol: float,
     history: list[dict[str, Any]], best_bound: float,
-) -> tuple[highs.HighsResult, float, bool]:
+) -> tuple[highs.HighsResult | None, float, bool]:
     """Re-solve and price until no path improves (stage 2: reduced costs ≤ rc_tol·|obj|),
-    the certified gap ≤ gap_tol (stage 1), or the deadline.  Returns (last master
-    solution, best bound, converged)."""
+    the certified gap ≤ gap_tol (stage 1), or the deadline.  Returns (the last master
+    solved to optimality, or None if none was; best bound; converged)."""
     t0 = time.perf_counter()
+    cold_s = None  # seconds of the last solve from scratch
+    last_ok: highs.HighsResult | None = None
     while True:
-        r = master.solve(deadline - time.perf_counter())
-        if r.x is None or r.row_dual is None:
-            raise SolverError(f"LP relaxation master: {r.status}", field="relaxed")
-        d = master.duals(r.row_dual)
-        pr = price(master, d)
+        r = _solve_master(master, deadline, cold_s)
+        if not r.optimal or r.x is None or r.row_dual is None:
+            # the master hit the deadline: neither its primal nor its duals can be used
+            history.append({"stage": stage, "master_status": r.status, "master_seconds": r.solve_seconds,
+                            "columns": len(master.path_arcs), "seconds": time.perf_counter() - t0})
+            return last_ok, best_bound, False
+        last_ok = r
+        if r.iterations.get("cold"):
+            cold_s = r.solve_seconds
+        pr = price(master, master.duals(r.row_dual))
         if stage == 1:
             best_bound = min(best_bound, pr.bound)
         obj = float(r.objective)
-        scale = max(abs(obj), 1e-12)
-        improving = [p for p, rc in zip(pr.paths, pr.reduced_cost, strict=True) if rc > rc_tol * scale]
+        improving = [p for p, rc in zip(pr.paths, pr.reduced_cost, strict=True) if rc > rc_tol * max(abs(obj), 1e-12)]
         gap = 1.0 - obj / best_bound if stage == 1 and np.isfinite(best_bound) and best_bound > 1e-15 else float("nan")
         history.append({
             "stage": stage, "objective": obj, "bound": best_bound if stage == 1 else float("nan"),
             "columns": len(master.path_arcs), "max_reduced_cost": float(pr.reduced_cost.max(initial=0.0)),
-            "master_seconds": r.solve_seconds, "seconds": time.perf_counter() - t0,
+            "master_seconds": r.solve_seconds, "master_status": r.status,
+            "master_iterations": r.iterations["simplex"], "seconds": time.perf_counter() - t0,
         })
-        done = not improving or (stage == 1 and gap <= gap_tol)
-        if done:
+        if not improving or (stage == 1 and gap <= gap_tol):
             return r, best_bound, True
-        if time.perf_counter() >= deadline or master.add_paths(improving) == 0:
+        if master.add_paths(improving) == 0:  # only paths already in the master price out:
+            return r, best_bound, True  # optimal within the master's dual tolerance
+        if time.perf_counter() >= deadline:
             return r, best_bound, False
 
 
@@ -404,6 +439,10 @@ def solve_relaxation(
         master, stage=1, deadline=t0 + stage1_share * budget, gap_tol=gap_tol, rc_tol=1e-9,
         history=history, best_bound=float("inf"),
     )
+    if r is None or r.x is None:
+        raise SolverError(
+            f"the LP relaxation's master was not solved within {stage1_share * budget:.0f} s", field="relaxed"
+        )
     t_star = float(r.objective)
     stage1_s = time.perf_counter() - t0 - build_s
     stage2_value, stage2_conv = float("nan"), False
@@ -413,9 +452,8 @@ def solve_relaxation(
         r2, _, stage2_conv = _column_generation(
             master, stage=2, deadline=t0 + budget, gap_tol=gap_tol, rc_tol=1e-7, history=history, best_bound=bound,
         )
-        if r2.x is not None:
+        if r2 is not None and r2.x is not None:
             x, stage2_value = r2.x, float(r2.objective)
-    assert x is not None
     lam = master.path_flows(x)
     keep = lam > 1e-9
     paths = [(float(w), a) for w, a, k in zip(lam, master.path_arcs, keep, strict=True) if k]
