@@ -149,7 +149,7 @@ def _parser() -> argparse.ArgumentParser:
                  "--battery-steps 20 --window-steps 30 --out out/ten")
     pl.add_argument("instance", type=Path,
                     help="a published build (its zones, zone_links, throughput, vehicles), e.g. out/default")
-    pl.add_argument("--strategy", action="append", choices=["exact", "relaxed", "baseline"], required=True,
+    pl.add_argument("--strategy", action="append", choices=["exact", "relaxed", "baseline", "optimized"], required=True,
                     help="strategy to run, repeatable, e.g. --strategy relaxed --strategy baseline")
     pl.add_argument("--drones", type=int, required=True, help="number of UAVs D, e.g. --drones 20")
     pl.add_argument("--battery-steps", type=int, required=True,

@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from pipeline.errors import InstanceError, SolverError
 from pipeline.planning import highs
-from pipeline.planning.allocation import allocate_spectrum
+from pipeline.planning.allocation import AllocationResult, allocate_spectrum
 from pipeline.planning.flow_model import build_model
 from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Allocation, Instance, Plan, window_counts
 from pipeline.planning.network import decompose_flow
@@ -40,7 +41,10 @@ class PlanResult:
     vehicle; ``upper_bound``: a proven bound on the optimum (MILP dual bound or LP
     relaxation); ``gap`` = 1 − objective/upper_bound (0 when both are 0);
     ``status``: solver status string; ``proven_optimal``: the gap is closed;
-    ``report``: LP size, method, repair counts, timings.
+    ``report``: LP size, method, repair counts, timings; ``levels``: one dict per
+    objective level (level, value, bound or None); ``bound_reason``: why
+    ``upper_bound`` is not a finite number, when it is not (the metrics then leave the
+    bound and gap rows out).
     """
 
     plan: Plan
@@ -53,6 +57,28 @@ class PlanResult:
     proven_optimal: bool = False
     total_throughput_mbps: float = float("nan")
     report: dict = field(default_factory=dict)
+    levels: list[dict[str, Any]] = field(default_factory=list)
+    bound_reason: str = ""
+
+
+def final_allocation(
+    instance: Instance, plan: Plan, objective: Any = None, *, time_limit_s: float | None = None
+) -> AllocationResult:
+    """The allocation stage every strategy ends with, on the flights of ``plan``.
+
+    ``objective`` is the build's objective (``objectives.Objective``): when the
+    objectives module is present its ``allocate`` runs; until then (and for
+    ``objective=None``) the paper's lexicographic allocation
+    :func:`~pipeline.planning.allocation.allocate_spectrum` (eq. 10, then fair totals,
+    then total throughput)."""
+    if objective is not None:
+        try:
+            from pipeline.planning import objectives  # type: ignore[attr-defined]
+        except ImportError:
+            objectives = None
+        if objectives is not None:
+            return objectives.allocate(instance, plan, objective, time_limit_s=time_limit_s)
+    return allocate_spectrum(instance, plan, time_limit_s=time_limit_s)
 
 
 def relative_gap(objective: float, upper_bound: float) -> float:
@@ -67,6 +93,7 @@ def relative_gap(objective: float, upper_bound: float) -> float:
 def plan_exact(
     instance: Instance,
     *,
+    objective: Any = None,
     time_limit_s: float = 60,
     mip_gap: float = 1e-6,
     formulation: str = "flow",
@@ -78,7 +105,9 @@ def plan_exact(
         raise InstanceError(f"formulation={formulation!r}; expected 'flow' or 'paper'", field="formulation")
     t0 = time.perf_counter()
     if formulation == "paper":
-        plan, status, ub, secs, size = _solve_paper(instance, time_limit_s=time_limit_s, mip_gap=mip_gap, verbose=verbose)
+        plan, status, ub, secs, size = _solve_paper(
+            instance, time_limit_s=time_limit_s, mip_gap=mip_gap, verbose=verbose
+        )
         report = {"method": "exact-paper-cvxpy", "size": size, "milp_seconds": secs}
     else:
         model = build_model(instance, integral=True)
@@ -90,6 +119,7 @@ def plan_exact(
         if r.x is None:
             raise SolverError(f"MILP ended without a feasible plan: {r.status}", field="exact")
         arcs = model.block(r.x, "arc")
+        assert model.network is not None  # a flight model always has its network
         plan = decompose_flow(model.network, arcs, instance.drones)
         status, ub, secs = r.status, r.dual_bound, r.solve_seconds
         report = {
@@ -100,14 +130,14 @@ def plan_exact(
             "milp_objective": r.objective,
             "mip_gap": r.gap,
         }
-    alloc = allocate_spectrum(instance, plan)
-    objective = alloc.objective
-    ub = max(float(ub), objective)  # the dual bound is never below a feasible value
-    gap = relative_gap(objective, ub)
+    alloc = final_allocation(instance, plan, objective)
+    value = alloc.objective
+    ub = max(float(ub), value)  # the dual bound is never below a feasible value
+    gap = relative_gap(value, ub)
     return PlanResult(
         plan=plan,
         allocation=alloc.allocation,
-        objective=objective,
+        objective=value,
         upper_bound=ub,
         gap=gap,
         solve_seconds=time.perf_counter() - t0,
@@ -189,16 +219,16 @@ def paper_literal_model(instance: Instance):
         mu = cp.multiply(thr, invN)  # eq. (8)
         mu_vec = cp.reshape(mu, (K * A_,), order="C")  # index k*A + a
         # eq. (9) with the contract's mean over the window's steps with N > 0
-        rows, cols = [], []
+        row_parts, col_parts = [], []
         n = window_counts(N, H)[srv_a, srv_k].astype(float)
         for j in range(H):
             h = srv_k - j
             ok = h >= 0
             ok[ok] = N[srv_a[ok], h[ok]] > 0
-            rows.append(np.flatnonzero(ok))
-            cols.append(h[ok] * A_ + srv_a[ok])
-        rows = np.concatenate(rows)
-        cols = np.concatenate(cols)
+            row_parts.append(np.flatnonzero(ok))
+            col_parts.append(h[ok] * A_ + srv_a[ok])
+        rows = np.concatenate(row_parts)
+        cols = np.concatenate(col_parts)
         vals = 1.0 / n[rows]
         W = sp.csr_matrix((vals, (rows, cols)), shape=(len(srv_a), K * A_))
         cons.append(W @ mu_vec >= t)  # eq. (10): t = min μ̄
