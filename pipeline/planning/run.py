@@ -51,7 +51,11 @@ def run_strategy(instance: Instance, name: str, *, time_limit_s: float = 600.0) 
         from pipeline.planning.baseline import plan_baseline
 
         res = plan_baseline(instance, time_limit_s=time_limit_s)
-    elif name in ("relaxed", "optimized"):  # optimized: the dual planner until its own lands
+    elif name == "optimized":  # ours (issue 19): pipeline/planning/optimized.py
+        from pipeline.planning.optimized import plan_optimized
+
+        res = plan_optimized(instance, time_limit_s=time_limit_s)
+    elif name == "relaxed":
         from pipeline.planning.relaxed import plan_relaxed
 
         res = plan_relaxed(instance, time_limit_s=time_limit_s, model="paths" if name == "relaxed" else "dual")

@@ -1,0 +1,372 @@
+"""``optimized``: our planner (issue 19): column generation for a certified bound, an
+integer restricted master for the flights, the allocation stage of the build's objective.
+
+The problem (eqs. 1-10) is, by Dantzig-Wolfe over flight paths, the master of
+:mod:`pipeline.planning.relaxation` (:class:`~pipeline.planning.relaxation.PathMaster`)
+with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: Σ_{p from r}
+λ_p = n_r).  Steps:
+
+1. **Bound** (:func:`_lp_bound`): the LP relaxation by column generation, stage 1
+   eq. (10).  Every pricing round gives U(α, w) (the Lagrangian bound of
+   :func:`~pipeline.planning.lagrangian.lagrangian_bound` at the master's duals), valid
+   for the whole integer problem whatever the solver tolerances; the smallest is the
+   strategy's ``upper_bound``.  Then stage 2 (the tie-break among the LP's optima:
+   ``"worst-share"`` for ``leximin``, ``"throughput"`` otherwise) keeps generating
+   columns that look past the bottleneck (step 0 or wherever it is).
+2. **Integer plan** (:func:`_restricted_milp`): the same master with λ integer over the
+   generated columns (HiGHS branch-and-cut, time-limited): max t (eq. 10); then, with t
+   kept within 1e-6 of that value, the tie-break objective from that incumbent.  Any
+   integer solution is a plan: λ_p UAVs of site r fly path p.
+3. **Price around the incumbent** (:func:`_dive`): with every UAV but one per site fixed
+   to the incumbent's paths, the LP's duals price new paths for the free UAV (the
+   longest path over (zone, battery, step) with weight α on cover arcs); they enter the
+   master and the MILP is re-solved from the incumbent, while time remains.
+4. Fallbacks: the paper's rounding of the LP's path flows
+   (:func:`~pipeline.planning.rounding.round_paper`), then the greedy first columns
+   (each a feasible flight), so a plan always exists.
+5. After the last step with a servable pair, the tail hovers and goes home
+   (:func:`~pipeline.planning.rounding.tail_plan`); the allocation is
+   :func:`~pipeline.planning.exact.final_allocation` for the build's objective.
+
+``gap`` = 1 − objective/bound.  An unknown bound (no duals within the time limit) gives
+``upper_bound`` = nan, ``gap`` = nan and a ``bound_reason``; never a crash.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pipeline.planning import highs
+from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
+from pipeline.planning.instance import Instance, Plan
+from pipeline.planning.network import build_network, plan_arcs
+from pipeline.planning.relaxation import (
+    PathMaster,
+    _column_generation,
+    _initial_paths,
+    _stage2_objective,
+    cut_horizon,
+    price,
+)
+from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
+from pipeline.planning.start import start_sites
+
+#: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
+T_KEEP = 1e-6
+
+
+@dataclass
+class _State:
+    """What the method has so far (report ``history`` rows, timings, the best flights)."""
+
+    t0: float
+    budget: float
+    history: list[dict[str, Any]] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def left(self) -> float:
+        return self.t0 + self.budget - time.perf_counter()
+
+    def mark(self, name: str, since: float) -> float:
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - since
+        return now
+
+
+def _set_threads(h: Any, threads: int | None) -> None:
+    if threads is not None:
+        h.setOptionValue("threads", int(threads))
+
+
+# ---------------------------------------------------------------------------------------
+# 1. the bound
+# ---------------------------------------------------------------------------------------
+def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str) -> tuple[Any, float, bool]:
+    """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget, then
+    stage 2 (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last
+    optimal master result or None, the best certified bound, stage 1 converged)."""
+    t = time.perf_counter()
+    deadline = st.t0 + lp_share * st.budget
+    r, bound, converged = _column_generation(
+        master, stage=1, deadline=deadline, gap_tol=1e-7, rc_tol=1e-9, history=st.history, best_bound=float("inf"),
+    )
+    t = st.mark("lp_stage1", t)
+    if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any():
+        stage2_end = t + max(1.0, 0.5 * (deadline - t) + 0.1 * st.budget)
+        _stage2_objective(master, float(r.objective), tie_break, 0.1)
+        _column_generation(master, stage=2, deadline=min(stage2_end, st.t0 + st.budget), gap_tol=0.0,
+                           rc_tol=1e-7, history=st.history, best_bound=bound)
+        st.mark("lp_stage2", t)
+    return r, bound, converged
+
+
+# ---------------------------------------------------------------------------------------
+# 2. the integer restricted master
+# ---------------------------------------------------------------------------------------
+class RestrictedMILP:
+    """The master's rows and columns as a MILP with λ integer (one ``Highs`` object,
+    rebuilt when the master gains columns)."""
+
+    def __init__(self, master: PathMaster, *, threads: int | None, verbose: bool) -> None:
+        self.master = master
+        self.threads, self.verbose = threads, verbose
+        self.h: Any = None
+        self.n_cols = 0
+
+    def _load(self, tie_break_cost: np.ndarray | None, t_min: float) -> None:
+        lp = self.master.h.getLp()
+        n = int(lp.num_col_)
+        model = self.master.model
+        cost = np.zeros(n)
+        if tie_break_cost is None:
+            cost[model.t_col] = 1.0
+        else:
+            cost[: len(tie_break_cost)] = tie_break_cost
+        lo = np.asarray(lp.col_lower_, dtype=float).copy()
+        lo[model.t_col] = t_min
+        lp.col_cost_ = cost
+        lp.col_lower_ = lo
+        lp.sense_ = highs.highspy.ObjSense.kMaximize
+        integer = np.zeros(n, dtype=bool)
+        integer[np.asarray(self.master.path_cols, dtype=np.int64)] = True
+        lp.integrality_ = [highs.highspy.HighsVarType.kInteger if v else highs.highspy.HighsVarType.kContinuous
+                           for v in integer]
+        h = highs.new_highs(self.verbose)
+        highs._set_options(h, verbose=self.verbose, presolve=True, mip_gap=1e-5)
+        _set_threads(h, self.threads)
+        h.passModel(lp)
+        self.h, self.n_cols = h, n
+
+    def solve(self, time_limit_s: float, *, start: np.ndarray | None = None,
+              tie_break_cost: np.ndarray | None = None, t_min: float = 0.0) -> highs.HighsResult:
+        """Max t (``tie_break_cost`` None) or the tie-break with t ≥ ``t_min``, from the
+        integer ``start`` (λ per path column) when given."""
+        self._load(tie_break_cost, t_min)
+        self.h.setOptionValue("time_limit", float(max(time_limit_s, 1.0)))
+        if start is not None:  # only λ is given: HiGHS completes the continuous part by an LP
+            idx = np.asarray(self.master.path_cols, dtype=np.int32)[: len(start)]
+            self.h.setSolution(len(idx), idx, np.asarray(start, dtype=np.float64))
+        return highs.run(self.h, is_mip=True, size=(self.h.getNumRow(), self.n_cols, 0))
+
+    def counts(self, x: np.ndarray) -> np.ndarray:
+        """λ (integers) per path column of a MILP solution."""
+        return np.rint(x[np.asarray(self.master.path_cols, dtype=np.int64)]).astype(np.int64)
+
+
+def _arcs_from_counts(master: PathMaster, lam: np.ndarray) -> np.ndarray | None:
+    """(D, K) arcs: λ_p UAVs of site r on path p, UAVs of a site in index order; None when
+    the counts do not match the UAVs per site."""
+    net = master.net
+    D = len(net.start_zone)
+    arcs = np.empty((D, net.steps), dtype=np.int64)
+    for i, z0 in enumerate(master.sites):
+        uavs = list(np.flatnonzero(net.start_zone == z0))
+        for p in np.flatnonzero(lam > 0):
+            if master.path_site[p] != i:
+                continue
+            for _ in range(int(lam[p])):
+                if not uavs:
+                    return None
+                arcs[uavs.pop(0)] = master.path_arcs[p]
+        if uavs:
+            return None
+    return arcs
+
+
+def _counts_from_arcs(master: PathMaster, arcs: np.ndarray) -> np.ndarray:
+    """λ per path column of a plan whose every UAV flies a column of the master."""
+    index = {a.tobytes(): j for j, a in enumerate(master.path_arcs)}
+    lam = np.zeros(len(master.path_arcs), dtype=np.int64)
+    for row in arcs:
+        lam[index[row.tobytes()]] += 1
+    return lam
+
+
+def _tie_break_cost(master: PathMaster, tie_break: str) -> np.ndarray | None:
+    """Stage 2's costs of the master's columns (set by relaxation._stage2_objective)."""
+    if tie_break == "none":
+        return None
+    n = master.h.getNumCol()
+    return np.asarray(master.h.getLp().col_cost_, dtype=float)[:n]
+
+
+# ---------------------------------------------------------------------------------------
+# 3. pricing around the incumbent
+# ---------------------------------------------------------------------------------------
+def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int:
+    """Fix every UAV but one per site to the incumbent's paths (λ_p ≥ its count, less
+    one on one path of each site), solve the master LP (eq. 10) and add the paths
+    priced for the free UAVs.  Returns the number of columns added."""
+    h = master.h
+    cols = np.asarray(master.path_cols, dtype=np.int64)
+    model = master.model
+    n = h.getNumCol()
+    lo_saved = np.asarray(h.getLp().col_lower_, dtype=float)[:n].copy()
+    cost_saved = np.asarray(h.getLp().col_cost_, dtype=float)[:n].copy()
+    lower = np.asarray(lam, dtype=float).copy()
+    for i in range(len(master.sites)):
+        mine = np.flatnonzero((np.asarray(master.path_site) == i) & (lam > 0))
+        if len(mine):
+            lower[mine[0]] -= 1.0
+    c1 = np.zeros(n)
+    c1[model.t_col] = 1.0
+    try:
+        h.changeColsBounds(len(cols), cols.astype(np.int32), lower, np.full(len(cols), highs._INF))
+        h.changeColBounds(model.t_col, 0.0, highs._INF)
+        h.changeColsCost(n, np.arange(n, dtype=np.int32), c1)
+        h.setOptionValue("time_limit", float(max(time_limit_s, 1.0)))
+        r = highs.run(h, is_mip=False)
+        if not r.optimal or r.row_dual is None:
+            return 0
+        pr = price(master, master.duals(r.row_dual))
+        good = [p for p, rc in zip(pr.paths, pr.reduced_cost, strict=True) if rc > 1e-9 * max(abs(r.objective), 1e-12)]
+        return master.add_paths(good)
+    finally:
+        n_now = len(master.path_cols)
+        h.changeColsBounds(n_now, np.asarray(master.path_cols, dtype=np.int32), np.zeros(n_now),
+                           np.full(n_now, highs._INF))
+        h.changeColBounds(model.t_col, float(lo_saved[model.t_col]), highs._INF)
+        h.changeColsCost(n, np.arange(n, dtype=np.int32), cost_saved)
+
+
+# ---------------------------------------------------------------------------------------
+# the strategy
+# ---------------------------------------------------------------------------------------
+def _integer_plan(
+    master: PathMaster, st: _State, first: np.ndarray, *, tie_break: str, milp_share: float,
+    threads: int | None, verbose: bool,
+) -> tuple[np.ndarray | None, float, str]:
+    """Steps 2-3: (arcs (D, K_cut) or None, the MILP's eq. (10) value, how it ended)."""
+    milp = RestrictedMILP(master, threads=threads, verbose=verbose)
+    tb_cost = _tie_break_cost(master, tie_break)
+    best: np.ndarray | None = None
+    best_t, how = -1.0, "no integer solution"
+    start = _counts_from_arcs(master, first)
+    rounds = 0
+    while st.left() > 5.0:
+        t = time.perf_counter()
+        limit = min(st.left() - 2.0, milp_share * st.budget if rounds == 0 else 0.1 * st.budget)
+        r = milp.solve(limit, start=start)
+        t = st.mark("milp", t)
+        st.history.append({"stage": "milp", "round": rounds, "status": r.status, "objective": r.objective,
+                           "dual_bound": r.dual_bound, "columns": len(master.path_cols),
+                           "seconds": r.solve_seconds})
+        if r.x is None:
+            break
+        lam = milp.counts(r.x)
+        if r.objective > best_t + 1e-9 * max(1.0, abs(best_t)):
+            arcs = _arcs_from_counts(master, lam)
+            if arcs is not None:
+                best, best_t, how = arcs, float(r.objective), f"restricted MILP ({r.status})"
+        start = _counts_from_arcs(master, best) if best is not None else lam
+        rounds += 1
+        if st.left() < 0.3 * st.budget or r.status != "Optimal" and rounds > 1:
+            break
+        added = _dive_round(master, start, min(st.left() - 2.0, 0.1 * st.budget))
+        st.mark("dive", t)
+        st.history.append({"stage": "dive", "round": rounds, "columns_added": added})
+        if added == 0:
+            break
+    if best is not None and tb_cost is not None and st.left() > 10.0:
+        t = time.perf_counter()
+        r = milp.solve(min(st.left() - 5.0, 0.1 * st.budget), start=_counts_from_arcs(master, best),
+                       tie_break_cost=tb_cost, t_min=max(0.0, best_t * (1 - T_KEEP)))
+        st.mark("milp_tie_break", t)
+        st.history.append({"stage": "milp-tie-break", "status": r.status, "objective": r.objective,
+                           "columns": len(master.path_cols), "seconds": r.solve_seconds})
+        if r.x is not None:
+            arcs = _arcs_from_counts(master, milp.counts(r.x))
+            if arcs is not None:
+                best, how = arcs, how + f" + tie-break {tie_break} ({r.status})"
+    return best, best_t, how
+
+
+def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.ndarray, str]:
+    """The paper's rounding of the LP's path flows, else the greedy first columns."""
+    if r is not None and r.x is not None:
+        lam = master.path_flows(r.x)
+        paths = [(float(w), a) for w, a in zip(lam, master.path_arcs, strict=True) if w > 1e-9]
+        try:
+            plan, _ = round_paper(master.instance, master.net, master.arc_flow(lam), paths=paths)
+            return plan_arcs(master.net, plan), "paper rounding of the LP"
+        except Exception:  # noqa: BLE001 - any failure of the fallback falls back further
+            pass
+    return first, "greedy first columns"
+
+
+def plan_optimized(
+    instance: Instance,
+    *,
+    objective: Any = None,
+    time_limit_s: float | None = 600.0,
+    lp_share: float = 0.45,
+    milp_share: float = 0.25,
+    threads: int | None = None,
+    verbose: bool = False,
+) -> PlanResult:
+    """Our planner (module docstring) for the build's ``objective`` (default: the
+    paper's lexicographic allocation); ``time_limit_s`` covers everything, the
+    allocation included.  ``threads``: HiGHS threads (benchmarks: 1)."""
+    t0 = time.perf_counter()
+    budget = 600.0 if time_limit_s is None else float(time_limit_s)
+    st = _State(t0=t0, budget=budget)
+    tie_break = "worst-share" if getattr(objective, "name", None) == "leximin" else "throughput"
+    cut, K_cut = cut_horizon(instance)
+    net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
+    master = PathMaster(cut, net, verbose=verbose)
+    _set_threads(master.h, threads)
+    first_paths = _initial_paths(cut, net, master)
+    master.add_paths(first_paths)
+    first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
+    st.mark("build", t0)
+    if cut.servable().any():
+        r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break)
+        arcs, milp_t, how = _integer_plan(master, st, first, tie_break=tie_break if r is not None else "none",
+                                          milp_share=milp_share, threads=threads, verbose=verbose)
+    else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
+        r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
+    if arcs is None:
+        arcs, how = _fallback_plan(master, r, first)
+    plan = tail_plan(instance, plan_from_arcs(net, arcs))
+    t = time.perf_counter()
+    alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.left()))
+    st.mark("allocation", t)
+    return _result(instance, plan, alloc, st, bound=bound, converged=converged, how=how, milp_t=milp_t,
+                   lp_value=float(r.objective) if r is not None and r.x is not None else float("nan"),
+                   size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states,
+                         "share_vars": int(len(master.model.s_a)), "servable_pairs": int(master.model.servable_pairs),
+                         "path_columns": len(master.path_arcs)})
+
+
+def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: float, converged: bool, how: str,
+            milp_t: float, lp_value: float, size: dict[str, Any]) -> PlanResult:
+    """The :class:`PlanResult`: bound, gap, levels, the method's history."""
+    obj = float(alloc.objective)
+    if np.isfinite(bound):
+        ub, reason = max(bound, obj), ""
+        gap = relative_gap(obj, ub)
+    else:
+        ub, gap = float("nan"), float("nan")
+        reason = "column generation gave no master duals within the time limit: no certified bound"
+    levels: list[dict[str, Any]] = [{"level": 1, "value": obj, "bound": ub if np.isfinite(ub) else None}]
+    for lev in getattr(alloc, "levels", None) or []:
+        if int(lev.get("level", 0)) > 1:
+            levels.append({**lev, "bound": None})
+    status = "Optimal" if np.isfinite(gap) and gap <= 1e-6 else ("Gap target met" if gap <= 0.05 else "Feasible")
+    return PlanResult(
+        plan=plan, allocation=alloc.allocation, objective=obj, upper_bound=ub, gap=gap,
+        solve_seconds=time.perf_counter() - st.t0, status=status,
+        proven_optimal=bool(np.isfinite(gap) and gap <= 1e-6),
+        total_throughput_mbps=float(getattr(alloc, "total_throughput_mbps", float("nan"))),
+        levels=levels, bound_reason=reason,
+        report={"method": "optimized-cg-milp", "integer_plan": how, "lp_value": lp_value, "lp_bound": bound,
+                "lp_converged": converged, "milp_value": milp_t, "seconds": dict(st.seconds), "size": size,
+                "history": st.history, "allocation_seconds": float(getattr(alloc, "solve_seconds", 0.0))},
+    )
+
+
+__all__ = ["RestrictedMILP", "plan_optimized"]
