@@ -43,11 +43,13 @@ import numpy as np
 from pipeline.planning import highs
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
+from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
 from pipeline.planning.network import build_network, plan_arcs
 from pipeline.planning.relaxation import (
+    MasterDuals,
     PathMaster,
-    _column_generation,
     _initial_paths,
+    _solve_master,
     _stage2_objective,
     cut_horizon,
     price,
@@ -85,21 +87,82 @@ def _set_threads(h: Any, threads: int | None) -> None:
 # ---------------------------------------------------------------------------------------
 # 1. the bound
 # ---------------------------------------------------------------------------------------
+def _fleet_columns(master: PathMaster, d: MasterDuals) -> list[tuple[int, np.ndarray]]:
+    """D more columns per round: the greedy fleet (each UAV in turn on the longest path
+    over the (k,z) no earlier UAV covers) for the capacity duals α and for the capacity
+    values m(w) of the pair duals w.  The pricing alone adds one path per site per round
+    (7 at the paper's size) and converges slowly where the LP's value is 0; these are
+    whole integer plans, useful to the restricted MILP too."""
+    inst, net = master.instance, master.net
+    site_index = {int(z): i for i, z in enumerate(master.sites)}
+    out: list[tuple[int, np.ndarray]] = []
+    srv = inst.servable()
+    values = [d.alpha]
+    if d.w[srv].sum() > 0:
+        m, _ = capacity_value(inst, normalise_weights(inst, d.w, srv), net.coverable())
+        values.append(m)
+    for v in values:
+        if v.max(initial=0.0) <= 0:
+            continue
+        arcs = plan_arcs(net, greedy_fleet(inst, net, v))
+        out += [(site_index[int(net.start_zone[u])], arcs[u]) for u in range(len(net.start_zone))]
+    return out
+
+
+def _column_generation(
+    master: PathMaster, st: _State, *, stage: int, deadline: float, rc_tol: float, best_bound: float,
+    gap_tol: float = 1e-7,
+) -> tuple[highs.HighsResult | None, float, bool]:
+    """Re-solve and price (relaxation's loop, plus :func:`_fleet_columns` each round)
+    until no path has a positive reduced cost, the certified gap ≤ ``gap_tol`` (stage
+    1) or the deadline.  Returns (the last master solved to optimality or None, best
+    bound, converged)."""
+    t0 = time.perf_counter()
+    cold_s: float | None = None
+    last_ok: highs.HighsResult | None = None
+    while True:
+        r = _solve_master(master, deadline, cold_s)
+        if not r.optimal or r.x is None or r.row_dual is None:
+            st.history.append({"stage": stage, "master_status": r.status, "master_seconds": r.solve_seconds,
+                               "columns": len(master.path_arcs), "seconds": time.perf_counter() - t0})
+            return last_ok, best_bound, False
+        last_ok = r
+        if r.iterations.get("cold"):
+            cold_s = r.solve_seconds
+        d = master.duals(r.row_dual)
+        pr = price(master, d)
+        if stage == 1:
+            best_bound = min(best_bound, pr.bound)
+        obj = float(r.objective)
+        improving = [p for p, rc in zip(pr.paths, pr.reduced_cost, strict=True) if rc > rc_tol * max(abs(obj), 1e-12)]
+        gap = 1.0 - obj / best_bound if stage == 1 and np.isfinite(best_bound) and best_bound > 1e-15 else float("nan")
+        st.history.append({
+            "stage": stage, "objective": obj, "bound": best_bound if stage == 1 else float("nan"),
+            "columns": len(master.path_arcs), "max_reduced_cost": float(pr.reduced_cost.max(initial=0.0)),
+            "master_seconds": r.solve_seconds, "seconds": time.perf_counter() - t0,
+        })
+        if not improving or (stage == 1 and gap <= gap_tol):
+            return r, best_bound, True
+        if time.perf_counter() >= deadline:
+            return r, best_bound, False
+        if master.add_paths(improving + _fleet_columns(master, d)) == 0:
+            return r, best_bound, True
+
+
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str) -> tuple[Any, float, bool]:
     """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget, then
     stage 2 (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last
     optimal master result or None, the best certified bound, stage 1 converged)."""
     t = time.perf_counter()
     deadline = st.t0 + lp_share * st.budget
-    r, bound, converged = _column_generation(
-        master, stage=1, deadline=deadline, gap_tol=1e-7, rc_tol=1e-9, history=st.history, best_bound=float("inf"),
-    )
+    r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
+                                             best_bound=float("inf"))
     t = st.mark("lp_stage1", t)
     if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any():
-        stage2_end = t + max(1.0, 0.5 * (deadline - t) + 0.1 * st.budget)
+        stage2_end = t + max(1.0, 0.5 * (deadline - t) + 0.05 * st.budget)
         _stage2_objective(master, float(r.objective), tie_break, 0.1)
-        _column_generation(master, stage=2, deadline=min(stage2_end, st.t0 + st.budget), gap_tol=0.0,
-                           rc_tol=1e-7, history=st.history, best_bound=bound)
+        _column_generation(master, st, stage=2, deadline=min(stage2_end, st.t0 + st.budget), rc_tol=1e-7,
+                           best_bound=bound)
         st.mark("lp_stage2", t)
     return r, bound, converged
 

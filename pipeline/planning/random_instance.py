@@ -114,3 +114,66 @@ def random_instance(
         window_steps=int(window_steps),
         zone_xy_m=zone_xy,
     )
+
+
+def evacuation_waves(
+    *,
+    n_areas: int = 500,
+    n_zones: int = 100,
+    n_sites: int = 7,
+    steps: int = 150,
+    drones: int = 20,
+    battery_steps: int = 20,
+    window_steps: int = 30,
+    seed: int,
+    n_waves: int = 4,
+    first_step: int = 0,
+    spacing_m: float = 800.0,
+    link_max_m: float = 1000.0,
+    radio: str | Callable[[np.ndarray], np.ndarray] = "decay",
+    decay_m: float = 700.0,
+    cutoff_m: float = 1200.0,
+    altitude_m: float = 50.0,
+) -> Instance:
+    """A seeded instance whose traffic comes in evacuation waves (default: the paper's size).
+
+    Geography, links, sites and T(a,z) as in :func:`random_instance` (default radio: a
+    sparse decay, T > 0 only within ``cutoff_m`` = 1.2 km of a zone).  Each of the
+    ``n_waves`` waves is a sector of the area (the areas a random centre zone or one of
+    its neighbours serves, T > 0) that fills with vehicles at its own step (uniform in
+    [``first_step``, ``steps``·0.7)), peaks over 5-15 steps and empties over 10-40:
+    N(a,k) = amp·ramp(k)·decay(k), 0 elsewhere and before ``first_step``.  So the
+    bottleneck is rarely at step 0: demand reaches parts of the area at different times.
+    """
+    if not 0 <= first_step < steps:
+        raise InstanceError(f"first_step = {first_step} must be in 0..steps-1 = {steps - 1}", field="first_step")
+    base = random_instance(
+        n_areas=n_areas, n_zones=n_zones, n_sites=n_sites, steps=steps, drones=drones, battery_steps=battery_steps,
+        window_steps=window_steps, link_max_m=link_max_m, seed=seed, spacing_m=spacing_m, radio=radio,
+        decay_m=decay_m, cutoff_m=cutoff_m, altitude_m=altitude_m, n_waves=1,
+    )
+    rng = np.random.default_rng([seed, 1])
+    centres = rng.integers(0, n_zones, size=n_waves)
+    # the sector of a wave: areas with T > 0 from its centre zone or within one link of it
+    near = np.zeros((n_waves, n_areas), dtype=bool)
+    L = base.links
+    for w, c in enumerate(centres):
+        zones = np.r_[c, L[L[:, 0] == c, 1]]
+        near[w] = (base.T_mbps[:, zones] > 0).any(axis=1)
+    k = np.arange(steps)
+    N = np.zeros((n_areas, steps))
+    hi = max(first_step + 1, int(0.7 * steps))
+    for w in range(n_waves):
+        arrive = int(rng.integers(first_step, hi))
+        rise, fall = rng.uniform(5.0, 15.0), rng.uniform(10.0, 40.0)
+        amp = rng.uniform(5.0, 30.0, size=n_areas)
+        ramp = np.clip((k - arrive) / rise, 0.0, 1.0)
+        decay = np.exp(-np.clip(k - arrive - rise, 0.0, None) / fall)
+        N += near[w][:, None] * amp[:, None] * (ramp * decay)[None, :]
+    N = np.round(N, 2)
+    N[N < 0.05] = 0.0
+    N[:, :first_step] = 0.0
+    return Instance(
+        T_mbps=base.T_mbps, N=N, is_recharge=base.is_recharge, links=base.links, drones=base.drones,
+        battery_steps=base.battery_steps, window_steps=base.window_steps, zone_xy_m=base.zone_xy_m,
+    )
