@@ -67,10 +67,15 @@ class _State:
 
     t0: float
     budget: float
+    reserve: float = 0.0  # seconds held back for the allocation stage
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
 
     def left(self) -> float:
+        """Seconds left for planning (the allocation's reserve excluded)."""
+        return self.t0 + self.budget - self.reserve - time.perf_counter()
+
+    def total_left(self) -> float:
         return self.t0 + self.budget - time.perf_counter()
 
     def mark(self, name: str, since: float) -> float:
@@ -300,7 +305,7 @@ def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int
 # the strategy
 # ---------------------------------------------------------------------------------------
 def _integer_plan(
-    master: PathMaster, st: _State, first: np.ndarray, *, tie_break: str, milp_share: float,
+    master: PathMaster, st: _State, first: np.ndarray, *, lp_value: float, tie_break: str, milp_share: float,
     threads: int | None, verbose: bool,
 ) -> tuple[np.ndarray | None, float, str]:
     """Steps 2-3: (arcs (D, K_cut) or None, the MILP's eq. (10) value, how it ended)."""
@@ -310,7 +315,9 @@ def _integer_plan(
     best_t, how = -1.0, "no integer solution"
     start = _counts_from_arcs(master, first)
     rounds = 0
-    while st.left() > 5.0:
+    if lp_value <= 1e-12:  # the restricted MILP is <= its LP = 0: only the tie-break tells plans apart
+        best, best_t, how = first, 0.0, "greedy first columns (LP value 0)"
+    while lp_value > 1e-12 and st.left() > 5.0:
         t = time.perf_counter()
         limit = min(st.left() - 2.0, milp_share * st.budget if rounds == 0 else 0.1 * st.budget)
         r = milp.solve(limit, start=start)
@@ -368,15 +375,17 @@ def plan_optimized(
     time_limit_s: float | None = 600.0,
     lp_share: float = 0.45,
     milp_share: float = 0.25,
+    alloc_share: float = 0.2,
     threads: int | None = None,
     verbose: bool = False,
 ) -> PlanResult:
     """Our planner (module docstring) for the build's ``objective`` (default: the
     paper's lexicographic allocation); ``time_limit_s`` covers everything, the
-    allocation included.  ``threads``: HiGHS threads (benchmarks: 1)."""
+    allocation included (``alloc_share`` of it is held back for the allocation: 134 s
+    measured at full size on a loaded machine).  ``threads``: HiGHS threads (benchmarks: 1)."""
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
-    st = _State(t0=t0, budget=budget)
+    st = _State(t0=t0, budget=budget, reserve=alloc_share * budget)
     tie_break = "worst-share" if getattr(objective, "name", None) == "leximin" else "throughput"
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
@@ -386,9 +395,12 @@ def plan_optimized(
     master.add_paths(first_paths)
     first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
     st.mark("build", t0)
+    r: Any = None
     if cut.servable().any():
         r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break)
-        arcs, milp_t, how = _integer_plan(master, st, first, tie_break=tie_break if r is not None else "none",
+        lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
+        arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value,
+                                          tie_break=tie_break if r is not None else "none",
                                           milp_share=milp_share, threads=threads, verbose=verbose)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
@@ -396,7 +408,7 @@ def plan_optimized(
         arcs, how = _fallback_plan(master, r, first)
     plan = tail_plan(instance, plan_from_arcs(net, arcs))
     t = time.perf_counter()
-    alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.left()))
+    alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()))
     st.mark("allocation", t)
     return _result(instance, plan, alloc, st, bound=bound, converged=converged, how=how, milp_t=milp_t,
                    lp_value=float(r.objective) if r is not None and r.x is not None else float("nan"),
