@@ -93,7 +93,8 @@ def child(scenario: str, engine: str, horizon_h: float | None, out: str) -> None
         "vehicle_hours": round(res.vehicle_hours(), 1),
         "max_occupancy_ratio": float(np.nanmax(res.max_occupancy_ratio)),
         "max_outflow_ratio": float(np.nanmax(res.max_outflow_ratio)),
-        **{k: v for k, v in res.report.items() if k in ("vehicles_requested", "vehicles_simulated", "rounding_difference", "platoons")},
+        **{k: v for k, v in res.report.items()
+           if k in ("vehicles_requested", "vehicles_simulated", "rounding_difference", "platoons")},
     }
     Path(out + ".json").write_text(json.dumps(summary))
 

@@ -332,7 +332,7 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
     from pipeline.traffic import matsim
 
     s, r = sf.scenario, sf.scenario.roads
-    road_path = sf.input_path(r.path, "roads.path")
+    road_path = _file(sf, r.path, "roads.path")
     net: Any
     if road_path is not None and matsim.is_network_file(road_path):  # its links as they are, by MATSim id
         net = matsim.roads_from_network(matsim.read_network(road_path), crs=sf.crs)

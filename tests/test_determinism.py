@@ -64,7 +64,8 @@ def test_same_tables_listed(two_builds) -> None:
 
 def test_every_table_but_metrics_is_bit_identical(two_builds) -> None:
     ma, mb = (_manifest(f) for f in two_builds)
-    differ = [t for t in sorted(ma["tables"]) if t != "metrics" and ma["tables"][t]["sha256"] != mb["tables"][t]["sha256"]]
+    differ = [t for t in sorted(ma["tables"])
+              if t != "metrics" and ma["tables"][t]["sha256"] != mb["tables"][t]["sha256"]]
     assert differ == []
     files = [t for t in sorted(ma["tables"]) if t != "metrics"
              and ma["tables"][t]["file_sha256"] != mb["tables"][t]["file_sha256"]]

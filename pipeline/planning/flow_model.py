@@ -328,7 +328,7 @@ def build_model(
     n_kz = len(kz_k)
 
     servable = instance.servable()
-    served_area = servable.any(axis=1)
+    served_area: np.ndarray = np.asarray(servable.any(axis=1))
     s_a, s_k, s_z = _share_columns(N, pmask, served_area, kz_mask)
     s_T = T[s_a, s_z]
     nS = len(s_a)

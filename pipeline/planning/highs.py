@@ -16,7 +16,9 @@ import ctypes
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import highspy
 import numpy as np
@@ -205,7 +207,7 @@ def highs_lp(
 
 
 #: ``solve``'s keyword → (HiGHS option name, value conversion)
-_OPTIONS = {
+_OPTIONS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "solver": ("solver", str),
     "time_limit_s": ("time_limit", float),
     "mip_gap": ("mip_rel_gap", float),
