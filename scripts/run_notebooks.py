@@ -27,7 +27,8 @@ def run(dataset: Path, figures: Path) -> list[Path]:
         idx = [i for i, c in enumerate(nb.cells) if "parameters" in c.get("metadata", {}).get("tags", [])][0]
         src = f"dataset_dir = {str(dataset.resolve())!r}\nfigures_dir = {str(figures.resolve())!r}"
         nb.cells.insert(idx + 1, nbformat.v4.new_code_cell(src, metadata={"tags": ["injected-parameters"]}))
-        client = NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}})
+        where = {"metadata": {"path": str(NOTEBOOKS)}}
+        client = NotebookClient(nb, timeout=600, kernel_name="python3", resources=where)
         client.execute()
         done.append(path)
         print(f"executed {path.name} -> {figures}")
