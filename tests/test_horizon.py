@@ -61,9 +61,10 @@ def clearance_build(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = write_small_scenario(folder)
     base = load_scenario(path)
     stages.ensure_synthetic_city(base)
-    links = stages.stage_roads(base, stages.stage_hazard(base)).links["link_id"].to_numpy()
+    # counts are matched to the roads by roads.source_id (the OSM way and direction)
+    links = stages.stage_roads(base, stages.stage_hazard(base)).links["source_id"].to_numpy()
     counts = pd.DataFrame(
-        [(str(link), k, 2.0 + k) for link in links[[0, len(links) // 2, -1]] for k in range(6)],
+        [(str(link).split(";")[0], k, 2.0 + k) for link in links[[0, len(links) // 2, -1]] for k in range(6)],
         columns=["link_id", "step", "vehicles"],
     )
     counts.to_csv(base.data_dir / "counts.csv", index=False)
@@ -81,7 +82,7 @@ def test_a_clearance_build_plans_over_the_resolved_horizon(clearance_build: Path
     assert sorted(veh["step"].unique()) == list(range(10))
     # the counts: 3 links x (2 + k) vehicles at step k, all of them in some area
     per_step = veh.groupby("step")["vehicles"].sum()
-    assert per_step.tolist() == [3 * (2.0 + k) for k in range(6)] + [0.0] * 4
+    assert per_step.tolist() == pytest.approx([3 * (2.0 + k) for k in range(6)] + [0.0] * 4, abs=1e-9)
     plans = pd.read_parquet(clearance_build / "plans.parquet")
     assert plans.groupby(["strategy", "drone"])["step"].agg(["min", "max", "count"]).drop_duplicates() \
         .values.tolist() == [[0, 9, 10]]
