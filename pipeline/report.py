@@ -31,9 +31,10 @@ Definitions used here (the contract's, see also ``pipeline.planning.metrics``):
 
 from __future__ import annotations
 
+import functools
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ import matplotlib as mpl
 import matplotlib.colors as mcolors
 import numpy as np
 import pandas as pd
+import shapely
 from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
@@ -49,15 +51,26 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from pipeline.dataset import read as dataset_read  # the one checked reader of a build
-from pipeline.errors import InputError  # the project's error types only
+from pipeline.errors import InputError, InstanceError  # the project's error types only
 from pipeline.planning import metrics
-from pipeline.planning.instance import Plan
+from pipeline.planning.instance import Instance, Plan
 
 ACTIONS = ("cover", "travel", "recharge")
-#: display order and labels of the strategies (the paper's "Base" and "Relax")
-STRATEGY_ORDER = ("baseline", "relaxed", "exact")
-STRATEGY_LABEL = {"baseline": "Base", "relaxed": "Relax", "exact": "Exact"}
-STRATEGY_COLOR = {"baseline": "#1f77b4", "relaxed": "#ff7f0e", "exact": "#2ca02c"}
+#: display order and labels of the strategies (contract 2 names; the paper's "Base" and "Relax")
+STRATEGY_ORDER = ("optimized", "relaxed", "baseline", "stay", "exact")
+STRATEGY_LABEL = {"optimized": "Optimized", "relaxed": "Relax", "baseline": "Base", "stay": "Stay",
+                  "exact": "Exact"}
+#: colour-blind safe colours (Okabe & Ito 2008) and a line style of its own for each strategy,
+#: so a strategy looks the same in every figure whatever subset a build holds
+STRATEGY_COLOR = {"optimized": "#0072B2", "relaxed": "#E69F00", "baseline": "#009E73", "stay": "#555555",
+                  "exact": "#CC79A7"}
+STRATEGY_LINESTYLE = {"optimized": "-", "relaxed": "--", "baseline": "-.", "stay": ":", "exact": (0, (5, 1, 1, 1))}
+_EXTRA_COLORS = ("#56B4E9", "#D55E00", "#F0E442", "#000000")
+#: strategies that are references, not optimised plans: the change maps compare the others with them
+REFERENCES = ("baseline", "stay")
+#: map layers: open water (as ``docs/figures/sf_ingest_map.png``) and the flood outline
+WATER_COLOR = "#c9d7e3"
+FLOOD_EDGE = "#0b3d91"
 
 #: the paper's reference-scenario figures ("Reference scenario", "Numerical results")
 PAPER = {
@@ -74,7 +87,8 @@ PAPER = {
     "jain_index": {"baseline": 0.34, "relaxed": 0.40},
 }
 
-#: (figure file stem, figure function name), in the order of the report
+#: (figure file stem, figure function name) of the build-wide figures, in the order of the report;
+#: the per-strategy maps follow them (:func:`figure_plan`)
 FIGURES: tuple[tuple[str, str], ...] = (
     ("scenario_map", "fig_scenario_map"),
     ("areas", "fig_areas"),
@@ -83,10 +97,10 @@ FIGURES: tuple[tuple[str, str], ...] = (
     ("spent_time", "fig_spent_time"),
     ("missions", "fig_missions"),
     ("total_throughput", "fig_total_throughput"),
-    ("area_throughput_baseline", "fig_area_throughput_map"),
-    ("throughput_change", "fig_throughput_change_map"),
     ("jain_index", "fig_jain"),
     ("per_vehicle_avg", "fig_per_vehicle_avg"),
+    ("mubar_profile", "fig_mubar_profile"),
+    ("min_mubar_per_step", "fig_min_mubar_per_step"),
 )
 
 
@@ -134,21 +148,42 @@ def parameter(build: Mapping[str, Any], key: str, default: Any = None) -> Any:
     return build.get("manifest", {}).get("parameters", {}).get(key, default)
 
 
-def strategies(build: Mapping[str, Any]) -> list[str]:
-    """The strategies in ``plans`` (or ``service``), in the order baseline, relaxed, exact, others."""
-    name = "plans" if "plans" in build else "service"
-    found = set(_table(build, name, ["strategy"])["strategy"].astype(str))
+def _ordered(found: set[str]) -> list[str]:
     known = [s for s in STRATEGY_ORDER if s in found]
     return known + sorted(found - set(known))
 
 
+def strategies(build: Mapping[str, Any]) -> list[str]:
+    """The strategies in ``plans`` (or ``service``), in :data:`STRATEGY_ORDER`, then any others."""
+    name = "plans" if "plans" in build else "service"
+    return _ordered(set(_table(build, name, ["strategy"])["strategy"].astype(str)))
+
+
+def served_strategies(build: Mapping[str, Any]) -> list[str]:
+    """The strategies with rows in ``service`` (those the throughput and μ̄ figures can draw)."""
+    return _ordered(set(_table(build, "service", ["strategy"])["strategy"].astype(str)))
+
+
+def reference_strategy(build: Mapping[str, Any]) -> str | None:
+    """What the change maps compare with: ``baseline`` if it has service rows, else ``stay``, else None."""
+    served = served_strategies(build)
+    return next((s for s in REFERENCES if s in served), None)
+
+
+def compared_strategies(build: Mapping[str, Any]) -> list[str]:
+    """The strategies a change map is drawn for: every served strategy but the reference."""
+    ref = reference_strategy(build)
+    return [s for s in served_strategies(build) if s != ref] if ref is not None else []
+
+
 def optimised_strategy(build: Mapping[str, Any]) -> str:
-    """The optimised strategy to compare with the baseline: ``exact`` if present, else ``relaxed``."""
+    """The main optimised strategy: ``optimized`` if present, else ``exact``, else ``relaxed``."""
     found = strategies(build)
-    for s in ("exact", "relaxed"):
+    for s in ("optimized", "exact", "relaxed"):
         if s in found:
             return s
-    raise InputError(f"no optimised strategy (exact or relaxed); strategies present: {found}", field="plans.strategy")
+    raise InputError(f"no optimised strategy (optimized, exact or relaxed); strategies present: {found}",
+                     field="plans.strategy")
 
 
 def _step_hours(build: Mapping[str, Any]) -> float:
@@ -171,8 +206,14 @@ def _label(strategy: str) -> str:
     return STRATEGY_LABEL.get(strategy, strategy)
 
 
-def _color(strategy: str, i: int) -> str:
-    return STRATEGY_COLOR.get(strategy, f"C{i + 3}")
+def _color(strategy: str, i: int = 0) -> str:
+    """The strategy's colour (:data:`STRATEGY_COLOR`); others take the rest of the palette by position."""
+    return STRATEGY_COLOR.get(strategy, _EXTRA_COLORS[i % len(_EXTRA_COLORS)])
+
+
+def _linestyle(strategy: str, i: int = 0) -> Any:
+    """The strategy's line style: curves stay distinguishable where they overlap, and in grey print."""
+    return STRATEGY_LINESTYLE.get(strategy, ("-", "--", ":", "-.")[i % 4])
 
 
 def _subplots(nrows: int = 1, ncols: int = 1, **kw: Any) -> tuple[Figure, Any]:
@@ -320,10 +361,11 @@ def fig_scenario_map(build: Mapping[str, Any]) -> Figure:
     tracts.plot(ax=ax, column="evacuees", cmap="cividis", edgecolor="white", linewidth=0.3,
                 legend=True, legend_kwds={"label": "evacuees per tract", "shrink": 0.7})
     _plot_lines(ax, roads, colors="0.25", linewidths=0.4, alpha=0.7)
-    flood.plot(ax=ax, facecolor=(0.0, 0.75, 1.0, 0.25), edgecolor="#00bfff", hatch="///", linewidth=1.2)
+    flood.plot(ax=ax, facecolor=(0.12, 0.44, 0.82, 0.22), edgecolor="none", hatch="///", zorder=3)
+    water = add_water_and_flood(ax, build, legend=False) if "areas" in build else []
     _frame(ax, roads, flood)
-    ax.legend(handles=[Patch(facecolor=(0.0, 0.75, 1.0, 0.25), edgecolor="#00bfff", hatch="///",
-                                         label="flood extent"),
+    ax.legend(handles=[Patch(facecolor=(0.12, 0.44, 0.82, 0.22), edgecolor=FLOOD_EDGE, hatch="///",
+                             label="flood extent"), *water[:1],
                        Line2D([], [], color="0.25", lw=0.8, label="roads")], loc="upper left", fontsize=8)
     total = float(tracts["evacuees"].sum())
     ax.set_title(f"{scenario_name(build)}: flood extent, evacuees by tract ({total:,.0f} in all), roads")
@@ -341,6 +383,7 @@ def fig_areas(build: Mapping[str, Any]) -> Figure:
     areas.plot(ax=ax, color=colors, edgecolor="white", linewidth=0.4, alpha=0.55)
     rc = cmap(roads["area_id"].to_numpy() % cmap.N)
     _plot_lines(ax, roads, colors=rc, linewidths=0.7)
+    add_water_and_flood(ax, build)
     _frame(ax, areas, roads)
     ax.set_title(f"{scenario_name(build)}: {len(areas)} areas (colour = area) and their road links")
     _map_axes(ax, areas.crs)
@@ -374,8 +417,10 @@ def fig_zones(build: Mapping[str, Any]) -> Figure:
     ax.scatter(xy[~rech, 0], xy[~rech, 1], s=18, color="tab:blue", zorder=5, label=f"zones ({(~rech).sum()})")
     ax.scatter(xy[rech, 0], xy[rech, 1], s=50, color="tab:red", edgecolor="black", zorder=6,
                label=f"recharge sites ({rech.sum()})")
+    layers = add_water_and_flood(ax, build, legend=False) if areas is not None else []
     _frame(ax, zones, *([areas] if areas is not None else []))
-    ax.legend(loc="upper left", fontsize=8)
+    handles, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=handles + layers, loc="upper left", fontsize=8)
     ax.set_title(f"{scenario_name(build)}: {len(zones)} zones, {int(undirected.sum())} zone links, "
                  f"{int(rech.sum())} recharge sites")
     _map_axes(ax, zones.crs)
@@ -432,11 +477,6 @@ def _ecdf(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.r_[v[:1], v], np.r_[0.0, np.arange(1, v.size + 1) / max(v.size, 1)]
 
 
-def _linestyle(i: int) -> str:
-    """Solid, dashed, dotted: strategies stay distinguishable where their curves overlap."""
-    return ("-", "--", ":", "-.")[i % 4]
-
-
 def fig_missions(build: Mapping[str, Any]) -> Figure:
     """Number of missions and the CDF of mission durations per strategy (paper Fig. "mission duration")."""
     plans = _table(build, "plans", ["strategy", "drone", "step", "action", "battery_after"])
@@ -455,7 +495,7 @@ def fig_missions(build: Mapping[str, Any]) -> Figure:
         d = m.loc[m["strategy"].astype(str) == s, "steps"].to_numpy()
         if d.size:
             v, p = _ecdf(d)
-            ax1.step(v, p, where="post", color=_color(s, i), lw=1.8, ls=_linestyle(i),
+            ax1.step(v, p, where="post", color=_color(s, i), lw=1.8, ls=_linestyle(s, i),
                      label=f"{_label(s)} (mean {d.mean():.1f} steps)")
     ax1.xaxis.set_major_locator(mpl.ticker.MaxNLocator(integer=True))
     ax1.set_xlabel(f"mission duration (steps of {minutes:g} min)")
@@ -468,113 +508,368 @@ def fig_missions(build: Mapping[str, Any]) -> Figure:
     return fig
 
 
+def _land_and_water(build: Mapping[str, Any]) -> tuple[Any, Any]:
+    """(land, water) to draw: land = the union of the areas (they partition the study region's
+    land once clipped, see :func:`pipeline.coverage.areas.area_polygons`), water = the rest of the
+    box the published layers span.  A build whose areas cover the whole region has no water."""
+    areas = _table(build, "areas", ["geometry"])
+    land = shapely.union_all(np.asarray(areas.geometry.values))
+    layers = [build[n] for n in ("areas", "tracts", "flood", "roads") if n in build and not build[n].empty]
+    b = np.array([g.total_bounds for g in layers])
+    box = shapely.box(b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max())
+    water = shapely.difference(box, land)
+    if water.is_empty or water.area < 1e-3 * box.area:
+        water = None
+    return land, water
+
+
+def add_water_and_flood(ax: Axes, build: Mapping[str, Any], *, legend: bool = True) -> list[Any]:
+    """Open water (pale blue-grey, under everything) and the flood outline (dark blue, on top)
+    on a map; returns the legend handles drawn (a legend is added in the upper left if asked)."""
+    handles: list[Any] = []
+    _, water = _land_and_water(build)
+    if water is not None:
+        gpd.GeoSeries([water]).plot(ax=ax, facecolor=WATER_COLOR, edgecolor="none", zorder=0)
+        handles.append(Patch(facecolor=WATER_COLOR, edgecolor="none", label="open water"))
+    flood = build.get("flood")
+    if flood is not None and not flood.empty:
+        flood.boundary.plot(ax=ax, color=FLOOD_EDGE, linewidth=1.0, zorder=6)
+        handles.append(Line2D([], [], color=FLOOD_EDGE, lw=1.2, label="flood outline"))
+    if legend and handles:
+        ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.8)
+    return handles
+
+
 # ============================================================================ 3. coverage
 def fig_total_throughput(build: Mapping[str, Any]) -> Figure:
     """Total throughput Σ_a throughput_mbps(a,k) per step, per strategy (paper Fig. "thp")."""
     service = _table(build, "service", ["strategy", "step", "throughput_mbps"])
     h = _step_hours(build)
     fig, ax = _subplots(figsize=(7, 4), layout="constrained")
-    for i, s in enumerate(strategies(build)):
+    for i, s in enumerate(served_strategies(build)):
         tot = service[service["strategy"].astype(str) == s].groupby("step")["throughput_mbps"].sum().sort_index()
-        ax.plot(tot.index.to_numpy() * h, tot.to_numpy(), color=_color(s, i), lw=1.5, ls=_linestyle(i),
+        ax.plot(tot.index.to_numpy() * h, tot.to_numpy(), color=_color(s, i), lw=1.5, ls=_linestyle(s, i),
                 label=f"{_label(s)} (mean {tot.mean():,.0f} Mbit/s)")
     ax.set_xlabel("time since the start (h)")
     ax.set_ylabel("total throughput (Mbit/s)")
     ax.set_title(f"{scenario_name(build)}: total throughput per step")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     return fig
 
 
-def fig_area_throughput_map(build: Mapping[str, Any], strategy: str = "baseline") -> Figure:
-    """Per-area throughput x_a = Σ_k throughput(a,k) under ``strategy`` (paper: lighter = higher)."""
+def _area_values(build: Mapping[str, Any], strategy: str) -> gpd.GeoDataFrame:
     areas = _table(build, "areas", ["area_id", "geometry"])
     service = _table(build, "service", ["strategy", "area_id", "step", "throughput_mbps"])
     x = area_throughput(service, strategy)
-    gdf = areas.assign(x_mbps=areas["area_id"].map(x).fillna(0.0).astype(float))
+    return areas.assign(x_mbps=areas["area_id"].map(x).fillna(0.0).astype(float))
+
+
+def fig_area_throughput_map(build: Mapping[str, Any], strategy: str = "baseline") -> Figure:
+    """Per-area throughput x_a = Σ_k throughput(a,k) under ``strategy`` (paper: lighter = higher).
+
+    cividis (colour-blind safe), one scale for every strategy of the build (the largest x_a
+    of any strategy), so the maps of two strategies compare by eye; water and the flood outline.
+    """
+    gdf = _area_values(build, strategy)
+    service = _table(build, "service", ["strategy", "area_id", "throughput_mbps"])
+    vmax = float(service.groupby([service["strategy"].astype(str), "area_id"])["throughput_mbps"].sum().max())
+    norm = mcolors.Normalize(vmin=0.0, vmax=vmax if np.isfinite(vmax) and vmax > 0 else 1.0)
     fig, ax = _subplots(figsize=(8, 7), layout="constrained")
-    gdf.plot(ax=ax, column="x_mbps", cmap="viridis", edgecolor="0.5", linewidth=0.2, legend=True,
-             legend_kwds={"label": "Σ_k throughput (Mbit/s × steps)", "shrink": 0.7})
+    gdf.plot(ax=ax, column="x_mbps", cmap="cividis", norm=norm, edgecolor="0.5", linewidth=0.2, zorder=1)
+    fig.colorbar(mpl.cm.ScalarMappable(norm=norm, cmap="cividis"), ax=ax, shrink=0.7,
+                 label="Σ_k throughput(a,k)\n(Mbit/s × steps; one scale for all strategies)")
+    add_water_and_flood(ax, build)
     _frame(ax, gdf)
-    ax.set_title(f"{scenario_name(build)}: per-area throughput, strategy {strategy} ({_label(strategy)})")
-    _map_axes(ax, areas.crs)
+    ax.set_title(f"{scenario_name(build)}: per-area throughput, {_label(strategy)} ({strategy})")
+    _map_axes(ax, gdf.crs)
     return fig
 
 
-def fig_throughput_change_map(build: Mapping[str, Any], strategy: str | None = None,
-                              reference: str = "baseline") -> Figure:
-    """Change of per-area throughput from ``reference`` to ``strategy`` (paper red/green map).
+def change_norm(delta: np.ndarray) -> mcolors.SymLogNorm:
+    """A symmetric-log norm centred at 0 for a change map: ±the largest |Δ|, linear within
+    the 10th percentile of the non-zero |Δ| (so a change of a few units is as visible as a
+    change of thousands; a linear ±14,000 scale made 31 worse areas look unchanged)."""
+    d = np.abs(np.asarray(delta, dtype=float))
+    d = d[np.isfinite(d) & (d > 0)]
+    lim = float(d.max()) if d.size else 1.0
+    thresh = float(np.quantile(d, 0.1, method="lower")) if d.size else 1.0
+    thresh = min(max(thresh, lim * 1e-6), lim)
+    return mcolors.SymLogNorm(linthresh=thresh, linscale=0.5, vmin=-lim, vmax=lim, base=10)
 
-    ``strategy`` defaults to :func:`optimised_strategy` (exact if present, else relaxed).
-    RdYlGn, centred at 0: red = worse, green = better.
+
+def change_ticks(norm: mcolors.SymLogNorm) -> np.ndarray:
+    """Colorbar ticks of a change map: 0, ±the linear threshold, ±each power of ten above it, ±the limit."""
+    lim, t = float(norm.vmax), float(norm.linthresh)
+    decades = 10.0 ** np.arange(math.ceil(math.log10(t)), math.floor(math.log10(lim)) + 1)
+    pos = np.unique(np.r_[t, decades[(decades > 1.5 * t) & (decades < lim / 1.5)], lim])
+    return np.r_[-pos[::-1], 0.0, pos]
+
+
+#: the change maps' diverging colour map: orange = worse, purple = better (colour-blind safe)
+CHANGE_CMAP = "PuOr"
+
+
+def fig_throughput_change_map(build: Mapping[str, Any], strategy: str | None = None,
+                              reference: str | None = None) -> Figure:
+    """Change of per-area throughput from ``reference`` to ``strategy`` (the paper's red/green map).
+
+    ``strategy`` defaults to :func:`optimised_strategy`, ``reference`` to
+    :func:`reference_strategy` (baseline, else stay).  Colours: :data:`CHANGE_CMAP` (PuOr,
+    orange = worse, white = unchanged, purple = better) on :func:`change_norm`'s symmetric-log
+    scale; water and the flood outline.
     """
     strategy = strategy or optimised_strategy(build)
+    reference = reference or reference_strategy(build)
+    if reference is None:
+        raise InputError("no reference strategy (baseline or stay) with service rows", field="service.strategy")
     areas = _table(build, "areas", ["area_id", "geometry"])
     service = _table(build, "service", ["strategy", "area_id", "step", "throughput_mbps"])
     delta = area_throughput(service, strategy).sub(area_throughput(service, reference), fill_value=0.0)
     gdf = areas.assign(delta_mbps=areas["area_id"].map(delta).fillna(0.0).astype(float))
-    lim = float(np.abs(gdf["delta_mbps"]).max()) or 1.0
-    norm = mcolors.TwoSlopeNorm(vmin=-lim, vcenter=0.0, vmax=lim)
-    fig, ax = _subplots(figsize=(8, 7), layout="constrained")
-    gdf.plot(ax=ax, column="delta_mbps", cmap="RdYlGn", norm=norm, edgecolor="0.5", linewidth=0.2)
-    fig.colorbar(mpl.cm.ScalarMappable(norm=norm, cmap="RdYlGn"), ax=ax, shrink=0.7,
-                 label=f"Δ Σ_k throughput, {strategy} − {reference} (Mbit/s × steps)")
+    norm = change_norm(gdf["delta_mbps"].to_numpy())
+    fig, ax = _subplots(figsize=(8.4, 7), layout="constrained")
+    gdf.plot(ax=ax, column="delta_mbps", cmap=CHANGE_CMAP, norm=norm, edgecolor="0.55", linewidth=0.2, zorder=1)
+    cb = fig.colorbar(mpl.cm.ScalarMappable(norm=norm, cmap=CHANGE_CMAP), ax=ax, shrink=0.7, pad=0.02,
+                      ticks=change_ticks(norm))
+    cb.ax.yaxis.set_major_formatter(mpl.ticker.FuncFormatter(lambda v, _: f"{v:,.3g}"))
+    cb.set_label(f"Δ Σ_k throughput, {strategy} − {reference}\n(Mbit/s × steps, symmetric log; "
+                 f"linear within ±{norm.linthresh:.3g})", fontsize=8)
     better = int((gdf["delta_mbps"] > 0).sum())
     worse = int((gdf["delta_mbps"] < 0).sum())
+    add_water_and_flood(ax, build)
     _frame(ax, gdf)
-    ax.set_title(f"{scenario_name(build)}: {reference} → {strategy}: {better} areas better, {worse} worse")
+    ax.set_title(f"{scenario_name(build)}: {reference} → {strategy}: {better} areas better (purple), "
+                 f"{worse} worse (orange)", fontsize=10)
     _map_axes(ax, areas.crs)
     return fig
 
 
+def _metric_values(build: Mapping[str, Any], metric: str) -> dict[str, float]:
+    """{strategy: value} of one metric (strategies without that row are absent)."""
+    if "metrics" not in build:
+        return {}
+    m = build["metrics"]
+    m = m[m["metric"].astype(str) == metric]
+    return {str(s): float(v) for s, v in zip(m["strategy"], m["value"].to_numpy(dtype=float))}
+
+
+def jain_from_service(build: Mapping[str, Any], strategy: str) -> float:
+    """The contract's Jain index of one strategy recomputed from ``service`` (areas with vehicles)."""
+    veh = _table(build, "vehicles", ["area_id", "vehicles"])
+    with_vehicles = veh.groupby("area_id")["vehicles"].max() > 0
+    x = area_throughput(_table(build, "service"), strategy).reindex(with_vehicles.index, fill_value=0.0)
+    return float(jain_index(x[with_vehicles].to_numpy()))
+
+
 def fig_jain(build: Mapping[str, Any]) -> Figure:
-    """Jain's index per strategy (``metrics.parquet``) beside the paper's 0.34 / 0.40."""
-    metrics = _table(build, "metrics", ["strategy", "metric", "value"])
-    m = metrics[metrics["metric"].astype(str) == "jain_index"]
-    got = dict(zip(m["strategy"].astype(str), m["value"].to_numpy(dtype=float)))
-    strats = [s for s in strategies(build) if s in got] + sorted(set(got) - set(strategies(build)))
+    """Jain's index per strategy (``metrics.parquet``) beside the paper's 0.34 / 0.40.
+
+    A strategy without a ``jain_index`` row gets the value recomputed from ``service``
+    (hatched, "from service").  ``jain_index_per_vehicle`` (Jain of Σ_k throughput / Σ_k N),
+    where the build reports it, is the diamond.
+    """
+    got = _metric_values(build, "jain_index")
+    per_vehicle = _metric_values(build, "jain_index_per_vehicle")
+    served = set(served_strategies(build))
+    strats = _ordered(set(got) | served)
+    vals, derived = [], []
+    for s in strats:
+        derived.append(s not in got)
+        vals.append(got[s] if s in got else jain_from_service(build, s))
     x = np.arange(len(strats))
-    fig, ax = _subplots(figsize=(6, 4), layout="constrained")
-    ax.bar(x - 0.2, [got[s] for s in strats], 0.4, color=[_color(s, i) for i, s in enumerate(strats)],
-           label=f"this build ({scenario_name(build)})")
+    fig, ax = _subplots(figsize=(1.2 * len(strats) + 3.5, 4), layout="constrained")
+    for xi, s, v, d in zip(x, strats, vals, derived):
+        ax.bar(xi - 0.2, v, 0.4, color=_color(s, xi), hatch="xx" if d else None, edgecolor="black" if d else None)
+        ax.text(xi - 0.2, v, f"{v:.2f}" + ("*" if d else ""), ha="center", va="bottom", fontsize=9)
     paper = [PAPER["jain_index"].get(s, np.nan) for s in strats]
     ax.bar(x + 0.2, paper, 0.4, color="white", edgecolor="black", hatch="//", label="paper")
-    for xi, v in zip(x, [got[s] for s in strats]):
-        ax.text(xi - 0.2, v, f"{v:.2f}", ha="center", va="bottom", fontsize=9)
     for xi, v in zip(x, paper):
         if np.isfinite(v):
             ax.text(xi + 0.2, v, f"{v:.2f}", ha="center", va="bottom", fontsize=9)
+    pv = [(xi, per_vehicle[s]) for xi, s in zip(x, strats) if s in per_vehicle]
+    if pv:
+        ax.plot([p[0] - 0.2 for p in pv], [p[1] for p in pv], "D", color="black", ms=6, ls="none",
+                label="per-vehicle Jain (jain_index_per_vehicle)")
+    handles, _ = ax.get_legend_handles_labels()
+    handles.insert(0, Patch(facecolor="0.6", label=f"this build ({scenario_name(build)})"))
+    if any(derived):
+        handles.append(Patch(facecolor="white", edgecolor="black", hatch="xx",
+                             label="* no metrics row: from service.parquet"))
     ax.set_xticks(x, [_label(s) for s in strats])
-    ax.set_ylim(0, 1.1)
+    ax.set_ylim(0, 1.15)
     ax.set_ylabel("Jain's fairness index")
-    ax.legend(loc="upper left")
+    ax.legend(handles=handles, loc="upper left", fontsize=8)
     ax.set_title(f"{scenario_name(build)}: Jain's index of per-area throughput")
     return fig
 
 
-def fig_per_vehicle_avg(build: Mapping[str, Any]) -> Figure:
-    """Distribution (CDF) of μ̄(a,k), the per-vehicle average throughput, per strategy.
+def weighted_quantile(values: np.ndarray, weights: np.ndarray, q: float) -> float:
+    """The q-quantile of ``values`` weighted by ``weights`` (inverted CDF: the smallest value
+    whose cumulative weight reaches q of the total); NaN when the weights sum to 0."""
+    v, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
+    order = np.argsort(v, kind="stable")
+    cw = np.cumsum(w[order])
+    if cw.size == 0 or cw[-1] <= 0:
+        return float("nan")
+    i = int(np.searchsorted(cw, q * cw[-1] * (1 - 1e-12), side="left"))
+    return float(v[order][min(i, v.size - 1)])
 
-    Over the (area, step) pairs where μ̄ is defined (``per_vehicle_avg_mbps`` not null).
+
+def _weighted_steps(values: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted values and their cumulative weight share: the points of a weighted profile/CDF."""
+    order = np.argsort(values, kind="stable")
+    v, w = values[order], weights[order]
+    return v, np.cumsum(w) / w.sum()
+
+
+def _symlog_threshold(values: np.ndarray) -> float:
+    """A linear threshold for a symlog axis: the power of ten at or below the smallest positive value."""
+    pos = values[np.isfinite(values) & (values > 0)]
+    return float(10.0 ** math.floor(math.log10(pos.min()))) if pos.size else 1.0
+
+
+def fig_per_vehicle_avg(build: Mapping[str, Any]) -> Figure:
+    """CDF of μ̄(a,k), the per-vehicle average throughput, per strategy, weighted by N(a,k).
+
+    Over the (area, step) pairs where μ̄ is defined (``per_vehicle_avg_mbps`` not null), each
+    weighted by its vehicles N(a,k): the y axis is the share of vehicle-steps, so a corner of an
+    area crossed by 0.005 vehicles no longer stretches the curve past 10^4 Mbit/s.
     """
-    service = _table(build, "service", ["strategy", "per_vehicle_avg_mbps"])
+    service = _table(build, "service", ["strategy", "vehicles", "per_vehicle_avg_mbps"])
     H = parameter(build, "window_steps", "?")
     fig, ax = _subplots(figsize=(7, 4), layout="constrained")
-    for i, s in enumerate(strategies(build)):
-        v = service.loc[service["strategy"].astype(str) == s, "per_vehicle_avg_mbps"]
-        v = v.to_numpy(dtype=float, na_value=np.nan)
-        v = v[np.isfinite(v)]
-        if v.size:
-            xs, ps = _ecdf(v)
-            ax.step(xs, ps, where="post", color=_color(s, i), lw=1.6, ls=_linestyle(i),
-                    label=f"{_label(s)} (median {np.median(v):.3g}, min {v.min():.3g} Mbit/s)")
-    ax.set_xscale("symlog", linthresh=0.01)
+    lo = []
+    for i, s in enumerate(served_strategies(build)):
+        rows = service[service["strategy"].astype(str) == s]
+        v = rows["per_vehicle_avg_mbps"].to_numpy(dtype=float, na_value=np.nan)
+        w = rows["vehicles"].to_numpy(dtype=float)
+        ok = np.isfinite(v) & (w > 0)
+        if ok.any():
+            xs, ps = _weighted_steps(v[ok], w[ok])
+            lo.append(xs)
+            med = weighted_quantile(v[ok], w[ok], 0.5)
+            ax.step(np.r_[xs[:1], xs], np.r_[0.0, ps], where="post", color=_color(s, i), lw=1.6,
+                    ls=_linestyle(s, i), label=f"{_label(s)} (weighted median {med:.3g} Mbit/s)")
+    ax.set_xscale("symlog", linthresh=_symlog_threshold(np.concatenate(lo)) if lo else 1.0)
     ax.set_xlabel("μ̄(a,k): per-vehicle average throughput (Mbit/s)")
-    ax.set_ylabel("CDF over (area, step) with vehicles")
+    ax.set_ylabel("CDF: share of vehicle-steps\n(each (a,k) weighted by N(a,k))")
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
-    ax.set_title(f"{scenario_name(build)}: distribution of μ̄ (window H = {H} steps)")
+    ax.set_title(f"{scenario_name(build)}: distribution of μ̄ over vehicles (window H = {H} steps)")
+    return fig
+
+
+# ============================================================================ 4. μ̄ over the horizon (leximin)
+def planning_instance(build: Mapping[str, Any]) -> Instance:
+    """The published build's T(a,z), N(a,k), zones, links, D, B, H as an
+    :class:`~pipeline.planning.instance.Instance` (the contract's servable rule and μ̄ live there)."""
+    areas = build.get("areas")
+    try:
+        return Instance.from_tables(
+            _table(build, "zones", ["zone_id", "is_recharge"]),
+            _table(build, "zone_links", ["from_zone", "to_zone"]),
+            _table(build, "throughput", ["area_id", "zone_id", "throughput_mbps"]),
+            _table(build, "vehicles", ["area_id", "step", "vehicles"]),
+            drones=int(parameter(build, "drones", 1)), battery_steps=_battery_steps(build),
+            window_steps=int(parameter(build, "window_steps", 1)),
+            n_areas=len(areas) if areas is not None else None,
+        )
+    except InstanceError as exc:
+        raise InputError(f"the build's tables do not make a planning instance: {exc}", field="manifest") from None
+
+
+def servable_mubar(build: Mapping[str, Any], instance: Instance | None = None) -> pd.DataFrame:
+    """μ̄(a,k) of every strategy on the contract's servable (a,k) pairs.
+
+    μ̄ (eq. 9) recomputed from ``service.throughput_mbps`` by
+    :meth:`~pipeline.planning.instance.Instance.mubar_mbps`, on the pairs of
+    :meth:`~pipeline.planning.instance.Instance.servable`.  Columns ``strategy``,
+    ``area_id``, ``step``, ``vehicles`` (N(a,k)), ``mubar_mbps``; one row per (strategy,
+    servable pair), sorted by (strategy, area_id, step).
+    """
+    inst = instance or planning_instance(build)
+    service = _table(build, "service", ["strategy", "area_id", "step", "throughput_mbps"])
+    A, K = inst.N.shape
+    a_idx, k_idx = np.nonzero(inst.servable())
+    parts = []
+    for s in served_strategies(build):
+        rows = service[service["strategy"].astype(str) == s]
+        thr = np.zeros((A, K))
+        ok = (rows["step"].to_numpy() < K) & (rows["area_id"].to_numpy() < A)
+        thr[rows["area_id"].to_numpy()[ok], rows["step"].to_numpy()[ok]] = rows["throughput_mbps"].to_numpy()[ok]
+        mb = inst.mubar_mbps(thr)
+        parts.append(pd.DataFrame({"strategy": s, "area_id": a_idx.astype(np.int32), "step": k_idx.astype(np.int32),
+                                   "vehicles": inst.N[a_idx, k_idx], "mubar_mbps": mb[a_idx, k_idx]}))
+    cols = ["strategy", "area_id", "step", "vehicles", "mubar_mbps"]
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=cols)
+
+
+def smallest_sum(mubar: np.ndarray, share: float) -> float:
+    """S_m: the sum of the m smallest μ̄ over the servable pairs, m = ⌈share · pairs⌉ (issue 18)."""
+    v = np.sort(np.asarray(mubar, dtype=float))
+    return float(v[: max(1, math.ceil(share * v.size))].sum()) if v.size else float("nan")
+
+
+def fig_mubar_profile(build: Mapping[str, Any], pairs: pd.DataFrame | None = None) -> Figure:
+    """The sorted μ̄ profile of each strategy (the leximin picture).
+
+    The servable pairs (a,k) of each strategy sorted by μ̄(a,k), smallest first; the x axis is
+    the cumulative share of vehicle-steps (each pair weighted by N(a,k)), the y axis μ̄ on a
+    symmetric-log scale.  Leximin prefers the curve that is higher at its left end (the first
+    level, the paper's eq. (10), is its very first value).
+    """
+    pairs = servable_mubar(build) if pairs is None else pairs
+    fig, ax = _subplots(figsize=(7.5, 4.5), layout="constrained")
+    for i, s in enumerate(_ordered(set(pairs["strategy"].astype(str)))):
+        p = pairs[pairs["strategy"].astype(str) == s]
+        v, w = p["mubar_mbps"].to_numpy(dtype=float), p["vehicles"].to_numpy(dtype=float)
+        if not v.size or w.sum() <= 0:
+            continue
+        vs, cw = _weighted_steps(v, w)
+        ax.step(np.r_[0.0, cw], np.r_[vs, vs[-1]], where="post", color=_color(s, i), lw=1.6, ls=_linestyle(s, i),
+                label=f"{_label(s)}: min {vs[0]:.3g}, p10 {weighted_quantile(v, w, 0.1):.3g}, "
+                      f"p50 {weighted_quantile(v, w, 0.5):.3g}")
+    ax.set_yscale("symlog", linthresh=_symlog_threshold(pairs["mubar_mbps"].to_numpy(dtype=float)))
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("cumulative share of vehicle-steps (servable pairs (a,k) sorted by μ̄, weighted by N(a,k))",
+                  fontsize=8)
+    ax.set_ylabel("μ̄(a,k) (Mbit/s per vehicle)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="upper left", fontsize=8, title="μ̄ (Mbit/s), vehicle-weighted", title_fontsize=8)
+    ax.set_title(f"{scenario_name(build)}: sorted μ̄ profile per strategy (leximin order)")
+    return fig
+
+
+def min_mubar_per_step(pairs: pd.DataFrame) -> pd.DataFrame:
+    """min over areas of μ̄(a,k) per (strategy, step), over the servable pairs: one column per strategy."""
+    wide = pairs.groupby([pairs["strategy"].astype(str), "step"])["mubar_mbps"].min().unstack(0)
+    return wide.reindex(columns=_ordered(set(wide.columns))).sort_index()
+
+
+def fig_min_mubar_per_step(build: Mapping[str, Any], pairs: pd.DataFrame | None = None) -> Figure:
+    """Per step k, the minimum of μ̄(a,k) over the areas a with (a,k) servable, per strategy.
+
+    The paper's objective (eq. 10) is the lowest point of each curve; the rest of the curve is
+    what eq. (10) leaves undecided and leximin decides.  Steps without a servable pair are gaps.
+    """
+    pairs = servable_mubar(build) if pairs is None else pairs
+    wide = min_mubar_per_step(pairs)
+    h = _step_hours(build)
+    fig, ax = _subplots(figsize=(7.5, 4.2), layout="constrained")
+    for i, s in enumerate(wide.columns):
+        y = wide[s].to_numpy(dtype=float)
+        if not np.isfinite(y).any():
+            continue
+        ax.plot(wide.index.to_numpy() * h, y, color=_color(s, i), lw=1.4, ls=_linestyle(s, i),
+                label=f"{_label(s)} (eq. 10: {np.nanmin(y):.3g})")
+    ax.set_yscale("symlog", linthresh=_symlog_threshold(wide.to_numpy(dtype=float).ravel()))
+    ax.set_xlabel("time since the start (h)")
+    ax.set_ylabel("min over areas of μ̄(a,k)\n(Mbit/s per vehicle, servable pairs)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{scenario_name(build)}: per-step minimum μ̄ over areas")
     return fig
 
 
@@ -592,19 +887,37 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Pa
     return path
 
 
+def figure_plan(build: Mapping[str, Any]) -> list[tuple[str, Callable[[], Figure]]]:
+    """(file stem, figure maker) of every figure of a build's report, in report order.
+
+    The build-wide figures of :data:`FIGURES`, then ``area_throughput_<strategy>`` for each
+    strategy with service rows and ``throughput_change_<strategy>`` for each of them but the
+    reference (:func:`reference_strategy`, baseline or stay) against it.
+    """
+    plan: list[tuple[str, Callable[[], Figure]]] = []
+    for stem, name in FIGURES:
+        plan.append((stem, functools.partial(globals()[name], build)))
+    for s in served_strategies(build):
+        plan.append((f"area_throughput_{s}", functools.partial(fig_area_throughput_map, build, s)))
+    ref = reference_strategy(build)
+    for s in compared_strategies(build):
+        plan.append((f"throughput_change_{s}", functools.partial(fig_throughput_change_map, build, s, ref)))
+    return plan
+
+
 def render_figures(build: Mapping[str, Any], out_dir: str | os.PathLike[str],
                    names: Sequence[str] | None = None) -> list[Path]:
-    """Render the figures ``names`` (stems of :data:`FIGURES`; default all) to ``out_dir/<stem>.png``."""
+    """Render the figures ``names`` (stems of :func:`figure_plan`; default all) to ``out_dir/<stem>.png``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    funcs = dict(FIGURES)
-    unknown = sorted(set(names or ()) - set(funcs))
+    plan = figure_plan(build)
+    unknown = sorted(set(names or ()) - {stem for stem, _ in plan})
     if unknown:
-        raise InputError(f"unknown figures {unknown}; figures: {list(funcs)}", field="names")
+        raise InputError(f"unknown figures {unknown}; figures: {[stem for stem, _ in plan]}", field="names")
     paths = []
-    for stem in names or list(funcs):
-        fig = globals()[funcs[stem]](build)
-        paths.append(save_figure(fig, out / f"{stem}.png"))
+    for stem, make in plan:
+        if names is None or stem in names:
+            paths.append(save_figure(make(), out / f"{stem}.png"))
     return paths
 
 

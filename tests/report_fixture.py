@@ -5,9 +5,10 @@ table against the contract) a 3 km × 3 km grid city in UTM 10N (EPSG:32610, San
 Francisco's zone): a flood polygon over its south-west, 9 census tracts, a 7 × 7 grid of
 two-way roads, 6 rectangular areas, 9 zones (2 recharge sites) with links between zones
 at most 1 km apart, throughput from the contract's path-loss formula, a rise-and-fall of
-vehicles over K = 12 ten-minute steps, and two strategies (``baseline``, ``relaxed``)
-with feasible plans (start at a recharge site, travel only over links, recharge only at
-sites, battery never below 0), their allocation, service and metrics, all recomputed here
+vehicles over K = 12 ten-minute steps, and the contract-2 strategies (by default
+``optimized``, ``relaxed``, ``baseline``, ``stay``; ``exact`` on request) with feasible
+plans (start at a recharge site, travel only over links, recharge only at sites, battery
+never below 0), their allocation, service and metrics, all recomputed here
 from the contract's definitions.
 """
 
@@ -152,13 +153,30 @@ _LOOPS = {
         (8, [("travel", 7), ("travel", 4), ("cover", None), ("travel", 5), ("travel", 8), ("recharge", None)]),
         (0, [("travel", 3), ("cover", None), ("cover", None), ("travel", 0), ("recharge", None)]),
     ],
+    "optimized": [
+        (0, [("cover", None), ("travel", 1), ("cover", None), ("travel", 0), ("recharge", None)]),
+        (8, [("travel", 5), ("travel", 4), ("cover", None), ("travel", 5), ("travel", 8), ("recharge", None)]),
+        (0, [("travel", 3), ("cover", None), ("cover", None), ("travel", 0), ("recharge", None)]),
+    ],
+    "stay": [  # the reference: every UAV at its site, covering or recharging there
+        (0, [("cover", None), ("cover", None), ("cover", None), ("cover", None), ("recharge", None)]),
+        (8, [("cover", None), ("cover", None), ("cover", None), ("cover", None), ("recharge", None)]),
+        (0, [("recharge", None), ("recharge", None), ("cover", None), ("cover", None), ("cover", None)]),
+    ],
+    "exact": [
+        (0, [("travel", 1), ("cover", None), ("travel", 0), ("recharge", None)]),
+        (8, [("cover", None), ("travel", 5), ("cover", None), ("travel", 8), ("recharge", None)]),
+        (0, [("travel", 3), ("cover", None), ("travel", 0), ("recharge", None)]),
+    ],
 }
+#: the strategies of the default small build (a real build's, without the small-instance ``exact``)
+STRATEGIES = ("optimized", "relaxed", "baseline", "stay")
 
 
-def _plans() -> pd.DataFrame:
+def _plans(strategies: tuple[str, ...] = STRATEGIES) -> pd.DataFrame:
     rows = []
-    for strategy, loops in _LOOPS.items():
-        for drone, (home, loop) in enumerate(loops):
+    for strategy in strategies:
+        for drone, (home, loop) in enumerate(_LOOPS[strategy]):
             here, battery = home, B
             for k in range(K):
                 action, to = loop[k % len(loop)]
@@ -237,10 +255,10 @@ def _servable(zones, zone_links, throughput, vehicles) -> np.ndarray:
     return serv & (N > 0), N
 
 
-def _metrics(plans, service, zones, zone_links, throughput, vehicles) -> pd.DataFrame:
+def _metrics(plans, service, zones, zone_links, throughput, vehicles, strategies) -> pd.DataFrame:
     servable, N = _servable(zones, zone_links, throughput, vehicles)
     rows = []
-    for s in ("baseline", "relaxed"):
+    for s in strategies:
         p = plans[plans["strategy"] == s].sort_values(["drone", "step"])
         act = p["action"].astype(str).to_numpy().reshape(D, K)
         batt = p["battery_after"].to_numpy().reshape(D, K)
@@ -266,7 +284,7 @@ def _metrics(plans, service, zones, zone_links, throughput, vehicles) -> pd.Data
             "unservable_pairs": float(((N > 0) & ~servable).sum()),
             "unservable_vehicle_steps": float(N[(N > 0) & ~servable].sum()),
         }
-        if s == "relaxed":
+        if s in ("relaxed", "optimized", "exact"):
             ub = max(1.25 * vals["min_avg_per_vehicle_mbps"], 0.05)
             vals |= {"upper_bound": ub, "gap": 1.0 - vals["min_avg_per_vehicle_mbps"] / ub, "solve_seconds": 0.42}
         rows += [(s, k, v) for k, v in vals.items()]
@@ -274,8 +292,10 @@ def _metrics(plans, service, zones, zone_links, throughput, vehicles) -> pd.Data
     return m.astype({"strategy": "string", "metric": "string", "value": float})
 
 
-def small_tables() -> dict[str, pd.DataFrame]:
-    """Every contract table of the small grid city (see the module doc)."""
+def small_tables(strategies: tuple[str, ...] = STRATEGIES, without_metrics: tuple[str, ...] = ()
+                 ) -> dict[str, pd.DataFrame]:
+    """Every contract table of the small grid city (see the module doc), for ``strategies``;
+    the strategies in ``without_metrics`` have plans and service but no ``metrics`` rows."""
     flood = _flood()
     areas = _areas()
     roads = _roads(areas)
@@ -284,10 +304,11 @@ def small_tables() -> dict[str, pd.DataFrame]:
     zone_links = _zone_links(zones)
     throughput = _throughput(areas, zones)
     vehicles = _vehicles(len(areas))
-    plans = _plans()
+    plans = _plans(strategies)
     allocation = _allocation(plans, throughput, vehicles)
-    service = _service(allocation, throughput, vehicles, ["baseline", "relaxed"])
-    metrics = _metrics(plans, service, zones, zone_links, throughput, vehicles)
+    service = _service(allocation, throughput, vehicles, list(strategies))
+    metrics = _metrics(plans, service, zones, zone_links, throughput, vehicles,
+                       [s for s in strategies if s not in without_metrics])
     return {
         "flood": flood, "tracts": _tracts(flood), "roads": roads, "areas": areas, "zones": zones,
         "zone_links": zone_links, "throughput": throughput, "vehicles": vehicles, "plans": plans,
@@ -309,6 +330,7 @@ def small_manifest() -> dict:
     }
 
 
-def make_small_dataset(root: str | Path, name: str = NAME) -> Path:
-    """Publish the small grid city under ``root/name`` and return that folder."""
-    return publish(root, name, small_tables(), small_manifest()).path
+def make_small_dataset(root: str | Path, name: str = NAME, *, strategies: tuple[str, ...] = STRATEGIES,
+                       without_metrics: tuple[str, ...] = ()) -> Path:
+    """Publish the small grid city under ``root/name`` and return that folder (see :func:`small_tables`)."""
+    return publish(root, name, small_tables(strategies, without_metrics), small_manifest()).path
