@@ -73,7 +73,7 @@ WATER_COLOR = "#c9d7e3"
 FLOOD_EDGE = "#0b3d91"
 
 #: the paper's reference-scenario figures ("Reference scenario", "Numerical results")
-PAPER = {
+PAPER: dict[str, Any] = {
     "people_affected": 172_000,
     "drones": 20,
     "battery_steps": 20,
@@ -410,9 +410,9 @@ def fig_zones(build: Mapping[str, Any]) -> Figure:
         areas.plot(ax=ax, facecolor="0.93", edgecolor="0.8", linewidth=0.3)
     blue = undirected & ~from_site
     red = undirected & from_site
-    ax.add_collection(LineCollection(np.stack([xy[f[blue]], xy[t[blue]]], axis=1), colors="tab:blue",
+    ax.add_collection(LineCollection(list(np.stack([xy[f[blue]], xy[t[blue]]], axis=1)), colors="tab:blue",
                                      linewidths=0.6, alpha=0.6, label="zone links"))
-    ax.add_collection(LineCollection(np.stack([xy[f[red]], xy[t[red]]], axis=1), colors="tab:red",
+    ax.add_collection(LineCollection(list(np.stack([xy[f[red]], xy[t[red]]], axis=1)), colors="tab:red",
                                      linewidths=0.9, alpha=0.8, label="links from recharge sites"))
     ax.scatter(xy[~rech, 0], xy[~rech, 1], s=18, color="tab:blue", zorder=5, label=f"zones ({(~rech).sum()})")
     ax.scatter(xy[rech, 0], xy[rech, 1], s=50, color="tab:red", edgecolor="black", zorder=6,
@@ -600,7 +600,7 @@ def change_norm(delta: np.ndarray) -> mcolors.SymLogNorm:
 
 def change_ticks(norm: mcolors.SymLogNorm) -> np.ndarray:
     """Colorbar ticks of a change map: 0, ±the linear threshold, ±each power of ten above it, ±the limit."""
-    lim, t = float(norm.vmax), float(norm.linthresh)
+    lim, t = float(norm.vmax or 1.0), float(norm.linthresh)
     decades = 10.0 ** np.arange(math.ceil(math.log10(t)), math.floor(math.log10(lim)) + 1)
     pos = np.unique(np.r_[t, decades[(decades > 1.5 * t) & (decades < lim / 1.5)], lim])
     return np.r_[-pos[::-1], 0.0, pos]
@@ -680,7 +680,7 @@ def fig_jain(build: Mapping[str, Any]) -> Figure:
     x = np.arange(len(strats))
     fig, ax = _subplots(figsize=(1.2 * len(strats) + 3.5, 4), layout="constrained")
     for xi, s, v, d in zip(x, strats, vals, derived):
-        ax.bar(xi - 0.2, v, 0.4, color=_color(s, xi), hatch="xx" if d else None, edgecolor="black" if d else None)
+        ax.bar(xi - 0.2, v, 0.4, color=_color(s, int(xi)), hatch="xx" if d else None, edgecolor="black" if d else None)
         ax.text(xi - 0.2, v, f"{v:.2f}" + ("*" if d else ""), ha="center", va="bottom", fontsize=9)
     paper = [PAPER["jain_index"].get(s, np.nan) for s in strats]
     ax.bar(x + 0.2, paper, 0.4, color="white", edgecolor="black", hatch="//", label="paper")
@@ -729,6 +729,15 @@ def _symlog_threshold(values: np.ndarray) -> float:
     return float(10.0 ** math.floor(math.log10(pos.min()))) if pos.size else 1.0
 
 
+def _log_scale(values: np.ndarray) -> tuple[str, dict[str, float]]:
+    """("log", {}) when every finite value is positive, else ("symlog", {"linthresh": ...}) so zeros show."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size and (v > 0).all():
+        return "log", {}
+    return "symlog", {"linthresh": _symlog_threshold(v)}
+
+
 def fig_per_vehicle_avg(build: Mapping[str, Any]) -> Figure:
     """CDF of μ̄(a,k), the per-vehicle average throughput, per strategy, weighted by N(a,k).
 
@@ -751,7 +760,8 @@ def fig_per_vehicle_avg(build: Mapping[str, Any]) -> Figure:
             med = weighted_quantile(v[ok], w[ok], 0.5)
             ax.step(np.r_[xs[:1], xs], np.r_[0.0, ps], where="post", color=_color(s, i), lw=1.6,
                     ls=_linestyle(s, i), label=f"{_label(s)} (weighted median {med:.3g} Mbit/s)")
-    ax.set_xscale("symlog", linthresh=_symlog_threshold(np.concatenate(lo)) if lo else 1.0)
+    scale, kw = _log_scale(np.concatenate(lo) if lo else np.zeros(1))
+    ax.set_xscale(scale, **kw)
     ax.set_xlabel("μ̄(a,k): per-vehicle average throughput (Mbit/s)")
     ax.set_ylabel("CDF: share of vehicle-steps\n(each (a,k) weighted by N(a,k))")
     ax.set_ylim(0, 1.02)
@@ -831,7 +841,8 @@ def fig_mubar_profile(build: Mapping[str, Any], pairs: pd.DataFrame | None = Non
         ax.step(np.r_[0.0, cw], np.r_[vs, vs[-1]], where="post", color=_color(s, i), lw=1.6, ls=_linestyle(s, i),
                 label=f"{_label(s)}: min {vs[0]:.3g}, p10 {weighted_quantile(v, w, 0.1):.3g}, "
                       f"p50 {weighted_quantile(v, w, 0.5):.3g}")
-    ax.set_yscale("symlog", linthresh=_symlog_threshold(pairs["mubar_mbps"].to_numpy(dtype=float)))
+    scale, kw = _log_scale(pairs["mubar_mbps"].to_numpy(dtype=float))
+    ax.set_yscale(scale, **kw)
     ax.set_xlim(0, 1)
     ax.set_xlabel("cumulative share of vehicle-steps (servable pairs (a,k) sorted by μ̄, weighted by N(a,k))",
                   fontsize=8)
@@ -864,7 +875,8 @@ def fig_min_mubar_per_step(build: Mapping[str, Any], pairs: pd.DataFrame | None 
             continue
         ax.plot(wide.index.to_numpy() * h, y, color=_color(s, i), lw=1.4, ls=_linestyle(s, i),
                 label=f"{_label(s)} (eq. 10: {np.nanmin(y):.3g})")
-    ax.set_yscale("symlog", linthresh=_symlog_threshold(wide.to_numpy(dtype=float).ravel()))
+    scale, kw = _log_scale(wide.to_numpy(dtype=float).ravel())
+    ax.set_yscale(scale, **kw)
     ax.set_xlabel("time since the start (h)")
     ax.set_ylabel("min over areas of μ̄(a,k)\n(Mbit/s per vehicle, servable pairs)")
     ax.grid(alpha=0.3, which="both")
@@ -925,7 +937,7 @@ def _fmt(v: Any) -> str:
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return "–"
     if isinstance(v, float | np.floating):
-        return f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.4g}"
+        return f"{float(v):,.0f}" if abs(float(v)) >= 1000 else f"{float(v):.4g}"
     return f"{v:,}" if isinstance(v, int | np.integer) else str(v)
 
 

@@ -144,3 +144,47 @@ def test_vehicles_per_area_sums_and_layout():
         areas.vehicles_per_area(link_veh, labels + 2, 10)
     with pytest.raises(InputError, match="link_vehicles"):
         areas.vehicles_per_area(-link_veh - 1, labels, 10)
+
+
+# ---------------------------------------------------------------------------- clipped to land (16.4)
+def test_area_polygons_partition_the_land_not_the_water():
+    # a bay over the east arm of the L and a pond with a dry islet in its middle
+    bay = shapely.box(2800, -100, 4100, 1600)
+    pond = shapely.box(300, 2000, 1200, 2800).difference(shapely.box(700, 2350, 800, 2450))
+    water = shapely.union_all([bay, pond])
+    land = REGION.difference(water)
+    islet = shapely.box(700, 2350, 800, 2450)
+    xy, length = _links()
+    dry = ~shapely.intersects_xy(water.buffer(1.0), xy[:, 0], xy[:, 1])
+    dry &= ~shapely.intersects_xy(islet.buffer(1.0), xy[:, 0], xy[:, 1])  # no road on the islet
+    xy, length = xy[dry], length[dry]
+    labels = areas.kmeans_areas(xy, length, 30)
+    gdf = areas.area_polygons(xy, labels, REGION, link_length_m=length, water=water)
+    assert (gdf.geom_type == "Polygon").all() and len(gdf) == 30
+    geoms = np.asarray(gdf.geometry.values)
+    # nothing over the water; the areas partition the land less the islet the pond cuts off
+    assert shapely.area(shapely.intersection(geoms, water)).max() < 1e-6
+    _assert_partition(gdf, land.difference(islet))
+    assert gdf["road_length_m"].sum() == pytest.approx(length.sum())
+    # without the water the same links' areas reach over the bay
+    wet = areas.area_polygons(xy, labels, REGION, link_length_m=length)
+    assert shapely.area(shapely.intersection(np.asarray(wet.geometry.values), water)).sum() == pytest.approx(
+        REGION.intersection(water).area, rel=1e-6)
+
+
+def test_an_area_over_the_water_only_keeps_its_cells_there():
+    # a strip 3 × 1 with water over its east third; sites at x = 0.5, 1.5 (land) and 2.6 (a
+    # bridge): Voronoi cuts at x = 1 and 2.05; area 1 ends at the shore, area 2 keeps its
+    # cell over the water, so no area is empty and none overlaps another
+    region = shapely.box(0, 0, 3, 1)
+    water = shapely.box(2, 0, 3, 1)
+    xy = np.array([[0.5, 0.5], [1.5, 0.5], [2.6, 0.5]])
+    gdf = areas.area_polygons(xy, np.array([0, 1, 2]), region, water=water)
+    assert gdf.geometry.iloc[0].equals(shapely.box(0, 0, 1, 1))
+    assert gdf.geometry.iloc[1].equals(shapely.box(1, 0, 2, 1))
+    assert gdf.geometry.iloc[2].normalize().equals(shapely.box(2.05, 0, 3, 1).normalize())
+    with pytest.raises(InputError, match="all open water"):
+        areas.area_polygons(xy, np.array([0, 1, 2]), region, water=region.buffer(1))
+    # no water (None or empty): the region, as before
+    same = areas.area_polygons(xy, np.array([0, 1, 2]), region, water=shapely.Polygon())
+    _assert_partition(same, region)

@@ -3,8 +3,9 @@
 The paper ("Reference scenario"): "Using k-means clustering, we divide the topology
 into 500 areas".  Here the topology is the road network: the directed links' midpoints
 are clustered by k-means weighted by link length (:func:`kmeans_areas`); an area's
-polygon is the union of the Voronoi cells of its links' midpoints, clipped to the study
-region, so the areas partition the region (:func:`area_polygons`); N(a,k) sums the
+polygon is the union of the Voronoi cells of its links' midpoints, clipped to the land of
+the study region (the region less its open water), so the areas partition the land
+(:func:`area_polygons`); N(a,k) sums the
 time-average vehicles on an area's links (:func:`vehicles_per_area`).
 """
 
@@ -138,8 +139,18 @@ def area_polygons(
     *,
     link_length_m=None,
     crs=None,
+    water: BaseGeometry | None = None,
 ) -> gpd.GeoDataFrame:
-    """The contract's ``areas`` table: one Polygon per area, partitioning ``region``.
+    """The contract's ``areas`` table: one Polygon per area, partitioning the land of ``region``.
+
+    The land is ``region`` less ``water`` (the open water the hazard stage finds: a bay
+    is no area, so a map of the areas never paints the bay with the brightest cell).
+    With ``water`` given, three rules keep the contract's one Polygon per area: an area
+    whose links all lie over the water (a bridge) keeps its cells over the water, inside
+    ``region``; a piece of land cut off by the water from every other area (an islet, a
+    pier end, a cell of the water raster left dry) is left out of its area when that area
+    has a larger piece (the partition then covers the land less those islets); everything
+    else as without water, below.
 
     Each distinct link midpoint gets its Voronoi cell (GEOS, extended past the region's
     envelope); cells are dissolved by area and clipped to ``region``, so the areas
@@ -167,6 +178,7 @@ def area_polygons(
         raise InputError("area ids must be 0..A-1, each used by at least one link",
                          field="area_id")
     region = shapely.make_valid(region)
+    land = _land(region, water)
     uniq, first, _ = _unique_sites(xy)
     site_label = labels[first].astype(np.int64)
     minx, miny, maxx, maxy = region.bounds
@@ -180,9 +192,14 @@ def area_polygons(
         cells = _voronoi_cells(uniq, envelope)
     cell_gdf = gpd.GeoDataFrame({"area_id": site_label}, geometry=cells)
     dissolved = cell_gdf.dissolve(by="area_id", sort=True).geometry
-    clipped = shapely.intersection(dissolved.values, region)
-    parts = _single_polygon_parts(np.asarray(clipped), n_areas)
+    clipped = np.asarray(shapely.intersection(dissolved.values, land))
+    if land is not region:  # an area over the water only (a bridge) keeps its cells over the water
+        dry_less = shapely.is_empty(clipped) | (shapely.area(clipped) <= 0)
+        clipped[dry_less] = shapely.intersection(np.asarray(dissolved.values)[dry_less], region)
+    parts = _single_polygon_parts(clipped, n_areas)
     geoms = [shapely.union_all(parts[a]) if parts[a] else shapely.Polygon() for a in range(n_areas)]
+    if land is not region:  # islets cut off by the water from every other area: left out
+        geoms = [_largest_part(g) for g in geoms]
     empty = [a for a in range(n_areas) if shapely.is_empty(geoms[a])]
     if empty:
         raise InputError(
@@ -211,6 +228,22 @@ def area_polygons(
         final = link_area_ids(xy, labels, out)
         out["road_length_m"] = np.bincount(final, weights=length, minlength=n_areas)
     return out[["area_id", "geometry", "x_m", "y_m", "road_length_m"]]
+
+
+def _land(region: BaseGeometry, water: BaseGeometry | None) -> BaseGeometry:
+    """The region less the open water (``region`` itself, the same object, when there is no water)."""
+    if water is None or shapely.is_empty(water):
+        return region
+    land = shapely.difference(region, shapely.make_valid(water))
+    if land.is_empty or land.area <= 0:
+        raise InputError("the study region is all open water: no land for the areas", field="water")
+    return land
+
+
+def _largest_part(geom: BaseGeometry) -> BaseGeometry:
+    """The largest Polygon of a MultiPolygon (the geometry itself otherwise)."""
+    pieces = [p for p in shapely.get_parts(geom) if isinstance(p, shapely.Polygon)]
+    return max(pieces, key=lambda g: g.area) if len(pieces) > 1 else geom
 
 
 def _single_polygon_parts(clipped: np.ndarray, n_areas: int) -> list[list]:
