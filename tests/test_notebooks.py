@@ -27,8 +27,9 @@ NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 EXPECTED = {
     "01_scenario": ["scenario_map", "areas", "zones", "vehicles"],
     "02_uav_activity": ["spent_time", "missions"],
-    "03_coverage": ["total_throughput", "area_throughput_baseline", "throughput_change", "jain_index",
-                    "per_vehicle_avg"],
+    "03_coverage": ["total_throughput", "area_throughput_baseline", "area_throughput_stay",
+                    "throughput_change_optimized", "throughput_change_stay", "jain_index", "per_vehicle_avg",
+                    "mubar_profile", "min_mubar_per_step"],
 }
 
 
