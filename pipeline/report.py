@@ -511,13 +511,19 @@ def fig_missions(build: Mapping[str, Any]) -> Figure:
 def _land_and_water(build: Mapping[str, Any]) -> tuple[Any, Any]:
     """(land, water) to draw: land = the union of the areas (they partition the study region's
     land once clipped, see :func:`pipeline.coverage.areas.area_polygons`), water = the rest of the
-    box the published layers span.  A build whose areas cover the whole region has no water."""
+    box the published layers span, less strips narrower than 2 % of the box (a build publishes
+    no water table: this is the water as the areas show it).  A build whose areas cover the
+    whole region has no water."""
     areas = _table(build, "areas", ["geometry"])
     land = shapely.union_all(np.asarray(areas.geometry.values))
     layers = [build[n] for n in ("areas", "tracts", "flood", "roads") if n in build and not build[n].empty]
     b = np.array([g.total_bounds for g in layers])
     box = shapely.box(b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max())
-    water = shapely.difference(box, land)
+    # opened by 1 % of the box: the thin wedges between a projected lon/lat region and its
+    # bounding box are not water
+    w = 0.01 * max(b[:, 2].max() - b[:, 0].min(), b[:, 3].max() - b[:, 1].min())
+    water = shapely.difference(box, land).buffer(-w, join_style="mitre").buffer(w, join_style="mitre")
+    water = shapely.intersection(water, box).difference(land)
     if water.is_empty or water.area < 1e-3 * box.area:
         water = None
     return land, water
