@@ -947,6 +947,42 @@ def _fmt(v: Any) -> str:
     return f"{v:,}" if isinstance(v, int | np.integer) else str(v)
 
 
+def mubar_summary_table(build: Mapping[str, Any], pairs: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Per strategy, over the servable pairs: eq. (10)'s min μ̄, the vehicle-weighted p10 / p50 of μ̄,
+    S_m for the worst 1 / 10 / 25 / 50 % of pairs and, where ``stay`` is in the build, each S_m
+    over stay's (how much flying adds; issue 18)."""
+    pairs = servable_mubar(build) if pairs is None else pairs
+    rows: dict[str, dict[str, float]] = {}
+    for s in _ordered(set(pairs["strategy"].astype(str))):
+        p = pairs[pairs["strategy"].astype(str) == s]
+        v, w = p["mubar_mbps"].to_numpy(dtype=float), p["vehicles"].to_numpy(dtype=float)
+        rows[s] = {"min μ̄ (eq. 10)": float(v.min()) if v.size else float("nan"),
+                   "p10 μ̄ (weighted)": weighted_quantile(v, w, 0.1),
+                   "p50 μ̄ (weighted)": weighted_quantile(v, w, 0.5),
+                   **{f"S worst {q:.0%}": smallest_sum(v, q) for q in SM_SHARES}}
+    table = pd.DataFrame.from_dict(rows, orient="index")
+    if "stay" in table.index:
+        for q in SM_SHARES:
+            table[f"S worst {q:.0%} / stay"] = table[f"S worst {q:.0%}"] / table.loc["stay", f"S worst {q:.0%}"]
+    return table
+
+
+#: the shares of the servable pairs whose S_m the summary reports (issue 18: 1, 10, 25, 50 %)
+SM_SHARES = (0.01, 0.1, 0.25, 0.5)
+
+
+def _mubar_summary(build: Mapping[str, Any]) -> list[str]:
+    """The summary's μ̄ section (:func:`mubar_summary_table`), transposed: one column per strategy."""
+    lines = ["", "## μ̄ over the servable pairs (recomputed from `service`; μ̄ in Mbit/s per vehicle)", ""]
+    table = mubar_summary_table(build).T
+    if table.empty:
+        return lines + ["(no strategy with service rows)"]
+    cols = list(table.columns)
+    lines += ["| quantity | " + " | ".join(cols) + " |", "| --- | " + " | ".join("---:" for _ in cols) + " |"]
+    lines += [f"| {q} | " + " | ".join(_fmt(float(row[c])) for c in cols) + " |" for q, row in table.iterrows()]
+    return lines
+
+
 def summary_markdown(build: Mapping[str, Any], figures: Sequence[str | os.PathLike[str]] = ()) -> str:
     """The Markdown summary: scenario, sizes, metrics per strategy beside the paper's numbers."""
     man = build.get("manifest", {})
@@ -988,6 +1024,7 @@ def summary_markdown(build: Mapping[str, Any], figures: Sequence[str | os.PathLi
             lines.append(f"| {metric} | " + " | ".join(_fmt(float(row[c])) for c in cols) + f" | {paper} |")
     else:
         lines.append("(no metrics table in this build)")
+    lines += _mubar_summary(build)
     if figures:
         lines += ["", "## Figures", ""]
         lines += [f"![{Path(f).stem}]({Path(f).name})" for f in figures]

@@ -74,6 +74,12 @@ def test_render_report_writes_every_png_and_summary_beside_the_build(build_dir: 
     assert "| UAVs D | 3 | 20 |" in text and "| window H (steps) | 4 | 30 |" in text
     for stem in stems:
         assert f"({stem}.png)" in text
+    # the μ̄ section: eq. (10) per strategy equals the build's metric; S_m over stay is 1 for stay
+    mins = next(line for line in text.splitlines() if line.startswith("| min μ̄ (eq. 10) |"))
+    for s in STRATEGIES:
+        assert f"{_metric(build, s, 'min_avg_per_vehicle_mbps'):.4g}" in mins
+    ratio = next(line for line in text.splitlines() if line.startswith("| S worst 10% / stay |"))
+    assert ratio.rstrip(" |").endswith("| 1")
 
 
 def test_render_report_to_explicit_out_and_refuses_inside_build(build_dir: Path, tmp_path: Path) -> None:
