@@ -502,7 +502,7 @@ def fig_missions(build: Mapping[str, Any]) -> Figure:
     ax1.set_ylabel("CDF")
     ax1.set_ylim(0, 1.02)
     ax1.grid(alpha=0.3)
-    ax1.legend(loc="lower right")
+    ax1.legend(loc="best", fontsize=8, framealpha=0.8)
     ax1.set_title("mission duration")
     fig.suptitle(f"{scenario_name(build)}: UAV missions by strategy")
     return fig
