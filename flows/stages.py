@@ -588,7 +588,9 @@ def stage_areas(sf: ScenarioFile, hz: HazardOut, rd: RoadsOut, tr: TrafficOut) -
     xy = np.column_stack([shapely.get_x(mid), shapely.get_y(mid)])
     length = rd.links["length_m"].to_numpy()
     labels = areas.kmeans_areas(xy, length, s.areas.n_areas, seed=s.areas.seed)
-    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=sf.crs)
+    water = shapely.union_all(hz.water.geometry.values) if len(hz.water) else None
+    # the areas partition the land: open water is cut out, so maps and the table agree
+    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=sf.crs, water=water)
     link_area = areas.link_area_ids(xy, labels, polys)
     veh = areas.vehicles_per_area(tr.link_vehicles, link_area, s.areas.n_areas)
     steps, k_last = areas.clearance_steps(veh, window_steps=s.fleet.window_steps, max_steps=s.time.steps)
