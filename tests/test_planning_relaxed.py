@@ -261,3 +261,18 @@ def test_worst_share_tie_break_is_the_sum_of_the_smallest_mubar():
     tenth = solve_relaxation(inst, tie_break="worst-share", worst_share=0.1)
     m = int(np.ceil(0.1 * pairs))
     assert one.stage2_value * m * (1 - 2e-6) <= tenth.stage2_value <= every.stage2_value * (1 + 1e-9)
+
+
+def test_a_master_never_solved_in_time_still_plans_without_a_bound(monkeypatch):
+    """The relaxation's deadline passes before one master LP is solved (seen at full size
+    on a loaded machine with a short limit): the build gets a feasible plan from the
+    initial paths, no bound, and the reason, never a SolverError after minutes of work."""
+    from pipeline.planning import relaxation
+
+    inst = small(3, **MID)
+    monkeypatch.setattr(relaxation, "_column_generation", lambda master, **kw: (None, float("inf"), False))
+    res = plan_relaxed(inst, time_limit_s=30)
+    assert contract_violations(inst, res.plan, res.allocation) == []
+    assert not np.isfinite(res.upper_bound) and not np.isfinite(res.gap)
+    assert "within the time limit" in res.bound_reason
+    assert res.report["rounding_repairs"] == 0  # an integral flow rounds to itself

@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.errors import InstanceError, SolverError
+from pipeline.errors import InstanceError
 from pipeline.planning import highs
 from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES, FlowModel, build_model
 from pipeline.planning.instance import COVER, Instance
@@ -411,6 +411,27 @@ def _stage2_objective(master: PathMaster, t_star: float, tie_break: str, worst_s
     h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
 
 
+def _unsolved(
+    cut: Instance, net: FlightNetwork, steps_full: int, initial: list[tuple[int, np.ndarray]], K_cut: int,
+    history: list[dict[str, Any]], seconds: float, tie_break: str,
+) -> Relaxation:
+    """The relaxation when no master LP was solved in time: x* = the initial paths (an
+    integral flow, so the rounding keeps it), no LP value, no bound (``bound = inf``)."""
+    paths = [(1.0, arcs) for _, arcs in initial]
+    flow = np.zeros(net.n_arcs)
+    for _, arcs in paths:
+        flow[arcs] += 1.0
+    return Relaxation(
+        instance=cut, network=net, steps_full=steps_full, paths=paths, x_star=flow,
+        lp_value=float("nan"), bound=float("inf"), gap=float("nan"), converged=False, tie_break=tie_break,
+        stage2_value=float("nan"), stage2_converged=False,
+        seconds={"build": seconds, "stage1": 0.0, "stage2": 0.0},
+        size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states, "path_columns": len(paths),
+              "rounds": len(history), "master_solved": 0},
+        history=history,
+    )
+
+
 def solve_relaxation(
     instance: Instance,
     *,
@@ -424,7 +445,8 @@ def solve_relaxation(
     """The LP relaxation by column generation (module docstring).
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
-    the rest.  Raises :class:`~pipeline.errors.SolverError` if the master LP fails."""
+    the rest.  If no master is solved within the time, the result holds the initial
+    paths, no LP value and no bound (``bound = inf``, ``converged`` False)."""
     if tie_break not in TIE_BREAKS:
         raise InstanceError(f"tie_break={tie_break!r}; expected one of {TIE_BREAKS}", field="tie_break")
     t0 = time.perf_counter()
@@ -432,7 +454,8 @@ def solve_relaxation(
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
     master = PathMaster(cut, net, verbose=verbose)
-    master.add_paths(_initial_paths(cut, net, master))
+    initial = _initial_paths(cut, net, master)
+    master.add_paths(initial)
     build_s = time.perf_counter() - t0
     history: list[dict[str, Any]] = []
     r, bound, converged = _column_generation(
@@ -440,9 +463,9 @@ def solve_relaxation(
         history=history, best_bound=float("inf"),
     )
     if r is None or r.x is None:
-        raise SolverError(
-            f"the LP relaxation's master was not solved within {stage1_share * budget:.0f} s", field="relaxed"
-        )
+        # not one master solved within the time: no LP value and no bound, but a plan is
+        # still owed: the initial paths (one integral flight per UAV from its site)
+        return _unsolved(cut, net, instance.steps, initial, K_cut, history, time.perf_counter() - t0, tie_break)
     t_star = float(r.objective)
     stage1_s = time.perf_counter() - t0 - build_s
     stage2_value, stage2_conv = float("nan"), False

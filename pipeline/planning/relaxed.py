@@ -149,7 +149,12 @@ def plan_relaxed(
     left = None if time_limit_s is None else max(1.0, time_limit_s - (time.perf_counter() - t0))
     alloc = final_allocation(instance, plan, objective, time_limit_s=left)
     ub = rel.bound
-    reason = "" if np.isfinite(ub) else "the LP relaxation gave no duals: no certified bound"
+    if np.isfinite(ub):
+        reason = ""
+    elif not np.isfinite(rel.lp_value):
+        reason = "no master LP of the relaxation was solved within the time limit: the plan rounds its initial paths"
+    else:
+        reason = "the LP relaxation gave no duals: no certified bound"
     ub_out = max(ub, alloc.objective) if np.isfinite(ub) else float("nan")
     return PlanResult(
         plan=plan,
