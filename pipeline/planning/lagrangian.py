@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -263,7 +264,7 @@ def minimize_dual(
     evals = 0
     hist = []
     if alpha0 is None:
-        best_U, alpha = np.inf, None
+        best_U, alpha = np.inf, np.zeros_like(m)  # θ = 0 if no θ gives a finite value
         for theta in (0.0, 0.25, 0.5, 0.75, 1.0):
             U, _, _ = dual_value(instance, net, theta * m, m)
             evals += 1
@@ -493,114 +494,149 @@ def plan_dual(
     :class:`~pipeline.planning.allocation.AllocationResult`), ``bound``, ``history`` (one
     row per round: bound, objective, prefix steps, seconds) and ``network``.
     """
-    t0 = time.perf_counter()
-    budget = float("inf") if time_limit_s is None else float(time_limit_s)
-    net = network if network is not None else build_network(instance)
-    cov_ok = net.coverable()
-    srv = instance.servable()
-    elapsed = lambda: time.perf_counter() - t0  # noqa: E731
+    run = _DualPlanner(instance, network, time_limit_s, gap_target, allocation_solver)
+    for p in initial_plans or []:
+        run.consider(p)
+    ks = sorted({min(max(int(k), 1), instance.steps) for k in prefix_steps})
+    run.prefixes([k for k in ks if k <= short_prefix_max])
+    if run.best is None:
+        run.consider(greedy_fleet(instance, run.net, np.ones((instance.steps, instance.n_zones))))
+    run.late_windows(window_lengths, max_window_rounds)
+    if run.open():  # the longer prefixes, if they fit
+        run.prefixes([k for k in ks if k > short_prefix_max])
+    if run.open() and run.elapsed() < 0.9 * run.budget:
+        run.full_dual(dual_iterations)
+    return {"plan": run.best_plan, "alloc": run.best, "bound": run.bound, "history": run.history, "network": run.net}
 
-    best_plan, best, alloc_s = None, None, 0.0
 
-    def consider(plan: Plan) -> bool:
-        nonlocal best_plan, best, alloc_s
-        r = allocate_spectrum(instance, plan, lexicographic=False, solver=allocation_solver)
-        alloc_s = max(alloc_s, r.solve_seconds)
-        if best is None or r.objective > best.objective * (1 + 1e-9) + 1e-15:
-            best_plan, best = plan, r
+class _DualPlanner:
+    """The state of one :func:`plan_dual` run: the best plan and its stage-one
+    allocation, the smallest bound so far, the LP timings that predict the next LP's."""
+
+    def __init__(self, instance: Instance, network: FlightNetwork | None, time_limit_s: float | None,
+                 gap_target: float, allocation_solver: str) -> None:
+        self.t0 = time.perf_counter()
+        self.instance = instance
+        self.budget = float("inf") if time_limit_s is None else float(time_limit_s)
+        self.net = network if network is not None else build_network(instance)
+        self.cov_ok = self.net.coverable()
+        self.srv = instance.servable()
+        self.gap_target = gap_target
+        self.allocation_solver = allocation_solver
+        self.best_plan: Plan | None = None
+        self.best: Any = None
+        self.alloc_s = 0.0
+        self.bound = float("inf")
+        self.history: list[dict[str, Any]] = []
+        self.measured: list[tuple[float, int]] = []  # (seconds, LP steps) of LPs that had pairs to serve
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def left(self) -> float:
+        return self.budget - self.elapsed()
+
+    def consider(self, plan: Plan) -> bool:
+        """Allocate ``plan`` (stage one) and keep it if it beats the best."""
+        r = allocate_spectrum(self.instance, plan, lexicographic=False, solver=self.allocation_solver)
+        self.alloc_s = max(self.alloc_s, r.solve_seconds)
+        if self.best is None or r.objective > self.best.objective * (1 + 1e-9) + 1e-15:
+            self.best_plan, self.best = plan, r
             return True
         return False
 
-    def gap(bound: float) -> float:
-        if best is None or not np.isfinite(bound):
+    def gap(self) -> float:
+        if self.best is None or not np.isfinite(self.bound):
             return 1.0
-        return 0.0 if bound <= 1e-12 else 1.0 - best.objective / bound
+        return 0.0 if self.bound <= 1e-12 else 1.0 - self.best.objective / self.bound
 
-    for p in initial_plans or []:
-        consider(p)
-    bound, history = float("inf"), []
-    measured: list[tuple[float, int]] = []  # (seconds, LP steps) of LPs that had pairs to serve
+    def open(self) -> bool:
+        return self.gap() > self.gap_target
 
-    def predicted_s(steps: int) -> float:
-        return max((sec * (steps / max(k, 1)) ** 2 for sec, k in measured), default=0.0)
+    def predicted_s(self, steps: int) -> float:
+        """The LP grows ~ K'^2: its time predicted from the LPs solved so far."""
+        return max((sec * (steps / max(k, 1)) ** 2 for sec, k in self.measured), default=0.0)
 
-    def run_prefixes(ks) -> None:
-        nonlocal bound
+    def weights(self, w: np.ndarray) -> np.ndarray:
+        return normalise_weights(self.instance, w, self.srv)
+
+    def fleet_priced_by(self, w: np.ndarray) -> None:
+        """Consider the greedy fleet priced by m_w (w normalised over the servable pairs)."""
+        mw, _ = capacity_value(self.instance, self.weights(w), self.cov_ok)
+        self.consider(greedy_fleet(self.instance, self.net, mw))
+
+    def prefixes(self, ks: list[int]) -> None:
+        """Prefix LP bounds for each K' in ``ks`` while they fit; a fleet from each LP's
+        duals and, while the gap is open, from their mix with the best plan's duals."""
         for Kp in ks:
-            # the LP grows ~ K'^2: stop when its predicted time would not fit
-            if predicted_s(Kp) + alloc_s > budget - elapsed():
+            if self.predicted_s(Kp) + self.alloc_s > self.left():
                 break
-            pb = prefix_bound(instance, Kp, time_limit_s=max(1.0, budget - elapsed()))
-            bound = min(bound, pb.bound)
-            if pb.w[srv].sum() > 0:
-                measured.append((pb.seconds, Kp))
-                mw, _ = capacity_value(instance, normalise_weights(instance, pb.w, srv), cov_ok)
-                consider(greedy_fleet(instance, net, mw))
-                if gap(bound) > gap_target and best is not None and elapsed() + alloc_s < budget:
-                    wb = best.info.get("window_duals")
-                    if wb is not None and wb[srv].sum() > 0:
-                        mix = normalise_weights(instance, pb.w, srv) + normalise_weights(instance, wb, srv)
-                        mm, _ = capacity_value(instance, normalise_weights(instance, mix, srv), cov_ok)
-                        consider(greedy_fleet(instance, net, mm))
-            history.append({"prefix_steps": Kp, "prefix_bound": pb.bound, "prefix_lp_seconds": pb.seconds,
-                            "prefix_lp_status": pb.lp_status, "bound": bound,
-                            "objective": best.objective if best else float("nan"), "seconds": elapsed()})
-            if gap(bound) <= gap_target or Kp >= instance.steps:
+            pb = prefix_bound(self.instance, Kp, time_limit_s=max(1.0, self.left()))
+            self.bound = min(self.bound, pb.bound)
+            if pb.w[self.srv].sum() > 0:
+                self.measured.append((pb.seconds, Kp))
+                self.fleet_priced_by(pb.w)
+                if self.open() and self.best is not None and self.elapsed() + self.alloc_s < self.budget:
+                    wb = self.best.info.get("window_duals")
+                    if wb is not None and wb[self.srv].sum() > 0:
+                        self.fleet_priced_by(self.weights(pb.w) + self.weights(wb))
+            self.history.append({"prefix_steps": Kp, "prefix_bound": pb.bound, "prefix_lp_seconds": pb.seconds,
+                                 "prefix_lp_status": pb.lp_status, "bound": self.bound,
+                                 "objective": self.best.objective if self.best else float("nan"),
+                                 "seconds": self.elapsed()})
+            if not self.open() or Kp >= self.instance.steps:
                 break
 
-    ks = sorted({min(max(int(k), 1), instance.steps) for k in prefix_steps})
-    run_prefixes([k for k in ks if k <= short_prefix_max])
-    if best is None:
-        consider(greedy_fleet(instance, net, np.ones((instance.steps, instance.n_zones))))
-    # a late bottleneck: bound the pairs around the best plan's worst (a,k) by a window LP
-    tried: set[tuple[int, int]] = set()
-    for _ in range(max_window_rounds):
-        if gap(bound) <= gap_target:
-            break
-        k_star = _bottleneck_step(instance, best)
-        done = False
+    def late_windows(self, window_lengths: tuple[int, ...], max_rounds: int) -> None:
+        """A late bottleneck: bound the pairs around the best plan's worst (a,k) by window
+        LPs of the last L steps (up to ``max_rounds`` bottlenecks)."""
+        tried: set[tuple[int, int]] = set()
+        for _ in range(max_rounds):
+            if not self.open() or not self._window_round(_bottleneck_step(self.instance, self.best),
+                                                         window_lengths, tried):
+                break
+
+    def _window_round(self, k_star: int, window_lengths: tuple[int, ...], tried: set[tuple[int, int]]) -> bool:
+        """One bottleneck's window LPs; False when the next LP would not fit."""
+        inst = self.instance
         for L in window_lengths:
-            key = (k_star, L)
-            if key in tried:
+            if (k_star, L) in tried:
                 continue
-            tried.add(key)
-            sub_steps = min(instance.battery_steps, k_star + 1) + instance.window_steps - 1 + L
-            if predicted_s(sub_steps) + alloc_s > budget - elapsed():
-                done = True
+            tried.add((k_star, L))
+            sub_steps = min(inst.battery_steps, k_star + 1) + inst.window_steps - 1 + L
+            if self.predicted_s(sub_steps) + self.alloc_s > self.left():
+                return False
+            pb = prefix_bound(inst, k_star + 1, length=L, time_limit_s=max(1.0, self.left()))
+            if pb.w[self.srv].sum() > 0:
+                self.measured.append((pb.seconds, sub_steps))
+            self.bound = min(self.bound, pb.bound)
+            if pb.w[self.srv].sum() > 0 and self.elapsed() + self.alloc_s < self.budget:
+                wb = self.best.info.get("window_duals")
+                mix = self.weights(pb.w)
+                if wb is not None and wb[self.srv].sum() > 0:
+                    mix = mix + self.weights(wb)
+                self.fleet_priced_by(mix)
+            self.history.append({"window_end": k_star + 1, "window_pairs_steps": L, "window_bound": pb.bound,
+                                 "window_lp_seconds": pb.seconds, "bound": self.bound,
+                                 "objective": self.best.objective, "seconds": self.elapsed()})
+            if not self.open():
                 break
-            pb = prefix_bound(instance, k_star + 1, length=L, time_limit_s=max(1.0, budget - elapsed()))
-            if pb.w[srv].sum() > 0:
-                measured.append((pb.seconds, sub_steps))
-            bound = min(bound, pb.bound)
-            if pb.w[srv].sum() > 0 and elapsed() + alloc_s < budget:
-                wb = best.info.get("window_duals")
-                mix = normalise_weights(instance, pb.w, srv)
-                if wb is not None and wb[srv].sum() > 0:
-                    mix = mix + normalise_weights(instance, wb, srv)
-                mm, _ = capacity_value(instance, normalise_weights(instance, mix, srv), cov_ok)
-                consider(greedy_fleet(instance, net, mm))
-            history.append({"window_end": k_star + 1, "window_pairs_steps": L, "window_bound": pb.bound,
-                            "window_lp_seconds": pb.seconds, "bound": bound, "objective": best.objective,
-                            "seconds": elapsed()})
-            if gap(bound) <= gap_target:
-                break
-        if done:
-            break
-    if gap(bound) > gap_target:  # the longer prefixes, if they fit
-        run_prefixes([k for k in ks if k > short_prefix_max])
-    if gap(bound) > gap_target and elapsed() < 0.9 * budget:
-        w = best.info.get("window_duals")
+        return True
+
+    def full_dual(self, iterations: int) -> None:
+        """Last: :func:`minimize_dual` on the full horizon, and a fleet from its weights."""
+        w = self.best.info.get("window_duals")
         dr = minimize_dual(
-            instance, net, w if w is not None else np.ones_like(instance.N), target=best.objective,
-            iterations=dual_iterations, time_limit_s=max(1.0, min(60.0, 0.9 * budget - elapsed())),
+            self.instance, self.net, w if w is not None else np.ones_like(self.instance.N),
+            target=self.best.objective, iterations=iterations,
+            time_limit_s=max(1.0, min(60.0, 0.9 * self.budget - self.elapsed())),
         )
-        bound = min(bound, dr.bound)
-        if elapsed() + alloc_s < budget:
-            mw, _ = capacity_value(instance, dr.w, cov_ok)
-            consider(greedy_fleet(instance, net, mw))
-        history.append({"full_dual_bound": dr.bound, "dual_evaluations": dr.evaluations, "bound": bound,
-                        "objective": best.objective, "seconds": elapsed()})
-    return {"plan": best_plan, "alloc": best, "bound": bound, "history": history, "network": net}
+        self.bound = min(self.bound, dr.bound)
+        if self.elapsed() + self.alloc_s < self.budget:
+            mw, _ = capacity_value(self.instance, dr.w, self.cov_ok)
+            self.consider(greedy_fleet(self.instance, self.net, mw))
+        self.history.append({"full_dual_bound": dr.bound, "dual_evaluations": dr.evaluations, "bound": self.bound,
+                             "objective": self.best.objective, "seconds": self.elapsed()})
 
 
 def _bottleneck_step(instance: Instance, alloc) -> int:
