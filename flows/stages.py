@@ -332,7 +332,7 @@ def stage_roads(sf: ScenarioFile, hz: HazardOut) -> RoadsOut:
     from pipeline.traffic import matsim
 
     s, r = sf.scenario, sf.scenario.roads
-    road_path = sf.input_path(r.path, "roads.path")
+    road_path = _file(sf, r.path, "roads.path")
     net: Any
     if road_path is not None and matsim.is_network_file(road_path):  # its links as they are, by MATSim id
         net = matsim.roads_from_network(matsim.read_network(road_path), crs=sf.crs)
@@ -588,7 +588,9 @@ def stage_areas(sf: ScenarioFile, hz: HazardOut, rd: RoadsOut, tr: TrafficOut) -
     xy = np.column_stack([shapely.get_x(mid), shapely.get_y(mid)])
     length = rd.links["length_m"].to_numpy()
     labels = areas.kmeans_areas(xy, length, s.areas.n_areas, seed=s.areas.seed)
-    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=sf.crs)
+    water = shapely.union_all(hz.water.geometry.values) if len(hz.water) else None
+    # the areas partition the land: open water is cut out, so maps and the table agree
+    polys = areas.area_polygons(xy, labels, hz.region, link_length_m=length, crs=sf.crs, water=water)
     link_area = areas.link_area_ids(xy, labels, polys)
     veh = areas.vehicles_per_area(tr.link_vehicles, link_area, s.areas.n_areas)
     steps, k_last = areas.clearance_steps(veh, window_steps=s.fleet.window_steps, max_steps=s.time.steps)
