@@ -47,10 +47,14 @@ SIMPLEX_MAX_SHARES = 60_000
 
 @dataclass
 class AllocationResult:
-    """``allocation`` (shares > 0), ``objective`` (min μ̄ over servable pairs, Mbit/s per
-    vehicle, recomputed from the returned shares), ``total_throughput_mbps``
-    (Σ_{a,k,z} T·share), ``solve_seconds`` (both stages), ``size`` (LP rows/cols/nnz),
-    ``status`` (HiGHS status of the last stage)."""
+    """``allocation`` (shares > 0), ``objective`` (eq. 10: min μ̄ over servable pairs,
+    Mbit/s per vehicle, recomputed from the returned shares, whatever the objective the
+    shares were chosen for), ``total_throughput_mbps`` (Σ_{a,k,z} T·share),
+    ``solve_seconds`` (every stage), ``size`` (LP rows/cols/nnz), ``status`` (status of
+    the last stage).  ``levels``: the leximin levels certified (dicts ``level``,
+    ``value``, ``pairs`` fixed at it, ...; leximin only); ``objective_value``: the chosen
+    objective's own scalar (eq. 10's value for ``paper``/``leximin``, Σ μ̄^(1−α)/(1−α)
+    for ``alpha-fair``); ``objective_name``: which objective chose the shares."""
 
     allocation: Allocation
     objective: float
@@ -60,6 +64,9 @@ class AllocationResult:
     status: str
     stage1_objective: float = float("nan")
     info: dict = field(default_factory=dict)
+    levels: list[dict] = field(default_factory=list)
+    objective_value: float = float("nan")
+    objective_name: str = "paper"
 
 
 def min_avg_per_vehicle_mbps(instance: Instance, allocation: Allocation) -> float:

@@ -18,7 +18,6 @@ Either way the flights are then fixed and the spectrum re-allocated by
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -29,39 +28,8 @@ from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.flow_model import build_model
 from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Allocation, Instance, Plan, window_counts
 from pipeline.planning.network import decompose_flow
+from pipeline.planning.result import PlanResult, relative_gap  # re-exported: planners import them from here
 from pipeline.planning.start import start_sites
-
-
-@dataclass
-class PlanResult:
-    """What a planner returns.
-
-    ``objective``: min μ̄ over the servable pairs of (plan, allocation), Mbit/s per
-    vehicle; ``upper_bound``: a proven bound on the optimum (MILP dual bound or LP
-    relaxation); ``gap`` = 1 − objective/upper_bound (0 when both are 0);
-    ``status``: solver status string; ``proven_optimal``: the gap is closed;
-    ``report``: LP size, method, repair counts, timings.
-    """
-
-    plan: Plan
-    allocation: Allocation
-    objective: float
-    upper_bound: float
-    gap: float
-    solve_seconds: float
-    status: str
-    proven_optimal: bool = False
-    total_throughput_mbps: float = float("nan")
-    report: dict = field(default_factory=dict)
-
-
-def relative_gap(objective: float, upper_bound: float) -> float:
-    """1 − objective/upper_bound (0 when the bound is ≤ 0 and the objective matches)."""
-    if not np.isfinite(upper_bound):
-        return float("nan")
-    if upper_bound <= 1e-12:
-        return 0.0
-    return float(max(0.0, 1.0 - objective / upper_bound))
 
 
 def plan_exact(

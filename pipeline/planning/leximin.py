@@ -1,0 +1,290 @@
+"""Leximin spectrum allocation on fixed flights: progressive filling, a whole level per LP.
+
+With the flights fixed (c(k,z) UAVs cover zone z at step k), the shares s(a,k,z) of the
+allocation LP (:mod:`pipeline.planning.allocation_lp`: eqs. 6-9) span a polytope and
+μ̄(a,k) (eq. 9) is linear in them.  The leximin allocation maximises the smallest μ̄
+over the servable pairs (eq. 10), then the second smallest, and so on.  Over a convex
+set it is computed by *progressive filling* [1, 2, 3]:
+
+1. **level LP**: max t s.t. μ̄(p) ≥ t for every free pair p and μ̄(p) ≥ v(p) for every
+   fixed pair (block ``maxmin_eq9_10``; t leaves a row once its pair is fixed);
+2. **saturation**: a free pair is *blocked* at the level value t* when no allocation
+   with every free pair ≥ t* (the fixed ones at their values) gives it more than t*.
+   The blocked pairs are fixed at v(p) = t*; the others, by convexity, can all exceed
+   t* at once, so the next level's value is strictly higher;
+3. repeat until every pair is fixed or the time is up; the pairs still free keep the
+   last level as a floor; last, the total throughput Σ T·s is maximised (tie-break).
+
+**Which pairs are blocked, all at once.**  The blocked pairs are exactly the max-min
+rows that are tight in *every* optimum of the level LP.  By the Goldman–Tucker theorem
+a strictly complementary primal-dual pair of optima exists, in which exactly those rows
+have a positive dual and every other row a positive slack; interior-point methods
+converge to one (the analytic centre of the optimal face) [4].  So each level is one
+interior-point solve (HiGHS IPX, no crossover) whose rows split cleanly (measured on
+the default city: slack/t* ≤ 7e-6 with duals ≥ 8e-7 against slack/t* ≥ 4e-2 with
+duals ≤ 2e-8):
+
+* blocked: slack(p) ≤ :data:`TIGHT_RTOL`·t* **and** slack(p)/t* < dual(p)·n_free
+  (the ratio separates the two classes by orders of magnitude);
+* certified free: slack(p) > :data:`TIGHT_RTOL`·t* (the solution itself is a witness);
+* anything else stays free (safe: a blocked pair left free is fixed at the next level,
+  whose value is then the same).
+
+If no pair is classified blocked (numerical trouble), the level is re-solved by the
+dual simplex and the pairs with a positive dual are fixed: complementary slackness
+holds between any primal and dual optima, so those rows are tight in every optimum
+(the rule of [3]; the duals sum to 1, so some pair always qualifies).  A vertex
+solution alone finds few of the blocked pairs of a degenerate level (measured: ten
+simplex re-solves at one level value), hence the interior point.
+
+Tolerances: a pair fixed at v keeps μ̄ ≥ v·(1 − :data:`FIX_RTOL`) − :data:`FIX_ATOL`.
+
+References
+----------
+[1] D. Bertsekas, R. Gallager, *Data Networks*, 2nd ed., Prentice Hall 1992, §6.5.2
+    (max-min fairness, progressive filling).
+[2] B. Radunović, J.-Y. Le Boudec, "A unified framework for max-min and min-max
+    fairness with applications", IEEE/ACM Trans. Networking 15(5), 2007.
+[3] D. Nace, M. Pióro, "Max-min fairness and its applications to routing and
+    load-balancing in communication networks: a tutorial", IEEE Communications
+    Surveys & Tutorials 10(4), 2008.
+[4] O. Güler, Y. Ye, "Convergence behavior of interior-point algorithms", Math.
+    Programming 60, 1993 (limit points are strictly complementary).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.planning import highs
+from pipeline.planning.allocation_lp import AllocationLp
+from pipeline.planning.flow_model import ROW_MAXMIN
+
+#: a row with slack ≤ TIGHT_RTOL·t* is tight; above it the pair is certified free
+TIGHT_RTOL = 1e-4
+#: a pair fixed at v keeps μ̄ ≥ v·(1 − FIX_RTOL) − FIX_ATOL (interior-point tolerance room)
+FIX_RTOL = 1e-6
+FIX_ATOL = 1e-12
+#: a positive dual above this marks a blocked pair in the simplex fallback (Σ duals = 1)
+DUAL_TOL = 1e-9
+
+
+@dataclass
+class LeximinRun:
+    """What :func:`leximin_shares` computed.
+
+    ``x``: the final column values of the allocation LP (None only when not even the
+    first level finished); ``levels``: one dict per level (``level``, ``value`` t*,
+    ``bound`` (= value: each level LP is solved to optimality), ``pairs`` fixed at it,
+    ``rule`` ``"interior"``/``"dual"``/``"no share in the window"``, ``seconds``);
+    ``complete``: every servable pair fixed; ``floor``: the last level value (the pairs
+    still free are kept at least there); ``fixed_value``: each pair's level value (NaN:
+    still free); ``level1_duals``: the first level LP's duals of the max-min rows
+    (eq. 10's, one per servable pair, Σ = 1)."""
+
+    x: np.ndarray | None
+    levels: list[dict] = field(default_factory=list)
+    complete: bool = False
+    lps: int = 0
+    status: str = "not run"
+    seconds: float = 0.0
+    floor: float = 0.0
+    fixed_value: np.ndarray | None = None
+    level1_duals: np.ndarray | None = None
+
+
+class _Levels:
+    """The allocation LP with the max-min rows of the fixed pairs released from t.
+
+    Each solve is scaled to the current level: t in units of ``unit`` Mbit/s per
+    vehicle (t = unit·t', the max-min rows divided by ``unit``), so that HiGHS'
+    absolute tolerances (1e-7) are relative to the level (μ̄ is often ~1e-3 Mbit/s per
+    vehicle)."""
+
+    def __init__(self, model: AllocationLp) -> None:
+        self.model = model
+        r0, r1 = model.rows[ROW_MAXMIN]
+        self.rows = np.arange(r0, r1, dtype=np.int64)
+        A = sp.csc_matrix(model.A)
+        self.A0 = A[:, : model.t_col]  # every column but t (t is the last one)
+        self.row_lo = model.row_lo.copy()
+        self.row_hi = model.row_hi.copy()
+        self.fixed = np.zeros(model.n_pairs, dtype=bool)
+        self.value = np.full(model.n_pairs, np.nan)
+        self.lps = 0
+        n_rows, n_cols = A.shape
+        self.scaled_rows = np.zeros(n_rows, dtype=bool)  # the max-min rows
+        self.scaled_rows[r0:r1] = True
+        self.scaled_cols = np.zeros(n_cols, dtype=bool)  # t
+        self.scaled_cols[model.t_col] = True
+
+    def fix(self, pairs: np.ndarray, value: float) -> None:
+        """Pair p is fixed at the level value (its row is pinned by :meth:`pin`)."""
+        self.fixed[pairs] = True
+        self.value[pairs] = value
+
+    def pin(self, x: np.ndarray) -> np.ndarray:
+        """Pin every fixed pair's μ̄ at its value in the exact point of ``x``; return it.
+
+        A blocked pair's μ̄ is the same in every optimum of every later level, so its
+        row becomes an equality (an inequality that can never be strict leaves the
+        interior-point method no interior: measured, IPX stalled after ~1,400 fixed
+        pairs).  ``x`` meets the rows only within the solver's tolerance; the exact
+        point (shares clipped to their capacity, throughputs recomputed from them,
+        eq. 8) meets every row exactly but the free max-min rows, which t can always
+        meet, so each level stays feasible.  The pinned values differ from the level
+        values by the solver's tolerance (~1e-8 relative)."""
+        m = self.model
+        xs = m.exact_point(m.feasible_shares(x))
+        mub = m.pair_mubar(xs)
+        rows = self.rows[self.fixed]
+        self.row_lo[rows] = self.row_hi[rows] = np.maximum(mub[self.fixed], 0.0)
+        free = ~self.fixed
+        xs[m.t_col] = float(mub[free].min()) if free.any() else 0.0
+        return xs
+
+    def matrix(self) -> sp.csc_matrix:
+        """A (unscaled) with t (coefficient −1) in the rows of the free pairs only."""
+        free = self.rows[~self.fixed]
+        tcol = sp.csc_matrix((-np.ones(len(free)), (free, np.zeros(len(free), np.int64))),
+                             shape=(self.A0.shape[0], 1))
+        return sp.hstack([self.A0, tcol], format="csc")
+
+    def solve(self, cost: np.ndarray, col_lo: np.ndarray, col_hi: np.ndarray, *, solver: str,
+              time_limit_s: float | None, unit: float) -> tuple[highs.HighsResult, np.ndarray | None]:
+        """Solve in units of ``unit``; (result in scaled units, x and slack of the
+        max-min rows in Mbit/s per vehicle, or None)."""
+        self.lps += 1
+        u = max(float(unit), 1e-300)
+        dr = np.where(self.scaled_rows, 1.0 / u, 1.0)
+        dc = np.where(self.scaled_cols, u, 1.0)
+        A = self.matrix()
+        As = sp.diags(dr) @ A @ sp.diags(dc)
+        r = highs.solve(cost * dc, As.tocsc(), self.row_lo * dr, self.row_hi * dr, col_lo / dc, col_hi / dc,
+                        solver=solver, run_crossover=False if solver == "ipm" else None,
+                        time_limit_s=None if time_limit_s is None else max(time_limit_s, 0.01))
+        if r.x is None:
+            return r, None
+        x = r.x * dc
+        slack = (A @ x)[self.rows] - self.row_lo[self.rows]
+        r.x = x
+        return r, slack
+
+
+def _blocked_interior(r: highs.HighsResult, slack: np.ndarray, lv: _Levels, free: np.ndarray,
+                      t_star: float) -> np.ndarray:
+    """The free pairs an interior (strictly complementary) optimum shows blocked."""
+    dual = np.abs(r.row_dual[lv.rows[free]]) if r.row_dual is not None else np.zeros(len(free))
+    sl = slack[free] / max(t_star, 1e-300)
+    return free[(sl <= TIGHT_RTOL) & (sl < dual * len(free))]
+
+
+def _blocked_dual(r: highs.HighsResult, lv: _Levels, free: np.ndarray) -> np.ndarray:
+    """The free pairs with a positive dual (complementary slackness: tight in every optimum)."""
+    if r.row_dual is None:
+        return np.zeros(0, np.int64)
+    return free[np.abs(r.row_dual[lv.rows[free]]) > DUAL_TOL]
+
+
+def _level(lv: _Levels, budget: Callable[[], float | None], unit: float
+           ) -> tuple[highs.HighsResult | None, np.ndarray, str]:
+    """Solve one level; (result, newly blocked pairs, rule)."""
+    m = lv.model
+    free = np.flatnonzero(~lv.fixed)
+    for solver in ("ipm", "simplex"):
+        r, slack = lv.solve(m.c, m.col_lo, m.col_hi, solver=solver, time_limit_s=budget(), unit=unit)
+        if slack is None or r.x is None or r.status != "Optimal":
+            continue
+        t_star = max(float(r.x[m.t_col]), 0.0)
+        newly = _blocked_interior(r, slack, lv, free, t_star) if solver == "ipm" else _blocked_dual(r, lv, free)
+        if len(newly):
+            return r, newly, "interior" if solver == "ipm" else "dual"
+    return None, np.zeros(0, np.int64), "none"
+
+
+def _tie_break(lv: _Levels, floor: float, budget: Callable[[], float | None], unit: float
+               ) -> highs.HighsResult | None:
+    """Max Σ T·s with the fixed pairs kept and the free ones at least the last level."""
+    m = lv.model
+    cost = np.zeros(m.A.shape[1])
+    lo, hi = m.cols["s"]
+    cost[lo:hi] = m.s_T
+    col_lo = m.col_lo.copy()
+    col_hi = m.col_hi.copy()
+    col_lo[m.t_col] = max(floor * (1.0 - FIX_RTOL) - FIX_ATOL, 0.0)
+    if lv.fixed.all():
+        col_hi[m.t_col] = col_lo[m.t_col]
+    r, slack = lv.solve(cost, col_lo, col_hi, solver="ipm", time_limit_s=budget(), unit=unit)
+    return r if slack is not None and r.status == "Optimal" else None
+
+
+def first_unit(model: AllocationLp) -> float:
+    """A scale for level 1: the smallest positive μ̄ of the equal split (a feasible
+    allocation, so at most the level-1 value); 1 when there is none."""
+    mub = model.pair_mubar(model.exact_point(model.equal_split_shares()))
+    pos = mub[mub > 0]
+    return float(pos.min()) if len(pos) else 1.0
+
+
+def leximin_shares(
+    model: AllocationLp,
+    *,
+    time_limit_s: float | None = None,
+    max_levels: int | None = None,
+) -> LeximinRun:
+    """Progressive filling on the fixed-flight allocation LP ``model`` (module docstring).
+
+    Levels run while the next one is predicted to fit in ``time_limit_s`` (the last
+    level's time, twice: the level and the tie-break).  Returns a :class:`LeximinRun`."""
+    t0 = time.perf_counter()
+
+    def budget() -> float | None:
+        return None if time_limit_s is None else time_limit_s - (time.perf_counter() - t0)
+
+    run = LeximinRun(x=None)
+    lv = _Levels(model)
+    zero = model.structural_zeros()
+    if zero.any():  # μ̄ = 0 on these flights whatever the shares: a level of value 0
+        lv.fix(np.flatnonzero(zero), 0.0)
+        lv.pin(np.zeros(model.A.shape[1]))
+        run.levels.append({"level": 1, "value": 0.0, "bound": 0.0, "pairs": int(zero.sum()),
+                           "rule": "no share in the window", "seconds": 0.0})
+    x_last, status, floor, last_s = None, "not run", 0.0, 0.0
+    unit = first_unit(model)
+    while not lv.fixed.all() and (max_levels is None or len(run.levels) < max_levels):
+        left = budget()
+        if left is not None and x_last is not None and left < 2.0 * last_s:
+            status = "time limit: levels left"
+            break
+        t_level = time.perf_counter()
+        r, newly, rule = _level(lv, budget, unit)
+        if r is None or r.x is None:
+            status = "level LP not solved in time" if x_last is not None else "first level not solved"
+            break
+        x_last, status = r.x, r.status
+        t_star = floor = max(float(r.x[model.t_col]), 0.0)
+        if run.level1_duals is None and r.row_dual is not None:
+            run.level1_duals = np.abs(r.row_dual[lv.rows])
+        lv.fix(newly, t_star)
+        x_last = lv.pin(r.x)
+        unit = max(t_star, unit)
+        last_s = time.perf_counter() - t_level
+        run.levels.append({"level": len(run.levels) + 1, "value": t_star, "bound": t_star,
+                           "pairs": int(len(newly)), "rule": rule, "seconds": last_s})
+    run.complete = bool(lv.fixed.all())
+    if x_last is not None or run.complete:
+        tb = _tie_break(lv, floor, budget, unit)
+        if tb is not None:
+            x_last = tb.x
+        elif x_last is not None:
+            status = "tie-break not solved; last level's shares kept"
+    run.x = x_last
+    run.status, run.lps, run.floor = status, lv.lps, floor
+    run.fixed_value = lv.value.copy()
+    run.seconds = time.perf_counter() - t0
+    return run

@@ -1,0 +1,150 @@
+"""The objectives a plan is judged by, and THE allocation stage every strategy ends with.
+
+Three objectives over the servable (a,k) pairs (:meth:`Instance.servable`), all of μ̄
+(eq. 9), the contract's ``parameters.objective``:
+
+* ``paper``: eq. (10) alone, max min μ̄; ties broken as before
+  (:func:`~pipeline.planning.allocation.allocate_spectrum`: the smallest area total,
+  then the total throughput);
+* ``leximin`` (default): the sorted vector of μ̄ maximised lexicographically: first
+  eq. (10), then the second smallest value, ... (progressive filling,
+  :mod:`pipeline.planning.leximin`), then the total throughput;
+* ``alpha-fair``: max Σ μ̄^(1−α)/(1−α) (Σ log μ̄ at α = 1: proportional fairness;
+  α → ∞ tends to max-min) [1], a conic program for Clarabel
+  (:mod:`pipeline.planning.alpha_fair`), then the total throughput.
+
+:func:`allocate` shares the spectrum of fixed flights for the chosen objective; every
+strategy (``exact``, ``relaxed``, ``baseline``, ``optimized``, ``stay``) calls it last,
+so that strategies differ only by their flights.  Whatever the objective, the result's
+``objective`` is eq. (10)'s value (the contract's ``min_avg_per_vehicle_mbps``).
+
+References
+----------
+[1] J. Mo, J. Walrand, "Fair end-to-end window-based congestion control", IEEE/ACM
+    Trans. Networking 8(5), 2000 (α-fairness).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.errors import ConfigError, SolverError
+from pipeline.planning.allocation import AllocationResult, allocate_spectrum, min_avg_per_vehicle_mbps
+from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, plan_capacity
+from pipeline.planning.instance import Allocation, Instance, Plan
+from pipeline.planning.leximin import leximin_shares
+
+#: the objective names (contract 2: ``parameters.objective``), the default first
+OBJECTIVES = ("leximin", "paper", "alpha-fair")
+
+
+@dataclass(frozen=True)
+class Objective:
+    """An objective: ``name`` in :data:`OBJECTIVES`, ``alpha`` (α ≥ 0, used by
+    ``alpha-fair`` only; α = 1 is Σ log μ̄).  Raises :class:`ConfigError` otherwise."""
+
+    name: str = "leximin"
+    alpha: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.name not in OBJECTIVES:
+            raise ConfigError(f"unknown objective {self.name!r}; expected one of {list(OBJECTIVES)}",
+                              field="objective")
+        if not (isinstance(self.alpha, int | float) and math.isfinite(self.alpha) and self.alpha >= 0):
+            raise ConfigError(f"alpha = {self.alpha!r}: expected a finite number >= 0", field="alpha")
+
+    def utility(self, mubar: np.ndarray) -> float:
+        """Σ μ̄^(1−α)/(1−α) (Σ log μ̄ at α = 1) over the values given: the ``alpha-fair``
+        objective's scalar (−inf when a value is 0 and α ≥ 1)."""
+        return alpha_utility(mubar, self.alpha)
+
+    def manifest(self) -> dict[str, object]:
+        """``parameters.objective`` and ``parameters.alpha`` (contract 2)."""
+        return {"objective": self.name, "alpha": float(self.alpha)}
+
+
+def alpha_utility(mubar: np.ndarray, alpha: float) -> float:
+    """Σ_p u_α(μ̄_p), u_α(x) = x^(1−α)/(1−α), u_1(x) = log x [1]."""
+    x = np.asarray(mubar, dtype=float)
+    with np.errstate(divide="ignore"):
+        if abs(alpha - 1.0) < 1e-12:
+            return float(np.sum(np.log(x)))
+        return float(np.sum(np.power(x, 1.0 - alpha) / (1.0 - alpha)))
+
+
+def allocate(
+    instance: Instance,
+    plan: Plan,
+    objective: Objective | None = None,
+    *,
+    time_limit_s: float | None = None,
+) -> AllocationResult:
+    """Share the spectrum of ``plan``'s flights for ``objective`` (default leximin).
+
+    Returns an :class:`~pipeline.planning.allocation.AllocationResult` whose
+    ``objective`` is eq. (10)'s value, ``objective_value`` the chosen objective's own
+    scalar, ``levels`` the leximin levels reached (as many as ``time_limit_s`` allows;
+    ``paper``: its one level).  Never raises for lack of time: when not even the first
+    LP finishes, the capacity is split equally (``status`` says so)."""
+    objective = Objective() if objective is None else objective
+    if objective.name == "paper":
+        return _allocate_paper(instance, plan, time_limit_s)
+    if objective.name == "leximin":
+        return _allocate_leximin(instance, plan, time_limit_s)
+    from pipeline.planning.alpha_fair import allocate_alpha_fair
+
+    return allocate_alpha_fair(instance, plan, objective.alpha, time_limit_s=time_limit_s)
+
+
+def _allocate_paper(instance: Instance, plan: Plan, time_limit_s: float | None) -> AllocationResult:
+    """Eq. (10), then the smallest area total, then the total (today's allocation)."""
+    t0 = time.perf_counter()
+    try:
+        res = allocate_spectrum(instance, plan, time_limit_s=time_limit_s)
+    except SolverError:
+        model = build_allocation_lp(instance, plan_capacity(instance, plan))
+        return _result(instance, model.equal_split(), model, "paper", t0, "time limit: equal split")
+    res.objective_name = "paper"
+    res.objective_value = res.objective
+    res.levels = [{"level": 1, "value": float(res.stage1_objective), "bound": float(res.stage1_objective),
+                   "pairs": None}]
+    return res
+
+
+def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None) -> AllocationResult:
+    """Progressive filling (:func:`~pipeline.planning.leximin.leximin_shares`)."""
+    t0 = time.perf_counter()
+    model = build_allocation_lp(instance, plan_capacity(instance, plan))
+    left = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - t0), 0.01)
+    run = leximin_shares(model, time_limit_s=left)
+    if run.x is None:
+        res = _result(instance, model.equal_split(), model, "leximin", t0, "time limit: equal split")
+        res.levels = run.levels
+        return res
+    status = "Optimal" if run.complete else f"levels: {run.status}"
+    res = _result(instance, model.shares(run.x), model, "leximin", t0, status)
+    w = np.zeros((instance.n_areas, instance.steps))
+    if run.level1_duals is not None:
+        w[model.pair_a, model.pair_k] = run.level1_duals
+    res.levels = run.levels
+    res.stage1_objective = float(run.levels[0]["value"]) if run.levels else res.objective
+    res.info.update({"algorithm": "simplex-levels", "lps": run.lps, "complete": run.complete,
+                     "floor": run.floor, "window_duals": w})
+    return res
+
+
+def _result(instance: Instance, alloc: Allocation, model: AllocationLp, name: str, t0: float,
+            status: str) -> AllocationResult:
+    """An :class:`AllocationResult` of shares chosen for objective ``name``."""
+    obj = min_avg_per_vehicle_mbps(instance, alloc)
+    return AllocationResult(
+        allocation=alloc, objective=obj,
+        total_throughput_mbps=float(np.sum(instance.T_mbps[alloc.area, alloc.zone] * alloc.share)),
+        solve_seconds=time.perf_counter() - t0, size=model.size, status=status,
+        stage1_objective=obj, info={"algorithm": "equal-split" if status.endswith("equal split") else ""},
+        objective_value=obj, objective_name=name,
+    )
