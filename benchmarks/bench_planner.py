@@ -11,9 +11,12 @@ Instances: ``city`` (the published default city, ``--instance``, read with
 ``flows.plan.load_instance_tables``; D, B, H, areas and steps from its manifest, else
 20, 20, 30, 500, 150), ``sf`` (the published San Francisco build, ``SF_CITY``) and
 seeded ``random_instance`` of the same size with radio ``decay`` (T decaying with
-distance, the hard case) or ``paper`` (nearly flat T), e.g. ``decay:0``; ``late-decay:0``
+distance, the hard case) or a radio preset of ``pipeline.coverage.radio`` passed as T(d):
+``paper`` (= ``paper-literal``, nearly flat T), ``m2135-umi-los``, ``a2g-urban``; e.g.
+``decay:0``, ``m2135-umi-los:1``; ``late-decay:0``
 is that instance with no vehicle before step 60 (a bottleneck away from the start).  Methods: ``relaxed`` (the
-default ``plan_relaxed``), ``relaxed-full`` / ``relaxed-pooled`` (the LP routes),
+the paper's method, ``plan_relaxed``), ``relaxed-full`` (the same LP solved directly, IPM),
+``optimized`` (the dual planner, ``plan_relaxed(model="dual")``),
 ``baseline`` (``plan_baseline`` + ``allocate_spectrum``).  Each (instance, method) runs
 in its own child process so that its peak RSS (``ru_maxrss``) and CPU time are its own.
 Prints figures only (no assertions).
@@ -41,6 +44,15 @@ PAPER_COMPARE = dict(n_areas=12, n_zones=9, n_sites=2, steps=12, drones=3, batte
                      spacing_m=700)
 
 
+def radio_for(name: str):
+    """``decay``, or T(d) of a radio preset (``paper`` is ``paper-literal``) for a UAV at 50 m."""
+    if name == "decay":
+        return "decay"
+    from pipeline.coverage import radio
+
+    return radio.distance_throughput(radio.preset("paper-literal" if name == "paper" else name), h_bs_m=50.0)
+
+
 def load_case(case: str, *, instance_dir: str, size: str, steps: int | None = None, n_areas: int | None = None):
     """``city`` or ``<radio>:<seed>`` → an Instance (optionally cut to ``steps`` / ``n_areas``)."""
     from pipeline.planning.instance import Instance
@@ -61,7 +73,7 @@ def load_case(case: str, *, instance_dir: str, size: str, steps: int | None = No
     else:
         late = case.startswith("late-")
         radio, seed = case.removeprefix("late-").split(":")
-        inst = random_instance(**SIZES[size], seed=int(seed), radio=radio)
+        inst = random_instance(**SIZES[size], seed=int(seed), radio=radio_for(radio))
         if late:  # no vehicle before step 60: the bottleneck is not at the start
             N = inst.N.copy()
             N[:, : min(60, inst.steps - 1)] = 0.0
@@ -83,9 +95,9 @@ def load_case(case: str, *, instance_dir: str, size: str, steps: int | None = No
 def run_one(args) -> dict:
     """One (case, method) in this process; returns the figures as a dict."""
     from pipeline.planning.allocation import allocate_spectrum
-    from pipeline.planning.baseline import plan_baseline
-    from pipeline.planning.network import build_network
+    from pipeline.planning.baseline import baseline_flights
     from pipeline.planning.metrics import strategy_metrics
+    from pipeline.planning.network import build_network
     from pipeline.planning.relaxed import plan_relaxed
 
     inst = load_case(args.one_case, instance_dir=args.instance, size=args.size, steps=args.steps,
@@ -99,13 +111,13 @@ def run_one(args) -> dict:
     ub = gap = float("nan")
     detail: dict = {}
     if meth == "baseline":
-        plan = plan_baseline(inst)
+        plan = baseline_flights(inst).plan
         alloc = allocate_spectrum(inst, plan, time_limit_s=args.time_limit)
         allocation, objective = alloc.allocation, alloc.objective
         detail = {"allocation_s": round(alloc.solve_seconds, 1), "share_vars": alloc.size["share_vars"]}
     else:
-        model = {"relaxed": "auto", "relaxed-full": "full", "relaxed-pooled": "pooled"}[meth]
-        kw = {} if model == "auto" else {"method": "ipm", "run_crossover": False}
+        model = {"relaxed": "paths", "relaxed-full": "full", "optimized": "dual"}[meth]
+        kw = {"method": "ipm"} if model == "full" else {}
         res = plan_relaxed(inst, time_limit_s=args.time_limit, model=model, **kw)
         plan, allocation, objective, ub, gap = res.plan, res.allocation, res.objective, res.upper_bound, res.gap
         r = res.report

@@ -61,9 +61,9 @@ PUBLISH_LOOP = textwrap.dedent(
     while True:
         i += 1
         print("start", i, flush=True)
-        pub.publish(root, "%s", tables, {**man, "iteration": i}, keep_history=True)
+        pub.publish(root, "NAME", tables, {**man, "iteration": i}, keep_history=True)
         print("done", i, flush=True)
-    """ % NAME
+    """.replace('"NAME"', repr(NAME))
 )
 
 
@@ -102,6 +102,11 @@ def built(city: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp / "out" / NAME
 
 
+def _params(build: Path) -> dict:
+    """The manifest parameters of a build (the contract requires them in every manifest)."""
+    return json.loads((build / "manifest.json").read_text())["parameters"]
+
+
 def _iteration(folder: Path) -> int | None:
     return json.loads((folder / "manifest.json").read_text()).get("iteration")
 
@@ -126,16 +131,23 @@ def _kill_builds(city: Path, tmp: Path, n: int, rng: random.Random) -> dict[str,
     subprocess.run(args, check=True, capture_output=True, env=_env(), timeout=300)
     full_s = time.perf_counter() - t0
     first = (target / "manifest.json").read_bytes()
-    seen = {"kills": 0, "new_build_after_kill": 0, "stale_staging_seen": 0}
+    seen = {"killed_running": 0, "finished_first": 0, "new_build_after_kill": 0, "stale_staging_seen": 0}
     for _ in range(n):
         before = (target / "manifest.json").read_bytes()
         proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=_env())
         time.sleep(rng.uniform(0.3, 1.1 * full_s))
         proc.kill()
-        proc.wait()
-        seen["kills"] += 1
+        rc = proc.wait()
+        # the build was either killed while running, or had finished (rc 0) before the kill
+        assert rc in (-signal.SIGKILL, 0), f"build exited {rc} on its own"
         _check_published(target)
-        seen["new_build_after_kill"] += (target / "manifest.json").read_bytes() != before
+        changed = (target / "manifest.json").read_bytes() != before
+        if rc == 0:
+            assert changed, "a build that finished did not publish"
+            seen["finished_first"] += 1
+        else:
+            seen["killed_running"] += 1
+            seen["new_build_after_kill"] += changed  # killed after its swap, before exiting
         seen["stale_staging_seen"] += bool(_stale(tmp / "out"))
     # the next build succeeds and sweeps the killed builds' staging folders
     assert main(["build", str(scn), "--no-prefect"]) == 0
@@ -149,7 +161,8 @@ def _kill_publish_loops(built: Path, tmp: Path, n: int, rng: random.Random) -> d
     root = tmp / "root"
     target = root / NAME
     shutil.copytree(built, target)  # the previous build
-    seen = {"kills": 0, "kills_mid_publish": 0, "stale_staging_seen": 0, "restored_fallback_gap": 0}
+    seen = {"kills_mid_publish": 0, "kills_mid_publish_fallback": 0, "publishes_done": 0,
+            "stale_staging_seen": 0, "restored_fallback_gap": 0}
     errlog = tmp / "loop.err"
     for k in range(n):
         fallback = k % 2 == 1
@@ -164,11 +177,12 @@ def _kill_publish_loops(built: Path, tmp: Path, n: int, rng: random.Random) -> d
         proc.wait()
         out = proc.stdout.read()  # the same buffered reader as readline (no lost read-ahead)
         proc.stdout.close()
-        seen["kills"] += 1
         lines = out.split()
         started = [int(x) for a, x in zip(lines, lines[1:]) if a == "start"]
         done = [int(x) for a, x in zip(lines, lines[1:]) if a == "done"]
         seen["kills_mid_publish"] += len(started) > len(done)
+        seen["kills_mid_publish_fallback"] += fallback and len(started) > len(done)
+        seen["publishes_done"] += len(done)
         if not target.exists():
             # only possible between the two renames of the fallback swap: the previous
             # build waits complete at .staging/<name>-<pid>-<n>.old, the next publish restores it
@@ -184,7 +198,7 @@ def _kill_publish_loops(built: Path, tmp: Path, n: int, rng: random.Random) -> d
             assert it >= done[-1]
         seen["stale_staging_seen"] += bool(_stale(root))
     # a fresh publish cleans every leftover of the killed loops and succeeds
-    res = pub.publish(root, NAME, pub.read_dataset(built), {"parameters": {}, "iteration": -1})
+    res = pub.publish(root, NAME, pub.read_dataset(built), {"parameters": _params(built), "iteration": -1})
     assert _iteration(res.path) == -1 and _stale(root) == []
     _check_published(target)
     for h in sorted((root / ".history" / NAME).iterdir())[-3:]:  # history entries are whole builds
@@ -195,14 +209,14 @@ def _kill_publish_loops(built: Path, tmp: Path, n: int, rng: random.Random) -> d
 def test_killed_builds_leave_the_previous_or_the_new_build(city: Path, tmp_path: Path) -> None:
     seen = _kill_builds(city, tmp_path, n=4, rng=random.Random(SEED))
     print("build kills:", seen)
-    assert seen["kills"] == 4
+    assert seen["killed_running"] >= 1  # a kill really hit a running build, not only finished ones
 
 
 def test_killed_publishes_never_leave_a_partial_build(built: Path, tmp_path: Path) -> None:
     seen = _kill_publish_loops(built, tmp_path, n=14, rng=random.Random(SEED + 1))
     print("publish kills:", seen)
-    assert seen["kills"] == 14
     assert seen["kills_mid_publish"] >= 8  # the kills really hit publishing, not just start-up
+    assert seen["kills_mid_publish_fallback"] >= 1  # and the two-rename swap too
 
 
 @pytest.mark.slow
@@ -211,7 +225,8 @@ def test_many_kills(city: Path, built: Path, tmp_path: Path) -> None:
     a = _kill_builds(city, tmp_path / "builds", n=20, rng=rng)
     b = _kill_publish_loops(built, tmp_path / "loops", n=40, rng=rng)
     print("slow kills:", a, b)
-    assert a["kills"] + b["kills"] == 60
+    assert a["killed_running"] >= 5 and b["kills_mid_publish"] >= 20
+    assert b["kills_mid_publish_fallback"] >= 5
 
 
 def test_stale_staging_of_a_dead_pid_is_removed_and_a_live_one_kept(built: Path, tmp_path: Path) -> None:
@@ -224,7 +239,7 @@ def test_stale_staging_of_a_dead_pid_is_removed_and_a_live_one_kept(built: Path,
     for p in (stale, live, other):
         shutil.copytree(built, p)
     (stale / "roads.parquet").unlink()  # a half-written staging folder
-    pub.publish(root, NAME, pub.read_dataset(built), {"parameters": {}})
+    pub.publish(root, NAME, pub.read_dataset(built), {"parameters": _params(built)})
     assert not stale.exists() and live.exists() and other.exists()
     _check_published(root / NAME)
 
@@ -246,7 +261,7 @@ def test_build_swapped_out_but_not_yet_in_history_goes_to_history(built: Path, t
     root = tmp_path / "root"
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    pub.publish(root, NAME, pub.read_dataset(built), {"parameters": {}, "iteration": 2})
+    pub.publish(root, NAME, pub.read_dataset(built), {"parameters": _params(built), "iteration": 2})
     old = root / ".staging" / f"{NAME}-{dead.pid}-0"
     shutil.copytree(built, old)
     man = json.loads((old / "manifest.json").read_text())
@@ -290,7 +305,7 @@ def test_disk_full_midway_is_a_clear_error_and_publishes_nothing(
 
     monkeypatch.setattr(pub, "write_table", write_then_fill)
     with pytest.raises(PublishError, match="No space left on device") as e:
-        pub.publish(root, NAME, pub.read_dataset(built), {"parameters": {}})
+        pub.publish(root, NAME, pub.read_dataset(built), {"parameters": _params(built)})
     assert str(root / NAME) in str(e.value)
     _assert_untouched(root, before)
 
@@ -326,10 +341,10 @@ def test_tiny_tmpfs_disk_full(built: Path, tmp_path: Path) -> None:
         pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
     try:
         tables = pub.read_dataset(built)
-        pub.publish(mnt, NAME, tables, {"parameters": {}, "iteration": 1})
+        pub.publish(mnt, NAME, tables, {"parameters": _params(built), "iteration": 1})
         before = (mnt / NAME / "manifest.json").read_bytes()
         with pytest.raises(PublishError, match="No space left on device"):
-            pub.publish(mnt, NAME, tables, {"parameters": {}, "iteration": 2})
+            pub.publish(mnt, NAME, tables, {"parameters": _params(built), "iteration": 2})
         _assert_untouched(mnt, before)
     finally:
         subprocess.run(["umount", str(mnt)], check=False)
@@ -344,7 +359,7 @@ def test_unwritable_root(where: str, built: Path, tmp_path: Path) -> None:
     else:
         root = Path("/proc") / f"uavcover-test-{os.getpid()}"
     with pytest.raises(PublishError, match="output root") as e:
-        pub.publish(root, NAME, pub.read_dataset(built), {"parameters": {}})
+        pub.publish(root, NAME, pub.read_dataset(built), {"parameters": _params(built)})
     assert str(root) in str(e.value)
     assert not (root / NAME).exists()
 
@@ -370,18 +385,18 @@ def test_concurrent_build_refused_then_waits(built: Path, tmp_path: Path) -> Non
     holder = _hold_lock(root, 30)
     try:
         with pytest.raises(PublishError, match="another build of scenario 'small' holds the lock"):
-            pub.publish(root, NAME, tables, {"parameters": {}}, lock_timeout_s=0.2)
+            pub.publish(root, NAME, tables, {"parameters": _params(built)}, lock_timeout_s=0.2)
         _assert_untouched(root, before)
     finally:
         holder.kill()
         holder.wait()
     # the lock dies with its holder: no stale lock after a kill
-    pub.publish(root, NAME, tables, {"parameters": {}, "iteration": 1})
+    pub.publish(root, NAME, tables, {"parameters": _params(built), "iteration": 1})
     assert _iteration(root / NAME) == 1
     # a build that waits (lock_timeout_s) publishes once the holder is done
     holder = _hold_lock(root, 1.0)
     try:
-        pub.publish(root, NAME, tables, {"parameters": {}, "iteration": 2}, lock_timeout_s=30)
+        pub.publish(root, NAME, tables, {"parameters": _params(built), "iteration": 2}, lock_timeout_s=30)
     finally:
         holder.wait()
     assert _iteration(root / NAME) == 2
@@ -390,7 +405,7 @@ def test_concurrent_build_refused_then_waits(built: Path, tmp_path: Path) -> Non
 def test_lock_is_reentrant_in_one_process(built: Path, tmp_path: Path) -> None:
     root = tmp_path / "root"
     with pub.scenario_lock(root, NAME):  # e.g. a flow holding it around all its stages
-        pub.publish(root, NAME, pub.read_dataset(built), {"parameters": {}, "iteration": 7})
+        pub.publish(root, NAME, pub.read_dataset(built), {"parameters": _params(built), "iteration": 7})
     assert _iteration(root / NAME) == 7
 
 
@@ -412,7 +427,7 @@ def test_exact_stopped_by_its_time_limit_publishes_a_feasible_plan_with_its_gap(
 ) -> None:
     scn = bi.setup(tmp_path, city)
     rc = main(["build", str(scn), "--no-prefect", "--set", "planning.time_limit_s=0.05",
-               "--set", 'planning.strategies=["exact"]'])
+               "--set", 'planning.strategies=["exact"]', "--name", NAME])
     err = capsys.readouterr().err
     if rc == 2:  # not even a feasible plan in time: must then be the clear solver error
         assert "uavcover: solver error: exact" in err and not (tmp_path / "out" / NAME).exists()

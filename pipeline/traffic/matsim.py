@@ -23,6 +23,7 @@ from __future__ import annotations
 import gzip
 import math
 import os
+import re
 import tempfile
 import zlib
 from collections.abc import Iterable, Iterator, Sequence
@@ -56,6 +57,9 @@ __all__ = [
     "parse_matsim_time_s",
     "to_traffic_network",
     "demand_from_trips",
+    "is_network_file",
+    "roads_from_network",
+    "MatsimRoads",
 ]
 
 #: Event types that move a vehicle onto or off a link.
@@ -194,6 +198,124 @@ def _float_attr(elem: etree._Element, attr: str, path: Path, what: str, default:
     return value
 
 
+def _parse_network_root(p: Path) -> etree._Element:
+    """The ``<network>`` root element of a (possibly gzipped) MATSim network file."""
+    with _open_maybe_gzip(p) as fh:
+        try:
+            root = etree.parse(fh, _secure_parser()).getroot()
+        except etree.XMLSyntaxError as exc:
+            raise InputError(f"not well-formed XML: {exc}", path=p) from None
+        except (EOFError, OSError, zlib.error) as exc:
+            raise InputError(f"truncated or corrupt compressed file: {exc}", path=p) from None
+    if root.tag != "network":
+        raise InputError(f"root element is <{root.tag}>, expected <network>", path=p, field="network")
+    return root
+
+
+def _read_nodes(root: etree._Element, p: Path) -> pd.DataFrame:
+    """``<nodes><node id x y/>``: one row per node, file order; ids unique."""
+    node_ids: list[str] = []
+    xs: list[float] = []
+    ys: list[float] = []
+    for node in root.iterfind("nodes/node"):
+        node_ids.append(_required(node, "id", p, "node"))
+        xs.append(_float_attr(node, "x", p, "node"))
+        ys.append(_float_attr(node, "y", p, "node"))
+    if not node_ids:
+        raise InputError("no <node> under <network><nodes>", path=p, field="nodes")
+    _check_unique(node_ids, p, "node.id")
+    return pd.DataFrame(
+        {
+            "node_id": pd.array(node_ids, dtype="string"),
+            "x_m": np.asarray(xs, dtype=np.float64),
+            "y_m": np.asarray(ys, dtype=np.float64),
+        }
+    )
+
+
+_LINK_FIELDS: tuple[str, ...] = (
+    "link_id", "from_node", "to_node", "length_m", "freespeed_mps", "capacity", "permlanes", "modes"
+)
+
+
+def _read_link_rows(links_elem: etree._Element, p: Path) -> dict[str, list[Any]]:
+    """``<link id from to length freespeed capacity permlanes modes/>`` as columns of text /
+    numbers (``permlanes`` defaults to 1, ``modes`` to MATSim's ``car``); ids unique."""
+    rows: dict[str, list[Any]] = {k: [] for k in _LINK_FIELDS}
+    for link in links_elem.iterfind("link"):
+        rows["link_id"].append(_required(link, "id", p, "link"))
+        rows["from_node"].append(_required(link, "from", p, "link"))
+        rows["to_node"].append(_required(link, "to", p, "link"))
+        rows["length_m"].append(_float_attr(link, "length", p, "link"))
+        rows["freespeed_mps"].append(_float_attr(link, "freespeed", p, "link"))
+        rows["capacity"].append(_float_attr(link, "capacity", p, "link"))
+        rows["permlanes"].append(_float_attr(link, "permlanes", p, "link", default="1"))
+        rows["modes"].append(link.get("modes", "car"))
+    if not rows["link_id"]:
+        raise InputError("no <link> under <network><links>", path=p, field="links")
+    _check_unique(rows["link_id"], p, "link.id")
+    return rows
+
+
+def _check_link_ends(rows: dict[str, list[Any]], node_ids: set[str], p: Path) -> None:
+    """Every link's ``from`` and ``to`` is a node of ``<nodes>``."""
+    for end in ("from_node", "to_node"):
+        bad = [(lid, n) for lid, n in zip(rows["link_id"], rows[end]) if n not in node_ids]
+        if bad:
+            shown = ", ".join(f"link {lid} → node {n}" for lid, n in bad[:5])
+            raise InputError(
+                f"{len(bad)} link(s) refer to nodes not in <nodes>: {shown}",
+                path=p,
+                field=f"link.{end.split('_')[0]}",
+            )
+
+
+def _check_link_values(link_ids: list[str], length_m: np.ndarray, freespeed: np.ndarray,
+                       capacity: np.ndarray, p: Path) -> None:
+    """Lengths and capacities >= 0, free speeds > 0 (a few offending ids named)."""
+    for name, bad_mask, expected in (
+        ("length", length_m < 0, ">= 0 m"),
+        ("freespeed", freespeed <= 0, "> 0 m/s"),
+        ("capacity", capacity < 0, ">= 0 veh per capperiod"),
+    ):
+        if bad_mask.any():
+            ids = [link_ids[i] for i in np.flatnonzero(bad_mask)[:5]]
+            raise InputError(
+                f"{int(bad_mask.sum())} link(s) with {name} not {expected}, e.g. ids {ids}",
+                path=p,
+                field=f"link.{name}",
+            )
+
+
+def _read_links(root: etree._Element, nodes: pd.DataFrame, p: Path) -> tuple[pd.DataFrame, float]:
+    """``<links capperiod>``: one row per link, file order, capacity per hour; and capperiod (s)."""
+    links_elem = root.find("links")
+    if links_elem is None:
+        raise InputError("no <links> element", path=p, field="links")
+    capperiod_s = parse_matsim_time_s(links_elem.get("capperiod", "01:00:00"), path=p, field="links.capperiod")
+    if capperiod_s <= 0:
+        raise InputError(f"capperiod must be > 0 s, got {capperiod_s}", path=p, field="links.capperiod")
+    rows = _read_link_rows(links_elem, p)
+    _check_link_ends(rows, set(nodes["node_id"].tolist()), p)
+    length_m = np.asarray(rows["length_m"], dtype=np.float64)
+    freespeed = np.asarray(rows["freespeed_mps"], dtype=np.float64)
+    capacity = np.asarray(rows["capacity"], dtype=np.float64)
+    _check_link_values(rows["link_id"], length_m, freespeed, capacity, p)
+    links = pd.DataFrame(
+        {
+            "link_id": pd.array(rows["link_id"], dtype="string"),
+            "from_node": pd.array(rows["from_node"], dtype="string"),
+            "to_node": pd.array(rows["to_node"], dtype="string"),
+            "length_m": length_m,
+            "freespeed_mps": freespeed,
+            "capacity_veh_per_h": capacity * 3600.0 / capperiod_s,
+            "permlanes": np.asarray(rows["permlanes"], dtype=np.float64),
+            "modes": pd.array(rows["modes"], dtype="string"),
+        }
+    )
+    return links, capperiod_s
+
+
 def read_network(path: str | os.PathLike[str]) -> MatsimNetwork:
     """Read a MATSim ``network_v1``/``network_v2`` file (``.xml`` or ``.xml.gz``).
 
@@ -209,98 +331,12 @@ def read_network(path: str | os.PathLike[str]) -> MatsimNetwork:
         non-positive freespeed, a negative length or capacity.
     """
     p = Path(path)
-    with _open_maybe_gzip(p) as fh:
-        try:
-            root = etree.parse(fh, _secure_parser()).getroot()
-        except etree.XMLSyntaxError as exc:
-            raise InputError(f"not well-formed XML: {exc}", path=p) from None
-        except (EOFError, OSError, zlib.error) as exc:
-            raise InputError(f"truncated or corrupt compressed file: {exc}", path=p) from None
-    if root.tag != "network":
-        raise InputError(f"root element is <{root.tag}>, expected <network>", path=p, field="network")
-
+    root = _parse_network_root(p)
     attributes: dict[str, str] = {}
     for attr in root.findall("attributes/attribute"):
         attributes[attr.get("name", "")] = "".join(attr.itertext())
-
-    node_ids: list[str] = []
-    xs: list[float] = []
-    ys: list[float] = []
-    for node in root.iterfind("nodes/node"):
-        node_ids.append(_required(node, "id", p, "node"))
-        xs.append(_float_attr(node, "x", p, "node"))
-        ys.append(_float_attr(node, "y", p, "node"))
-    if not node_ids:
-        raise InputError("no <node> under <network><nodes>", path=p, field="nodes")
-    _check_unique(node_ids, p, "node.id")
-    nodes = pd.DataFrame(
-        {
-            "node_id": pd.array(node_ids, dtype="string"),
-            "x_m": np.asarray(xs, dtype=np.float64),
-            "y_m": np.asarray(ys, dtype=np.float64),
-        }
-    )
-
-    links_elem = root.find("links")
-    if links_elem is None:
-        raise InputError("no <links> element", path=p, field="links")
-    capperiod_s = parse_matsim_time_s(links_elem.get("capperiod", "01:00:00"), path=p, field="links.capperiod")
-    if capperiod_s <= 0:
-        raise InputError(f"capperiod must be > 0 s, got {capperiod_s}", path=p, field="links.capperiod")
-
-    rows: dict[str, list[Any]] = {k: [] for k in ("link_id", "from_node", "to_node", "length_m", "freespeed_mps", "capacity", "permlanes", "modes")}
-    for link in links_elem.iterfind("link"):
-        rows["link_id"].append(_required(link, "id", p, "link"))
-        rows["from_node"].append(_required(link, "from", p, "link"))
-        rows["to_node"].append(_required(link, "to", p, "link"))
-        rows["length_m"].append(_float_attr(link, "length", p, "link"))
-        rows["freespeed_mps"].append(_float_attr(link, "freespeed", p, "link"))
-        rows["capacity"].append(_float_attr(link, "capacity", p, "link"))
-        rows["permlanes"].append(_float_attr(link, "permlanes", p, "link", default="1"))
-        rows["modes"].append(link.get("modes", "car"))
-    if not rows["link_id"]:
-        raise InputError("no <link> under <network><links>", path=p, field="links")
-    _check_unique(rows["link_id"], p, "link.id")
-
-    known = set(node_ids)
-    for end in ("from_node", "to_node"):
-        bad = [(lid, n) for lid, n in zip(rows["link_id"], rows[end]) if n not in known]
-        if bad:
-            shown = ", ".join(f"link {lid} → node {n}" for lid, n in bad[:5])
-            raise InputError(
-                f"{len(bad)} link(s) refer to nodes not in <nodes>: {shown}",
-                path=p,
-                field=f"link.{end.split('_')[0]}",
-            )
-
-    length_m = np.asarray(rows["length_m"], dtype=np.float64)
-    freespeed = np.asarray(rows["freespeed_mps"], dtype=np.float64)
-    capacity = np.asarray(rows["capacity"], dtype=np.float64)
-    for name, bad_mask, expected in (
-        ("length", length_m < 0, ">= 0 m"),
-        ("freespeed", freespeed <= 0, "> 0 m/s"),
-        ("capacity", capacity < 0, ">= 0 veh per capperiod"),
-    ):
-        if bad_mask.any():
-            ids = [rows["link_id"][i] for i in np.flatnonzero(bad_mask)[:5]]
-            raise InputError(
-                f"{int(bad_mask.sum())} link(s) with {name} not {expected}, e.g. ids {ids}",
-                path=p,
-                field=f"link.{name}",
-            )
-
-    links = pd.DataFrame(
-        {
-            "link_id": pd.array(rows["link_id"], dtype="string"),
-            "from_node": pd.array(rows["from_node"], dtype="string"),
-            "to_node": pd.array(rows["to_node"], dtype="string"),
-            "length_m": length_m,
-            "freespeed_mps": freespeed,
-            "capacity_veh_per_h": capacity * 3600.0 / capperiod_s,
-            "permlanes": np.asarray(rows["permlanes"], dtype=np.float64),
-            "modes": pd.array(rows["modes"], dtype="string"),
-        }
-    )
+    nodes = _read_nodes(root, p)
+    links, capperiod_s = _read_links(root, nodes, p)
     return MatsimNetwork(
         nodes=nodes,
         links=links,
@@ -367,7 +403,8 @@ def stream_events(path: str | os.PathLike[str], *, types: Iterable[str] | None =
                 ttext = attrib.get("time")
                 if etype is None or ttext is None:
                     raise InputError(
-                        f"event #{count + 1} (line {elem.sourceline}) lacks 'time' or 'type'; attributes present: {sorted(attrib)}",
+                        f"event #{count + 1} (line {elem.sourceline}) lacks 'time' or 'type'; "
+                        f"attributes present: {sorted(attrib)}",
                         path=p,
                         field="event",
                     )
@@ -477,7 +514,8 @@ def link_intervals_from_events(network: MatsimNetwork, events_path: str | os.Pat
         link_id = attrs.get("link")
         if vehicle is None or link_id is None:
             raise InputError(
-                f"event #{count} {etype!r} at {time_s} s lacks 'vehicle' or 'link'; attributes present: {sorted(attrs)}",
+                f"event #{count} {etype!r} at {time_s} s lacks 'vehicle' or 'link'; "
+                f"attributes present: {sorted(attrs)}",
                 path=p,
                 field="event",
             )
@@ -491,7 +529,8 @@ def link_intervals_from_events(network: MatsimNetwork, events_path: str | os.Pat
             if vehicle in on_link:
                 prev_li, _, _ = on_link[vehicle]
                 raise InputError(
-                    f"event #{count} at {time_s} s: vehicle {vehicle}: '{etype}' event for link {link_id} while still on link "
+                    f"event #{count} at {time_s} s: vehicle {vehicle}: '{etype}' event for link {link_id} "
+                    "while still on link "
                     f"{network.links['link_id'].iat[prev_li]} (no 'left link' in between)",
                     path=p,
                     field="event",
@@ -672,26 +711,27 @@ class VehicleTrip:
     arrival_s: float
 
 
-def vehicle_trips_from_events(events_path: str | os.PathLike[str]) -> list[VehicleTrip]:
-    """Recover every vehicle leg (departure, route, per-link entry times) from an events file.
+class _LegCollector:
+    """Builds vehicle legs from a stream of events, one handler per event type."""
 
-    Returns the legs sorted by ``(enters_traffic_s, vehicle)``; a vehicle with two legs
-    (home → work → home) gives two entries.
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.depart_time: dict[str, float] = {}  # person -> last departure time
+        self.open_legs: dict[str, dict[str, Any]] = {}  # vehicle -> leg under construction
+        self.person_vehicle: dict[str, str] = {}
+        self.done: list[VehicleTrip] = []
+        self.handlers = {
+            "departure": self.departure,
+            "vehicle enters traffic": self.enters_traffic,
+            "entered link": self.entered_link,
+            "vehicle leaves traffic": self.leaves_traffic,
+            "vehicle aborts": self.aborts,
+            "stuckAndAbort": self.stuck,
+        }
 
-    Raises
-    ------
-    InputError
-        An ``entered link`` for a vehicle not in traffic; the errors of :func:`stream_events`.
-    """
-    p = Path(events_path)
-    depart_time: dict[str, float] = {}  # person -> last departure time
-    open_legs: dict[str, dict[str, Any]] = {}  # vehicle -> leg under construction
-    person_vehicle: dict[str, str] = {}
-    done: list[VehicleTrip] = []
-
-    def close(vehicle: str, arrival_s: float) -> None:
-        leg = open_legs.pop(vehicle)
-        done.append(
+    def close(self, vehicle: str, arrival_s: float) -> None:
+        leg = self.open_legs.pop(vehicle)
+        self.done.append(
             VehicleTrip(
                 vehicle=vehicle,
                 person=leg["person"],
@@ -703,48 +743,69 @@ def vehicle_trips_from_events(events_path: str | os.PathLike[str]) -> list[Vehic
             )
         )
 
-    types = {"departure", "vehicle enters traffic", "entered link", "vehicle leaves traffic", "vehicle aborts", "stuckAndAbort"}
-    for n, (time_s, etype, attrs) in enumerate(stream_events(p, types=types), start=1):
-        if etype == "departure":
-            depart_time[attrs.get("person", "")] = time_s
-        elif etype == "vehicle enters traffic":
-            vehicle, person = attrs.get("vehicle", ""), attrs.get("person")
-            if vehicle in open_legs:
-                close(vehicle, math.nan)
-            open_legs[vehicle] = {
-                "person": person,
-                "depart_s": depart_time.pop(person, math.nan) if person is not None else math.nan,
-                "route": [attrs.get("link", "")],
-                "entry": [time_s],
-            }
-            if person is not None:
-                person_vehicle[person] = vehicle
-        elif etype == "entered link":
-            vehicle = attrs.get("vehicle", "")
-            leg = open_legs.get(vehicle)
-            if leg is None:
-                raise InputError(
-                    f"event {n} ({time_s} s): vehicle {vehicle} entered link {attrs.get('link')} without having entered traffic",
-                    path=p,
-                    field="event",
-                )
-            leg["route"].append(attrs.get("link", ""))
-            leg["entry"].append(time_s)
-        elif etype == "vehicle leaves traffic":
-            vehicle = attrs.get("vehicle", "")
-            if vehicle in open_legs:
-                close(vehicle, time_s)
-        elif etype == "vehicle aborts":
-            if attrs.get("vehicle", "") in open_legs:
-                close(attrs["vehicle"], math.nan)
-        elif etype == "stuckAndAbort":
-            vehicle = person_vehicle.get(attrs.get("person", ""), "")
-            if vehicle in open_legs:
-                close(vehicle, math.nan)
-    for vehicle in list(open_legs):
-        close(vehicle, math.nan)
-    done.sort(key=lambda t: (t.enters_traffic_s, t.vehicle, t.entry_times_s))
-    return done
+    def close_if_open(self, vehicle: str, arrival_s: float) -> None:
+        if vehicle in self.open_legs:
+            self.close(vehicle, arrival_s)
+
+    def departure(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        self.depart_time[attrs.get("person", "")] = time_s
+
+    def enters_traffic(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        """A leg starts on its departure link (a vehicle still on a leg ends that one)."""
+        vehicle, person = attrs.get("vehicle", ""), attrs.get("person")
+        self.close_if_open(vehicle, math.nan)
+        self.open_legs[vehicle] = {
+            "person": person,
+            "depart_s": self.depart_time.pop(person, math.nan) if person is not None else math.nan,
+            "route": [attrs.get("link", "")],
+            "entry": [time_s],
+        }
+        if person is not None:
+            self.person_vehicle[person] = vehicle
+
+    def entered_link(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        vehicle = attrs.get("vehicle", "")
+        leg = self.open_legs.get(vehicle)
+        if leg is None:
+            raise InputError(
+                f"event {n} ({time_s} s): vehicle {vehicle} entered link {attrs.get('link')} "
+                "without having entered traffic",
+                path=self.path,
+                field="event",
+            )
+        leg["route"].append(attrs.get("link", ""))
+        leg["entry"].append(time_s)
+
+    def leaves_traffic(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        self.close_if_open(attrs.get("vehicle", ""), time_s)
+
+    def aborts(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        self.close_if_open(attrs.get("vehicle", ""), math.nan)
+
+    def stuck(self, n: int, time_s: float, attrs: dict[str, str]) -> None:
+        self.close_if_open(self.person_vehicle.get(attrs.get("person", ""), ""), math.nan)
+
+
+def vehicle_trips_from_events(events_path: str | os.PathLike[str]) -> list[VehicleTrip]:
+    """Recover every vehicle leg (departure, route, per-link entry times) from an events file.
+
+    Returns the legs sorted by ``(enters_traffic_s, vehicle)``; a vehicle with two legs
+    (home → work → home) gives two entries.  A leg without a ``vehicle leaves traffic``
+    (the vehicle aborts, its driver is stuck, or the file ends) has ``arrival_s = nan``.
+
+    Raises
+    ------
+    InputError
+        An ``entered link`` for a vehicle not in traffic; the errors of :func:`stream_events`.
+    """
+    p = Path(events_path)
+    legs = _LegCollector(p)
+    for n, (time_s, etype, attrs) in enumerate(stream_events(p, types=legs.handlers), start=1):
+        legs.handlers[etype](n, time_s, attrs)
+    for vehicle in list(legs.open_legs):
+        legs.close(vehicle, math.nan)
+    legs.done.sort(key=lambda t: (t.enters_traffic_s, t.vehicle, t.entry_times_s))
+    return legs.done
 
 
 # --------------------------------------------------------------------------- to our engines
@@ -802,6 +863,116 @@ def demand_from_trips(
     routes = [np.fromiter((index[lid] for lid in t.route), dtype=np.int64, count=len(t.route)) for t in trips]
     depart = np.array([getattr(t, use) for t in trips], dtype=np.float64)
     return Demand.from_routes(routes, depart, to_traffic_network(network))
+
+
+# --------------------------------------------------------------------------- as the roads table
+
+_FIRST_ELEMENT = re.compile(rb"<(?![?!])([A-Za-z_][\w.-]*)")
+
+
+def is_network_file(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a MATSim network (its XML root element is ``<network>``, plain or
+    gzipped), read from its first 64 KiB only."""
+    p = Path(path)
+    if not p.is_file():
+        return False
+    try:
+        with _open_maybe_gzip(p) as fh:
+            head = fh.read(65536)
+    except (InputError, OSError, EOFError, zlib.error):
+        return False
+    m = _FIRST_ELEMENT.search(head)
+    return m is not None and m.group(1) == b"network"
+
+
+@dataclass(frozen=True)
+class MatsimRoads:
+    """A MATSim network in the shape of the roads stage's output (``links``, ``nodes``,
+    ``report``), like :class:`pipeline.ingest.roads.RoadNetwork`."""
+
+    links: Any  # GeoDataFrame
+    nodes: Any  # GeoDataFrame
+    report: dict[str, Any]
+
+
+def roads_from_network(network: MatsimNetwork, *, crs: Any, mode: str = "car") -> MatsimRoads:
+    """The links of a MATSim network that allow ``mode``, as the roads table.
+
+    One road link per MATSim link, in file order: ``link_id`` 0..L-1, ``u``/``v`` the row
+    of its nodes in ``<nodes>``, a straight ``geometry`` between them, MATSim's
+    ``length`` (not the geometry's), ``freespeed``, ``permlanes`` as ``lanes``, the
+    capacity per hour, ``highway`` = ``"matsim"`` and ``source_id`` = the MATSim link id
+    (what link counts and events are matched by).  Nothing is clipped, merged or dropped
+    but links without ``mode``: the ids must stay those of the file.  Coordinates are
+    taken to be in ``crs`` unless the network's ``coordinateReferenceSystem`` attribute
+    names another CRS, which is then transformed to ``crs``.
+
+    Raises
+    ------
+    InputError
+        No link allows ``mode``; a CRS attribute that pyproj cannot read.
+    """
+    import geopandas as gpd
+    import pyproj
+    import shapely
+
+    target = pyproj.CRS.from_user_input(crs)
+    path = Path(network.path) if network.path else None
+    nodes = network.nodes
+    xy = nodes[["x_m", "y_m"]].to_numpy(dtype=np.float64)
+    given = network.attributes.get("coordinateReferenceSystem")
+    if given:
+        try:
+            source_crs = pyproj.CRS.from_user_input(given.strip())
+        except pyproj.exceptions.CRSError:
+            raise InputError(f"coordinateReferenceSystem {given!r} is not a CRS pyproj knows",
+                             path=path, field="network.attributes") from None
+        if source_crs != target:
+            tr = pyproj.Transformer.from_crs(source_crs, target, always_xy=True)
+            xy = np.column_stack(tr.transform(xy[:, 0], xy[:, 1]))
+    links = network.links
+    allowed = links["modes"].astype("string").str.split(",").map(lambda ms: mode in [m.strip() for m in ms])
+    keep = allowed.to_numpy(dtype=bool)
+    if not keep.any():
+        raise InputError(f"no link allows mode {mode!r}", path=path, field="link.modes")
+    kept = links[keep].reset_index(drop=True)
+    row = pd.Index(nodes["node_id"])
+    u = row.get_indexer(kept["from_node"]).astype(np.int64)
+    v = row.get_indexer(kept["to_node"]).astype(np.int64)
+    geometry = shapely.linestrings(np.stack([xy[u], xy[v]], axis=1))
+    out = gpd.GeoDataFrame(
+        {
+            "link_id": np.arange(len(kept), dtype=np.int64),
+            "u": u,
+            "v": v,
+            "geometry": geometry,
+            "length_m": kept["length_m"].to_numpy(dtype=np.float64),
+            "freespeed_mps": kept["freespeed_mps"].to_numpy(dtype=np.float64),
+            "lanes": kept["permlanes"].to_numpy(dtype=np.float64),
+            "capacity_veh_per_h": kept["capacity_veh_per_h"].to_numpy(dtype=np.float64),
+            "highway": pd.array(["matsim"] * len(kept), dtype="string"),
+            "source_id": pd.array(kept["link_id"].to_numpy(dtype=object), dtype="string"),
+        },
+        geometry="geometry",
+        crs=target,
+    )
+    used = np.unique(np.r_[u, v])
+    node_table = gpd.GeoDataFrame(
+        {"node_id": used.astype(np.int64), "x_m": xy[used, 0], "y_m": xy[used, 1]},
+        geometry=gpd.points_from_xy(xy[used, 0], xy[used, 1]),
+        crs=target,
+    )
+    report = {
+        "source": network.path,
+        "source_format": "matsim_network",
+        "crs": target.to_string(),
+        "matsim_links": int(len(links)),
+        "links_built": int(len(kept)),
+        "links_without_mode_dropped": int((~keep).sum()),
+        "nodes": int(len(used)),
+        "total_length_km": float(out["length_m"].sum() / 1000.0),
+    }
+    return MatsimRoads(links=out, nodes=node_table, report=report)
 
 
 # --------------------------------------------------------------------------- CLI backend
