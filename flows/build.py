@@ -128,6 +128,18 @@ def _tables(results: Mapping[str, Any]) -> dict[str, Any]:
     return tables
 
 
+def planning_notes(s: Any, plan_figures: Mapping[str, Any]) -> dict[str, Any]:
+    """``manifest.planning``: the objective, and under ``bounds`` why each strategy
+    without a certified bound has none (its ``upper_bound``/``gap`` metrics are left out)."""
+    return {
+        "objective": s.planning.objective,
+        "alpha": float(s.planning.alpha),
+        "time_limit_s": float(s.planning.time_limit_s),
+        "bounds": {name: f["bound_reason"] for name, f in plan_figures.items()
+                   if isinstance(f, Mapping) and f.get("bound_reason")},
+    }
+
+
 def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
     s = sf.scenario
     synthetic = stages.ensure_synthetic_city(sf)
@@ -140,7 +152,8 @@ def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
     manifest = {
         "scenario": s.name,
         "description": s.description,
-        "parameters": {**s.manifest_parameters(steps=ar.steps), "radio": ra.parameters},
+        "parameters": {**s.manifest_parameters(steps=ar.steps), "radio": ra.parameters,
+                       "start_sites": stages.start_sites_parameter(sf, ar, results["zones"], ra)},
         "settings": s.model_dump(mode="json"),
         "scenario_file": {"path": str(sf.path), "sha256": file_sha256(sf.path)},
         "data_dir": str(sf.data_dir),
@@ -151,6 +164,7 @@ def _execute(sf: ScenarioFile, runner: Runner, on_stage) -> dict[str, Any]:
         # the stages served by the stage cache (flows.cache) rather than computed by this build
         "stages_from_cache": list(getattr(runner, "cached", [])),
         "figures": figures,
+        "planning": planning_notes(s, figures.get("plan", {})),
         "crs": sf.crs,
         "crs_source": sf.crs_source,
     }

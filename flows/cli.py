@@ -48,6 +48,22 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_USER_ERROR)
 
 
+#: contract 2's strategies and objectives (tests keep them equal to pipeline.planning's)
+STRATEGY_CHOICES = ("exact", "relaxed", "baseline", "optimized", "stay")
+OBJECTIVE_CHOICES = ("leximin", "paper", "alpha-fair")
+
+
+def _non_negative(text: str) -> float:
+    """``--alpha``: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value == value and value >= 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number >= 0, e.g. 1")
+    return value
+
+
 def _positive_seconds(text: str) -> float:
     """``--time-limit``: a positive, finite number of seconds."""
     return _positive(text, "a positive number of seconds, e.g. 600")
@@ -149,8 +165,13 @@ def _parser() -> argparse.ArgumentParser:
                  "--battery-steps 20 --window-steps 30 --out out/ten")
     pl.add_argument("instance", type=Path,
                     help="a published build (its zones, zone_links, throughput, vehicles), e.g. out/default")
-    pl.add_argument("--strategy", action="append", choices=["exact", "relaxed", "baseline", "optimized"], required=True,
-                    help="strategy to run, repeatable, e.g. --strategy relaxed --strategy baseline")
+    pl.add_argument("--strategy", action="append", choices=list(STRATEGY_CHOICES), required=True,
+                    help="strategy to run, repeatable, e.g. --strategy optimized --strategy stay")
+    pl.add_argument("--objective", choices=list(OBJECTIVE_CHOICES), default="leximin",
+                    help="what the allocation maximises: leximin (default: the sorted mu-bar vector), "
+                         "paper (eq. 10 alone) or alpha-fair (with --alpha)")
+    pl.add_argument("--alpha", type=_non_negative, default=1.0,
+                    help="alpha of --objective alpha-fair, >= 0 (1: sum of log mu-bar; default 1)")
     pl.add_argument("--drones", type=int, required=True, help="number of UAVs D, e.g. --drones 20")
     pl.add_argument("--battery-steps", type=int, required=True,
                     help="battery B in steps of flight, e.g. --battery-steps 20")
@@ -247,6 +268,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         battery_steps=args.battery_steps,
         window_steps=args.window_steps,
         time_limit_s=args.time_limit,
+        objective=args.objective,
+        alpha=args.alpha,
         out=args.out,
     )
     print(f"wrote {out}")

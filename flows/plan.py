@@ -49,9 +49,19 @@ def plan_instance_dir(
     battery_steps: int,
     window_steps: int,
     time_limit_s: float = 600.0,
+    objective: str = "leximin",
+    alpha: float = 1.0,
     out: str | Path,
 ) -> Path:
-    """Plan the build in ``instance`` and publish it, with the new plans, at ``out`` (atomically, validated)."""
+    """Plan the build in ``instance`` for ``objective`` (``alpha`` for alpha-fair) and
+    publish it, with the new plans, at ``out`` (atomically, validated)."""
+    from pipeline.planning.objectives import Objective
+    from pipeline.planning.run import check_strategy
+    from pipeline.planning.start import start_sites
+
+    obj = Objective(objective, alpha)  # a bad objective or alpha: one line, before anything is read
+    for name in strategies:
+        check_strategy(name)
     if not (isinstance(time_limit_s, int | float) and math.isfinite(time_limit_s) and time_limit_s > 0):
         raise InstanceError(f"time limit must be a positive number of seconds, got {time_limit_s!r}",
                             field="time_limit_s")
@@ -66,10 +76,11 @@ def plan_instance_dir(
         drones=drones, battery_steps=battery_steps, window_steps=window_steps,
         n_areas=len(tables["areas"]), steps=meta["parameters"].get("steps"),
     )
-    res = run_strategies(inst, strategies, time_limit_s=time_limit_s)
+    res = run_strategies(inst, strategies, objective=obj, time_limit_s=time_limit_s)
     tables.update(plans=res.plans, allocation=res.allocation, service=res.service, metrics=res.metrics)
     params = dict(meta["parameters"])
-    params.update(drones=drones, battery_steps=battery_steps, window_steps=window_steps, steps=inst.steps)
+    params.update(drones=drones, battery_steps=battery_steps, window_steps=window_steps, steps=inst.steps,
+                  start_sites=[int(z) for z in start_sites(inst)], **obj.manifest())
     manifest = {
         "parameters": params,
         "instance": {"path": str(instance.resolve()), "scenario": meta.get("scenario"),
@@ -78,6 +89,8 @@ def plan_instance_dir(
         "strategies": list(strategies),
         "time_limit_s": time_limit_s,
         "figures": {"plan": res.figures},
+        "planning": {**obj.manifest(), "time_limit_s": time_limit_s,
+                     "bounds": {n: f["bound_reason"] for n, f in res.figures.items() if f.get("bound_reason")}},
     }
     result = publish(out.parent, out.name, tables, manifest)
     return result.path

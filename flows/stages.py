@@ -686,13 +686,12 @@ def stage_radio(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut) -> RadioOut:
     return RadioOut(throughput=thr, parameters=manifest, figures=figures)
 
 
-def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> PlanOut:
-    """Stage 7: every strategy's plan, spectrum allocation, service and metrics."""
+def plan_instance(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut):
+    """The planning :class:`~pipeline.planning.instance.Instance` of the stages' outputs."""
     from pipeline.planning.instance import Instance
-    from pipeline.planning.run import run_strategies
 
     s = sf.scenario
-    inst = Instance.from_tables(
+    return Instance.from_tables(
         zo.zones,
         zo.zone_links,
         ra.throughput,
@@ -703,6 +702,24 @@ def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> Pl
         n_areas=len(ar.areas),
         steps=ar.steps,
     )
-    out = run_strategies(inst, s.planning.strategies, time_limit_s=s.planning.time_limit_s)
+
+
+def start_sites_parameter(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> list[int]:
+    """``parameters.start_sites`` (contract 2): each UAV's start site, the same for every strategy."""
+    from pipeline.planning.start import start_sites
+
+    return [int(z) for z in start_sites(plan_instance(sf, ar, zo, ra))]
+
+
+def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> PlanOut:
+    """Stage 7: every strategy's plan, spectrum allocation, service and metrics, for the
+    scenario's objective (``planning.objective``, ``planning.alpha``)."""
+    from pipeline.planning.objectives import Objective
+    from pipeline.planning.run import run_strategies
+
+    s = sf.scenario
+    inst = plan_instance(sf, ar, zo, ra)
+    objective = Objective(s.planning.objective, s.planning.alpha)
+    out = run_strategies(inst, s.planning.strategies, objective=objective, time_limit_s=s.planning.time_limit_s)
     return PlanOut(plans=out.plans, allocation=out.allocation, service=out.service, metrics=out.metrics,
                    figures=out.figures)

@@ -275,10 +275,22 @@ class FleetSettings(_Section):
     window_steps: Annotated[int, Field(ge=1, le=10_000)] = 30
 
 
-class PlanningSettings(_Section):
-    """Stage 7: which strategies run and their limits."""
+#: contract 2's strategy names (pipeline.planning.run.STRATEGIES; tests keep them equal)
+StrategyName = Literal["exact", "relaxed", "baseline", "optimized", "stay"]
+#: contract 2's objectives (``parameters.objective``; pipeline.planning.objectives.OBJECTIVES)
+ObjectiveName = Literal["leximin", "paper", "alpha-fair"]
 
-    strategies: list[Literal["exact", "relaxed", "baseline"]] = ["relaxed", "baseline"]
+
+class PlanningSettings(_Section):
+    """Stage 7: which strategies run, for which objective, and their limits.
+
+    ``objective``: ``leximin`` (default: the sorted μ̄ vector, lexicographically),
+    ``paper`` (eq. 10 alone) or ``alpha-fair`` (Σ μ̄^(1−α)/(1−α), Σ log μ̄ at
+    ``alpha`` = 1); ``time_limit_s`` is per strategy, allocation included."""
+
+    strategies: list[StrategyName] = ["optimized", "relaxed", "baseline", "stay"]
+    objective: ObjectiveName = "leximin"
+    alpha: NonNegFloat = 1.0
     time_limit_s: PositiveFloat = 600.0
     enabled: bool = True
 
@@ -372,6 +384,8 @@ class Scenario(_Section):
             "n_areas": self.areas.n_areas,
             "n_zones": self.zones.n_zones,
             "n_recharge": self.zones.n_recharge,
+            "objective": self.planning.objective,
+            "alpha": float(self.planning.alpha),
         }
 
     def section_digest(self, *sections: str) -> str:

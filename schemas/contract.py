@@ -84,7 +84,7 @@ def validate_manifest(manifest: object) -> None:
                           f"{CONTRACT_VERSION} (major {ours})", field="contract_version")
     if _numbers(manifest["contract_version"]) < _numbers(OLDEST_READABLE_VERSION):
         raise SchemaError(f"built for contract {manifest['contract_version']}, before {OLDEST_READABLE_VERSION} "
-                          "(zone_links geometry, every table in every build): rebuild it", field="contract_version")
+                          "(the oldest this code reads): rebuild it", field="contract_version")
     _check_tables_entry(manifest["tables"])
     params = manifest["parameters"]
     if not isinstance(params, Mapping):

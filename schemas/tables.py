@@ -16,14 +16,16 @@ from typing import Literal
 #: The version of ``schemas/CONTRACT.md`` this code implements: the major number is bumped
 #: whenever a named column is renamed, retyped or dropped; the minor one when something is
 #: added that readers rely on (1.1.0: ``zone_links.geometry``, every table in every build,
-#: ``CONTRACT.md`` in every build, field descriptions and units).
-CONTRACT_VERSION = "1.1.0"
+#: ``CONTRACT.md`` in every build, field descriptions and units; 2: "Contract 2
+#: additions": five strategies, ``parameters.objective``/``alpha``/``start_sites``, the
+#: fairness metrics).
+CONTRACT_VERSION = "2"
 #: the oldest version of this major that this code reads
-OLDEST_READABLE_VERSION = "1.1.0"
+OLDEST_READABLE_VERSION = "2"
 
 Dtype = Literal["int8", "int32", "int64", "float64", "string", "bool", "geometry"]
 
-STRATEGIES = ("exact", "relaxed", "baseline")
+STRATEGIES = ("exact", "relaxed", "baseline", "optimized", "stay")
 ACTIONS = ("cover", "travel", "recharge")
 
 

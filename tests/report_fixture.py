@@ -302,6 +302,9 @@ def small_manifest() -> dict:
             "steps": K, "step_minutes": STEP_MIN, "drones": D, "battery_steps": B, "window_steps": H,
             "zone_link_max_m": 1000.0, "uav_altitude_m": ALT_M, "ue_height_m": UE_M,
             "frequency_ghz": F_GHZ, "tx_power_dbm": TX_DBM, "noise_dbm": NOISE_DBM, "resource_blocks": RB,
+            # contract 2: the objective and each UAV's start site (the home sites of _LOOPS)
+            "objective": "leximin", "alpha": 1.0, "start_sites": [home for home, _ in _LOOPS["baseline"]],
+            "radio_model": "paper-literal",
         },
         "inputs": {},
         "versions": {"uavcover": "test"},

@@ -133,7 +133,8 @@ def test_zone_link_lines_helper_matches_hand_made_lines() -> None:
 GOOD = {"contract_version": CONTRACT_VERSION, "tables": {"zones": {"sha256": "a" * 64}},
         "parameters": {k: 1 for k in ("steps", "step_minutes", "drones", "battery_steps", "window_steps",
                                       "zone_link_max_m", "uav_altitude_m", "ue_height_m", "frequency_ghz",
-                                      "tx_power_dbm", "noise_dbm", "resource_blocks")}}
+                                      "tx_power_dbm", "noise_dbm", "resource_blocks")}
+        | {"objective": "leximin", "alpha": 1.0, "start_sites": [0], "radio_model": "m2135-umi-los"}}
 
 
 @pytest.mark.parametrize(
@@ -144,7 +145,7 @@ GOOD = {"contract_version": CONTRACT_VERSION, "tables": {"zones": {"sha256": "a"
         (lambda m: m["parameters"].pop("noise_dbm"), "parameters: parameters ['noise_dbm'] missing"),
         (lambda m: m.update(contract_version=7), "contract_version: built for contract 7"),
         (lambda m: m.update(contract_version="one"), "is not a version"),
-        (lambda m: m.update(contract_version="1.0.0"), "built for contract 1.0.0, before 1.1.0"),
+        (lambda m: m.update(contract_version="1.1.0"), "built for contract 1.1.0; this code reads contract 2"),
         (lambda m: m["tables"].update(zones="abc"), "tables.zones: expected an object holding"),
         (lambda m: m.update(files=["CONTRACT.md"]), "files: expected an object of file name -> sha256"),
     ],
@@ -163,6 +164,8 @@ def test_contract_2_parameters_are_required_from_version_2(monkeypatch: pytest.M
 
     monkeypatch.setattr(contract, "CONTRACT_VERSION", "2")
     man = json.loads(json.dumps(GOOD)) | {"contract_version": "2"}
+    for key in ("objective", "alpha", "start_sites", "radio_model"):
+        man["parameters"].pop(key)
     with pytest.raises(SchemaError, match=r"\['objective', 'alpha', 'start_sites', 'radio_model'\] missing"):
         validate_manifest(man)
     man["parameters"].update(objective="leximin", alpha=1.0, start_sites=[0], radio_model="m2135-umi-los")

@@ -85,7 +85,8 @@ def full_tables() -> dict[str, pd.DataFrame]:
 #: the parameters the contract requires in every manifest
 PARAMS = {"steps": 2, "step_minutes": 10.0, "drones": 1, "battery_steps": 4, "window_steps": 1,
           "zone_link_max_m": 1000.0, "uav_altitude_m": 50.0, "ue_height_m": 1.5, "frequency_ghz": 1.8,
-          "tx_power_dbm": 30.0, "noise_dbm": -121.45, "resource_blocks": 100}
+          "tx_power_dbm": 30.0, "noise_dbm": -121.45, "resource_blocks": 100,
+          "objective": "leximin", "alpha": 1.0, "start_sites": [0], "radio_model": "paper-literal"}
 
 
 def manifest(**extra: object) -> dict:

@@ -357,13 +357,17 @@ class Allocation:
     """Spectrum shares Σ_d φ(a,d,k,z) as sparse triplets (only share > 0 is stored).
 
     ``share[i]`` is the fraction of zone ``zone[i]``'s spectrum given to area ``area[i]``
-    at step ``step[i]`` (the contract's ``allocation`` table).
+    at step ``step[i]`` (the contract's ``allocation`` table).  ``info``: what chose
+    the shares (set by :func:`pipeline.planning.objectives.allocate`: ``objective``,
+    ``alpha``, ``levels``, ``objective_value``, ``status``), so that every strategy's
+    result carries its allocation stage's record to the metrics.
     """
 
     step: np.ndarray
     zone: np.ndarray
     area: np.ndarray
     share: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def empty(cls) -> Allocation:

@@ -28,6 +28,19 @@ Definitions this module fixes where the contract leaves room:
 * **Recharge units**: a recharge at step k replenishes ``B - battery before k`` steps
   (battery before step 0 is B); ``mean_recharge_units`` averages that over the recharge
   actions (NaN when there is none).
+
+Contract 2's metrics:
+
+* ``mubar_p01_mbps`` … ``mubar_p50_mbps``: percentiles of μ̄ over the servable pairs,
+  each pair weighted by N(a,k): the q-percentile is the smallest μ̄_i whose cumulative
+  weight Σ_{j: μ̄_j ≤ μ̄_i} N_j reaches q·Σ_j N_j (the lower weighted quantile: always
+  the μ̄ of some pair; NaN when no pair is servable);
+* ``fleet_idle_busy_steps``: the steps k with Σ_a N(a,k) ≥ 1 % of its peak over k (and
+  a positive peak) at which no UAV covers;
+* ``jain_index_per_vehicle``: Jain over the same areas as ``jain_index`` of
+  x_a = Σ_k throughput(a,k) / Σ_k N(a,k); ``jain_areas``: how many areas (those with
+  vehicles at some step);
+* ``steps_with_vehicles``: the steps with Σ_a N(a,k) > 0.
 """
 
 from __future__ import annotations
@@ -62,7 +75,19 @@ METRIC_NAMES = (
     "mission_mean_steps",
     "unservable_pairs",
     "unservable_vehicle_steps",
+    "mubar_p01_mbps",
+    "mubar_p05_mbps",
+    "mubar_p10_mbps",
+    "mubar_p50_mbps",
+    "fleet_idle_busy_steps",
+    "jain_index_per_vehicle",
+    "jain_areas",
+    "steps_with_vehicles",
 )
+#: the vehicle-weighted percentiles of μ̄ reported (metric name -> q)
+MUBAR_PERCENTILES = {"mubar_p01_mbps": 0.01, "mubar_p05_mbps": 0.05, "mubar_p10_mbps": 0.10, "mubar_p50_mbps": 0.50}
+#: a step is busy when Σ_a N(a,k) reaches this fraction of its peak (``fleet_idle_busy_steps``)
+BUSY_FRACTION = 0.01
 
 
 def _check_allocation(instance: Instance, allocation: Allocation) -> None:
@@ -195,6 +220,48 @@ def recharge_units(plan: Plan, battery_steps: int, *, strategy: str = "") -> pd.
     )
 
 
+def weighted_percentile(values: np.ndarray, weights: np.ndarray, q: float) -> float:
+    """The lower weighted q-quantile: the smallest value whose cumulative weight (values
+    sorted ascending) reaches q·Σ weights; NaN when there is no positive weight."""
+    v = np.asarray(values, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    total = float(w.sum()) if w.size else 0.0
+    if total <= 0:
+        return float("nan")
+    order = np.argsort(v, kind="stable")
+    cum = np.cumsum(w[order])
+    i = int(np.searchsorted(cum, q * total * (1 - 1e-12), side="left"))
+    return float(v[order][min(i, len(v) - 1)])
+
+
+def fleet_idle_busy_steps(instance: Instance, plan: Plan) -> int:
+    """Steps with Σ_a N(a,k) ≥ :data:`BUSY_FRACTION` of its peak (peak > 0) and no UAV covering."""
+    on_road = instance.N.sum(axis=0)
+    peak = float(on_road.max()) if on_road.size else 0.0
+    if peak <= 0:
+        return 0
+    busy = on_road >= BUSY_FRACTION * peak
+    covering = (plan.action == COVER).any(axis=0)
+    return int(np.count_nonzero(busy & ~covering))
+
+
+def fairness_metrics(instance: Instance, plan: Plan, thr: np.ndarray, mubar: np.ndarray) -> dict[str, float]:
+    """Contract 2's metrics (module doc): weighted μ̄ percentiles, idle fleet steps, the
+    per-vehicle Jain index, its areas and the steps with vehicles."""
+    servable = instance.servable()
+    N = instance.N
+    out = {name: weighted_percentile(mubar[servable], N[servable], q) for name, q in MUBAR_PERCENTILES.items()}
+    with_vehicles = (N > 0).any(axis=1)
+    per_vehicle = thr.sum(axis=1)[with_vehicles] / N.sum(axis=1)[with_vehicles]
+    out.update(
+        fleet_idle_busy_steps=float(fleet_idle_busy_steps(instance, plan)),
+        jain_index_per_vehicle=jain_index(per_vehicle),
+        jain_areas=float(np.count_nonzero(with_vehicles)),
+        steps_with_vehicles=float(np.count_nonzero(N.sum(axis=0) > 0)),
+    )
+    return out
+
+
 def _mean_or_nan(x: np.ndarray) -> float:
     return float(np.mean(x)) if np.size(x) else float("nan")
 
@@ -212,8 +279,10 @@ def strategy_metrics(
     Metrics (see the module doc): ``min_avg_per_vehicle_mbps`` (min μ̄ over servable
     pairs, NaN if none), ``mean_total_throughput_mbps``, ``jain_index``, ``share_cover``,
     ``share_travel``, ``share_recharge``, ``mean_recharge_units``, ``missions``,
-    ``mission_mean_steps``, ``unservable_pairs``, ``unservable_vehicle_steps``, then every
-    ``extra`` item (e.g. ``upper_bound``, ``gap``, ``solve_seconds``) in its given order.
+    ``mission_mean_steps``, ``unservable_pairs``, ``unservable_vehicle_steps``, contract
+    2's (:func:`fairness_metrics`), then every finite ``extra`` item (e.g.
+    ``upper_bound``, ``gap``, ``solve_seconds``, ``leximin_levels``) in its given order
+    (a non-finite one is left out: an unknown bound is no row).
     """
     _check_plan(instance, plan)
     thr = area_throughput_mbps(instance, allocation)
@@ -236,10 +305,13 @@ def strategy_metrics(
         "mission_mean_steps": _mean_or_nan(runs),
         "unservable_pairs": float(np.count_nonzero(unservable)),
         "unservable_vehicle_steps": float(instance.N[unservable].sum()),
+        **fairness_metrics(instance, plan, thr, mubar),
     }
     for key, val in (extra or {}).items():
         if key in values:
             raise InstanceError(f"extra metric {key!r} would overwrite a computed one", field="extra")
+        if not np.isfinite(float(val)):  # contract 2: a value that is not finite is left out
+            continue
         values[str(key)] = float(val)
     n = len(values)
     return pd.DataFrame(

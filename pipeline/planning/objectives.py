@@ -35,6 +35,7 @@ import numpy as np
 from pipeline.errors import ConfigError, SolverError
 from pipeline.planning.allocation import AllocationResult, allocate_spectrum, min_avg_per_vehicle_mbps
 from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, plan_capacity
+from pipeline.planning.alpha_fair import allocate_alpha_fair, alpha_utility
 from pipeline.planning.instance import Allocation, Instance, Plan
 from pipeline.planning.leximin import leximin_shares
 
@@ -67,15 +68,6 @@ class Objective:
         return {"objective": self.name, "alpha": float(self.alpha)}
 
 
-def alpha_utility(mubar: np.ndarray, alpha: float) -> float:
-    """Σ_p u_α(μ̄_p), u_α(x) = x^(1−α)/(1−α), u_1(x) = log x [1]."""
-    x = np.asarray(mubar, dtype=float)
-    with np.errstate(divide="ignore"):
-        if abs(alpha - 1.0) < 1e-12:
-            return float(np.sum(np.log(x)))
-        return float(np.sum(np.power(x, 1.0 - alpha) / (1.0 - alpha)))
-
-
 def allocate(
     instance: Instance,
     plan: Plan,
@@ -92,12 +84,16 @@ def allocate(
     LP finishes, the capacity is split equally (``status`` says so)."""
     objective = Objective() if objective is None else objective
     if objective.name == "paper":
-        return _allocate_paper(instance, plan, time_limit_s)
-    if objective.name == "leximin":
-        return _allocate_leximin(instance, plan, time_limit_s)
-    from pipeline.planning.alpha_fair import allocate_alpha_fair
-
-    return allocate_alpha_fair(instance, plan, objective.alpha, time_limit_s=time_limit_s)
+        res = _allocate_paper(instance, plan, time_limit_s)
+    elif objective.name == "leximin":
+        res = _allocate_leximin(instance, plan, time_limit_s)
+    else:
+        res = allocate_alpha_fair(instance, plan, objective.alpha, time_limit_s=time_limit_s)
+    res.allocation.info = {
+        **objective.manifest(), "levels": res.levels, "objective_value": res.objective_value,
+        "status": res.status, "seconds": res.solve_seconds,
+    }
+    return res
 
 
 def _allocate_paper(instance: Instance, plan: Plan, time_limit_s: float | None) -> AllocationResult:

@@ -1,16 +1,20 @@
 """Run the chosen strategies on one instance and turn them into contract tables.
 
-``exact`` (the MILP, eqs. 1-10), ``relaxed`` (the paper's method: LP relaxation, a
-feasible integral plan, then the spectrum LP) and ``baseline`` (least-recently-visited
-flights; its spectrum is shared by the same allocation LP as the others, so that the
-comparison is about flights).
+Contract 2's strategies (:data:`STRATEGIES`): ``exact`` (the MILP, eqs. 1-10),
+``relaxed`` (the paper's method: LP relaxation, its rounding, then the allocation),
+``baseline`` (the paper's least-recently-visited rule), ``optimized`` (the project's
+planner) and ``stay`` (the reference: every UAV at its start site).  Every one ends with
+the same allocation stage for the build's objective
+(:func:`pipeline.planning.objectives.allocate`), so that comparisons are about flights.
+A strategy is one entry of :data:`PLANNERS`: a function
+``(instance, *, objective, time_limit_s) -> PlanResult``.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,10 +23,61 @@ import pandas as pd
 
 from pipeline.errors import InstanceError
 from pipeline.planning.instance import Allocation, Instance, Plan
+from pipeline.planning.objectives import Objective
+from pipeline.planning.result import PlanResult
 
 log = logging.getLogger("uavcover")
 
-STRATEGIES = ("exact", "relaxed", "baseline", "optimized")
+
+def _exact(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+    from pipeline.planning.exact import plan_exact
+
+    return plan_exact(instance, objective=objective, time_limit_s=time_limit_s)
+
+
+def _relaxed(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+    from pipeline.planning.relaxed import plan_relaxed
+
+    return plan_relaxed(instance, objective=objective, time_limit_s=time_limit_s, model="paths")
+
+
+def _baseline(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+    from pipeline.planning.baseline import plan_baseline
+
+    return plan_baseline(instance, objective=objective, time_limit_s=time_limit_s)
+
+
+def _optimized(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+    """The dual planner until the solver branch's ``plan_optimized`` is registered here."""
+    from pipeline.planning.relaxed import plan_relaxed
+
+    return plan_relaxed(instance, objective=objective, time_limit_s=time_limit_s, model="dual")
+
+
+def _stay(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+    from pipeline.planning.stay import plan_stay
+
+    return plan_stay(instance, objective=objective, time_limit_s=time_limit_s)
+
+
+#: strategy name -> planner ``(instance, *, objective, time_limit_s) -> PlanResult``
+#: (contract 2's names; registering a planner is one line here)
+PLANNERS: dict[str, Callable[..., PlanResult]] = {
+    "exact": _exact,
+    "relaxed": _relaxed,
+    "baseline": _baseline,
+    "optimized": _optimized,
+    "stay": _stay,
+}
+STRATEGIES = tuple(PLANNERS)
+#: the strategies a build runs when its settings name none
+DEFAULT_STRATEGIES = ("optimized", "relaxed", "baseline", "stay")
+
+
+def check_strategy(name: str) -> None:
+    """Raise :class:`InstanceError` (one line naming contract 2's strategies) for an unknown name."""
+    if name not in PLANNERS:
+        raise InstanceError(f"unknown strategy {name!r}; expected one of {list(STRATEGIES)}", field="strategy")
 
 
 @dataclass
@@ -45,40 +100,49 @@ class PlanningTables:
     outcomes: list[StrategyOutcome]
 
 
-def run_strategy(instance: Instance, name: str, *, time_limit_s: float = 600.0) -> StrategyOutcome:
-    """Plan ``instance`` with one strategy; the result is feasible by construction."""
-    if name == "baseline":
-        from pipeline.planning.baseline import plan_baseline
-
-        res = plan_baseline(instance, time_limit_s=time_limit_s)
-    elif name in ("relaxed", "optimized"):  # optimized: the dual planner until its own lands
-        from pipeline.planning.relaxed import plan_relaxed
-
-        res = plan_relaxed(instance, time_limit_s=time_limit_s, model="paths" if name == "relaxed" else "dual")
-    elif name == "exact":
-        from pipeline.planning.exact import plan_exact
-
-        res = plan_exact(instance, time_limit_s=time_limit_s)
+def run_strategy(
+    instance: Instance, name: str, *, objective: Objective | None = None, time_limit_s: float = 600.0
+) -> StrategyOutcome:
+    """Plan ``instance`` with one strategy for ``objective`` (default leximin); the
+    result is feasible by construction.  An unknown bound is left out of ``extra``
+    (never a non-finite metric) and ``report["bound_reason"]`` says why."""
+    check_strategy(name)
+    objective = Objective() if objective is None else objective
+    res = PLANNERS[name](instance, objective=objective, time_limit_s=time_limit_s)
+    extra: dict[str, float] = {"solve_seconds": float(res.solve_seconds)}
+    report: dict[str, Any] = {"status": res.status, **res.report}
+    ub = res.upper_bound
+    if ub is not None and np.isfinite(ub) and np.isfinite(res.gap):
+        extra.update(upper_bound=float(ub), gap=float(res.gap))
     else:
-        raise InstanceError(f"unknown strategy {name!r}; expected one of {list(STRATEGIES)}", field="strategy")
-    extra = {"solve_seconds": res.solve_seconds}
-    if np.isfinite(res.upper_bound):  # an unknown bound is left out of the metrics
-        extra.update(upper_bound=res.upper_bound, gap=res.gap)
-    if "rounding_repairs" in res.report:  # contract 2: relaxed reports its rounding's repairs
+        report["bound_reason"] = res.bound_reason or f"{name} returned no finite bound"
+    if name == "relaxed" and "rounding_repairs" in res.report:  # contract 2: the rounding's repairs
         extra["rounding_repairs"] = float(res.report["rounding_repairs"])
-    return StrategyOutcome(name, res.plan, res.allocation, extra, {"status": res.status, **res.report})
+    info = res.allocation.info
+    levels = info.get("levels", [])
+    extra["leximin_levels"] = float(len(levels)) if info.get("objective") == "leximin" else 0.0
+    report["allocation"] = {k: v for k, v in info.items() if k != "levels"}
+    report["levels"] = [{k: v for k, v in lv.items() if k in ("level", "value", "bound", "pairs", "rule")}
+                        for lv in levels]
+    return StrategyOutcome(name, res.plan, res.allocation, extra, report)
 
 
 def run_strategies(
-    instance: Instance, strategies: Sequence[str], *, time_limit_s: float = 600.0
+    instance: Instance,
+    strategies: Sequence[str],
+    *,
+    objective: Objective | None = None,
+    time_limit_s: float = 600.0,
 ) -> PlanningTables:
-    """Run each strategy and build the ``plans``, ``allocation``, ``service``, ``metrics`` tables."""
+    """Run each strategy for ``objective`` (default leximin; ``time_limit_s`` per
+    strategy, allocation included) and build the ``plans``, ``allocation``, ``service``,
+    ``metrics`` tables.  ``figures[name]`` holds the strategy's headline figures, its
+    levels and, when it has no bound, ``bound_reason``."""
     from pipeline.planning.metrics import mission_lengths, service_table, strategy_metrics
 
     seen: list[str] = []
     for s in strategies:
-        if s not in STRATEGIES:
-            raise InstanceError(f"unknown strategy {s!r}; expected one of {list(STRATEGIES)}", field="strategy")
+        check_strategy(s)
         if s not in seen:
             seen.append(s)
     outcomes = []
@@ -86,7 +150,7 @@ def run_strategies(
     figures: dict[str, Any] = {}
     for name in seen:
         t0 = time.perf_counter()
-        out = run_strategy(instance, name, time_limit_s=time_limit_s)
+        out = run_strategy(instance, name, objective=objective, time_limit_s=time_limit_s)
         outcomes.append(out)
         plans.append(out.plan.to_frame(name))
         allocs.append(out.allocation.to_frame(name))
@@ -101,8 +165,15 @@ def run_strategies(
             "mean_total_throughput_mbps": vals.get("mean_total_throughput_mbps"),
             "upper_bound": vals.get("upper_bound"),
             "gap": vals.get("gap"),
+            "mubar_p10_mbps": vals.get("mubar_p10_mbps"),
+            "mubar_p50_mbps": vals.get("mubar_p50_mbps"),
+            "leximin_levels": vals.get("leximin_levels"),
+            "levels": out.report.get("levels", []),
+            "allocation": out.report.get("allocation", {}),
             "wall_s": time.perf_counter() - t0,
         }
+        if "bound_reason" in out.report:
+            figures[name]["bound_reason"] = out.report["bound_reason"]
         log.info("strategy %s: %s", name, figures[name])
 
     def cat(frames: list[pd.DataFrame]) -> pd.DataFrame:
