@@ -67,7 +67,7 @@ def capacity_rows(var, K, Z):
     return G, np.ones(len(keys))
 
 
-def leximin_vector_lp(T, N, H, cover, servable, tol: float = 1e-8) -> list[float]:
+def leximin_vector_lp(T, N, H, cover, servable, tol: float = 1e-7) -> list[float]:
     """The leximin-optimal sorted μ̄ vector on fixed coverage ``cover`` (K, Z) by S_m LPs.
 
     ``tol``: each earlier S_j* is kept up to ``tol``·max(1, |S_j*|)."""

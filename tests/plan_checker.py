@@ -116,6 +116,20 @@ def _dense_tables(zones, throughput, vehicles):
     return Z, A, K, recharge, T, N
 
 
+def _check_action(rep: _Report, at: str, a: str, z: int, t: int, b: int, prev_batt: int, links: set,
+                  recharge: np.ndarray, B: int) -> None:
+    """One step's rules: travel over a link, recharge on a site, the battery (eq. 5)."""
+    if a == "travel" and (z, t) not in links:
+        rep.add("travel over a non-link", f"{at}: ({z}, {t}) is not in zone_links")
+    if a == "recharge" and not recharge[z]:
+        rep.add("recharge off-site", f"{at}: zone {z} has is_recharge false")
+    expected = B if a == "recharge" else prev_batt - 1
+    if b != expected:
+        rep.add("wrong battery", f"{at}: battery_after {b}, expected {expected}")
+    if b < 0:
+        rep.add("battery below 0", f"{at}: battery_after {b}")
+
+
 def _check_plans(rep: _Report, plans: pd.DataFrame, zone_links, recharge, K: int, B: int):
     """Per-(strategy, drone) sequence rules; returns covering counts per strategy."""
     links = set(
@@ -153,15 +167,7 @@ def _check_plans(rep: _Report, plans: pd.DataFrame, zone_links, recharge, K: int
                 rep.add("teleport", f"{at}: zone_id {z} != to_zone {prev_to} of the step before")
             if a != "travel" and t != z:
                 rep.add("moved without travel", f"{at}: action {a} but to_zone {t} != zone_id {z}")
-            if a == "travel" and (z, t) not in links:
-                rep.add("travel over a non-link", f"{at}: ({z}, {t}) is not in zone_links")
-            if a == "recharge" and not recharge[z]:
-                rep.add("recharge off-site", f"{at}: zone {z} has is_recharge false")
-            expected = B if a == "recharge" else prev_batt - 1
-            if b != expected:
-                rep.add("wrong battery", f"{at}: battery_after {b}, expected {expected}")
-            if b < 0:
-                rep.add("battery below 0", f"{at}: battery_after {b}")
+            _check_action(rep, at, a, z, t, b, prev_batt, links, recharge, B)
             if a == "cover":
                 counts[(int(k), int(z))] = counts.get((int(k), int(z)), 0) + 1
             prev_to, prev_batt = t, b
@@ -208,6 +214,120 @@ def _recompute_service(allocation_s, T, N, H):
     return thr, mu, mubar
 
 
+#: contract 2's vehicle-weighted percentiles of μ̄ (metric name -> q)
+PERCENTILES = {"mubar_p01_mbps": 0.01, "mubar_p05_mbps": 0.05, "mubar_p10_mbps": 0.10, "mubar_p50_mbps": 0.50}
+#: contract 2's metrics every strategy reports
+CONTRACT_2_METRICS = (*PERCENTILES, "fleet_idle_busy_steps", "jain_index_per_vehicle", "jain_areas",
+                      "steps_with_vehicles", "leximin_levels")
+
+
+def weighted_lower_percentile(values: list[float], weights: list[float], q: float) -> float:
+    """The smallest value whose cumulative weight (ascending values) reaches q·Σ weights (plain loop)."""
+    pairs = sorted(zip(values, weights))
+    total = sum(w for _, w in pairs)
+    if total <= 0:
+        return float("nan")
+    acc = 0.0
+    for v, w in pairs:
+        acc += w
+        if acc >= q * total * (1 - 1e-12):
+            return float(v)
+    return float(pairs[-1][0])
+
+
+def _jain(x: np.ndarray) -> float:
+    if x.size == 0:
+        return np.nan
+    if float(np.sum(x**2)) == 0.0:
+        return 1.0  # equal (all-zero) allocation
+    return float(x.sum() ** 2 / (x.size * np.sum(x**2)))
+
+
+def contract_2_metrics(plans_s: pd.DataFrame, thr: np.ndarray, mubar: np.ndarray, servable: np.ndarray,
+                       N: np.ndarray) -> dict[str, float]:
+    """Contract 2's metrics of one strategy, re-derived from its plan rows and service."""
+    a_idx, k_idx = np.nonzero(servable)
+    vals = [float(mubar[a, k]) for a, k in zip(a_idx, k_idx)]
+    wts = [float(N[a, k]) for a, k in zip(a_idx, k_idx)]
+    out = {name: weighted_lower_percentile(vals, wts, q) for name, q in PERCENTILES.items()}
+    on_road = N.sum(axis=0)
+    covering = set(plans_s.loc[plans_s["action"].astype(str) == "cover", "step"].astype(int).tolist())
+    peak = float(on_road.max()) if on_road.size else 0.0
+    idle = [k for k in range(N.shape[1]) if peak > 0 and on_road[k] >= 0.01 * peak and k not in covering]
+    with_vehicles = (N > 0).any(axis=1)
+    out.update(
+        fleet_idle_busy_steps=float(len(idle)),
+        jain_index_per_vehicle=_jain(thr.sum(axis=1)[with_vehicles] / N.sum(axis=1)[with_vehicles]),
+        jain_areas=float(with_vehicles.sum()),
+        steps_with_vehicles=float((on_road > 0).sum()),
+    )
+    return out
+
+
+def _check_contract_2(rep: _Report, strategy: str, got_m: dict[str, float], expected: dict[str, float]) -> None:
+    """Contract 2: every value finite (NaN only where undefined), the new metrics present and
+    re-derived, a bound's gap = 1 − objective/bound, leximin_levels and rounding_repairs counts."""
+    where = f"metrics[strategy={strategy}"
+    for name, v in got_m.items():
+        if np.isinf(v):
+            rep.add("non-finite metric", f"{where}, metric={name}]: {v!r}")
+    for name in CONTRACT_2_METRICS:
+        if name not in got_m:
+            rep.add("missing metric", f"{where}]: {name} absent")
+        elif name in expected and not _close(got_m[name], expected[name]):
+            rep.add("wrong metric", f"{where}, metric={name}]: {got_m[name]!r}, recomputed {expected[name]!r}")
+    for name in ("leximin_levels", "rounding_repairs"):
+        v = got_m.get(name)
+        if v is not None and not (v >= 0 and float(v).is_integer()):
+            rep.add("wrong metric", f"{where}, metric={name}]: {v!r} is not a count")
+    if ("upper_bound" in got_m) != ("gap" in got_m):
+        rep.add("wrong metric", f"{where}]: upper_bound and gap must come together")
+    ub, obj = got_m.get("upper_bound"), got_m.get("min_avg_per_vehicle_mbps")
+    if ub is not None and obj is not None and np.isfinite(ub) and "gap" in got_m:
+        gap = 0.0 if ub <= 1e-12 else max(0.0, 1.0 - obj / ub)
+        if not _close(got_m["gap"], gap) or obj > ub * (1 + 1e-6) + 1e-9:
+            rep.add("wrong metric", f"{where}, metric=gap]: {got_m['gap']!r} with objective {obj!r} and "
+                    f"upper_bound {ub!r}")
+
+
+def _check_metrics(rep: _Report, strategy: str, metrics: pd.DataFrame, plans: pd.DataFrame, thr: np.ndarray,
+                   mubar: np.ndarray, servable: np.ndarray, N: np.ndarray, contract_major: int) -> None:
+    """One strategy's metric rows against the values re-derived from its tables."""
+    unservable = (N > 0) & ~servable
+    m = metrics[metrics["strategy"].astype(str) == strategy]
+    got_m = dict(zip(m["metric"].astype(str), m["value"].to_numpy(dtype=float)))
+    x = thr.sum(axis=1)[(N > 0).any(axis=1)]
+    if x.size == 0:
+        jain = np.nan
+    elif float(np.sum(x**2)) == 0.0:
+        jain = 1.0  # equal (all-zero) allocation
+    else:
+        jain = float(x.sum() ** 2 / (x.size * np.sum(x**2)))
+    ps = plans[plans["strategy"].astype(str) == strategy]["action"].astype(str)
+    expected = {
+        "min_avg_per_vehicle_mbps": float(mubar[servable].min()) if servable.any() else np.nan,
+        "mean_total_throughput_mbps": float(thr.sum(axis=0).mean()),
+        "jain_index": jain,
+        "share_cover": float((ps == "cover").mean()),
+        "share_travel": float((ps == "travel").mean()),
+        "share_recharge": float((ps == "recharge").mean()),
+        "unservable_pairs": float(unservable.sum()),
+        "unservable_vehicle_steps": float(N[unservable].sum()),
+    }
+    for name, ref in expected.items():
+        if name not in got_m:
+            rep.add("missing metric", f"metrics[strategy={strategy}]: {name} absent")
+        elif not _close(got_m[name], ref):
+            rep.add("wrong metric", f"metrics[strategy={strategy}, metric={name}]: "
+                    f"{got_m[name]!r}, recomputed {ref!r}")
+    for name in ("mean_recharge_units", "missions", "mission_mean_steps"):
+        if name not in got_m:
+            rep.add("missing metric", f"metrics[strategy={strategy}]: {name} absent")
+    if contract_major >= 2:
+        plans_s = plans[plans["strategy"].astype(str) == strategy]
+        _check_contract_2(rep, strategy, got_m, contract_2_metrics(plans_s, thr, mubar, servable, N))
+
+
 def check_dataset_plans(
     zones: pd.DataFrame,
     zone_links: pd.DataFrame,
@@ -220,8 +340,10 @@ def check_dataset_plans(
     *,
     battery_steps: int,
     window_steps: int,
+    contract_major: int = 2,
 ) -> list[str]:
-    """Every violation of the contract's plan/allocation/service/metric rules (empty = valid)."""
+    """Every violation of the contract's plan/allocation/service/metric rules (empty = valid);
+    ``contract_major`` ≥ 2 adds contract 2's metrics (:func:`contract_2_metrics`)."""
     rep = _Report()
     B, H = int(battery_steps), int(window_steps)
     Z, A, K, recharge, T, N = _dense_tables(zones, throughput, vehicles)
@@ -235,7 +357,6 @@ def check_dataset_plans(
 
     e = earliest_reach(Z, zone_links, recharge)
     servable = servable_pairs(T, N, e, B, H)
-    unservable = (N > 0) & ~servable
     for strategy in strategies:
         al = allocation[allocation["strategy"].astype(str) == strategy]
         thr, mu, mubar = _recompute_service(al, T, N, H)
@@ -256,35 +377,7 @@ def check_dataset_plans(
                 for i in bad:
                     rep.add("wrong service", f"service[strategy={strategy}, area={sa[i]}, "
                             f"step={sk[i]}].{col}: {got[i]!r}, recomputed {ref[sa[i], sk[i]]!r}")
-        m = metrics[metrics["strategy"].astype(str) == strategy]
-        got_m = dict(zip(m["metric"].astype(str), m["value"].to_numpy(dtype=float)))
-        x = thr.sum(axis=1)[(N > 0).any(axis=1)]
-        if x.size == 0:
-            jain = np.nan
-        elif float(np.sum(x**2)) == 0.0:
-            jain = 1.0  # equal (all-zero) allocation
-        else:
-            jain = float(x.sum() ** 2 / (x.size * np.sum(x**2)))
-        ps = plans[plans["strategy"].astype(str) == strategy]["action"].astype(str)
-        expected = {
-            "min_avg_per_vehicle_mbps": float(mubar[servable].min()) if servable.any() else np.nan,
-            "mean_total_throughput_mbps": float(thr.sum(axis=0).mean()),
-            "jain_index": jain,
-            "share_cover": float((ps == "cover").mean()),
-            "share_travel": float((ps == "travel").mean()),
-            "share_recharge": float((ps == "recharge").mean()),
-            "unservable_pairs": float(unservable.sum()),
-            "unservable_vehicle_steps": float(N[unservable].sum()),
-        }
-        for name, ref in expected.items():
-            if name not in got_m:
-                rep.add("missing metric", f"metrics[strategy={strategy}]: {name} absent")
-            elif not _close(got_m[name], ref):
-                rep.add("wrong metric", f"metrics[strategy={strategy}, metric={name}]: "
-                        f"{got_m[name]!r}, recomputed {ref!r}")
-        for name in ("mean_recharge_units", "missions", "mission_mean_steps"):
-            if name not in got_m:
-                rep.add("missing metric", f"metrics[strategy={strategy}]: {name} absent")
+        _check_metrics(rep, strategy, metrics, plans, thr, mubar, servable, N, contract_major)
     return rep.result()
 
 
@@ -304,8 +397,12 @@ def check_dataset_dir(
     ``battery_steps`` / ``window_steps`` default to the manifest's ``parameters``.
     """
     path = Path(path)
+    manifest = path / "manifest.json"
+    try:
+        major = int(str(json.loads(manifest.read_text()).get("contract_version", "2")).split(".")[0])
+    except (OSError, ValueError):
+        major = 2
     if battery_steps is None or window_steps is None:
-        manifest = path / "manifest.json"
         try:
             params = json.loads(manifest.read_text())["parameters"]
             battery_steps = params["battery_steps"] if battery_steps is None else battery_steps
@@ -319,7 +416,7 @@ def check_dataset_dir(
             return [f"missing table: path={f}"]
         frames[name] = pd.read_parquet(f, columns=_COLUMNS.get(name))
     return check_dataset_plans(
-        **frames, battery_steps=int(battery_steps), window_steps=int(window_steps)
+        **frames, battery_steps=int(battery_steps), window_steps=int(window_steps), contract_major=major
     )
 
 

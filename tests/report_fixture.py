@@ -18,6 +18,7 @@ from pathlib import Path
 import geopandas as gpd
 import numpy as np
 import pandas as pd
+from plan_checker import contract_2_metrics
 from shapely.geometry import LineString, Point, Polygon, box
 
 from pipeline.dataset.publish import publish
@@ -266,6 +267,8 @@ def _metrics(plans, service, zones, zone_links, throughput, vehicles) -> pd.Data
             "unservable_pairs": float(((N > 0) & ~servable).sum()),
             "unservable_vehicle_steps": float(N[(N > 0) & ~servable].sum()),
         }
+        # contract 2's metrics, by the independent checker's definitions
+        vals |= contract_2_metrics(p, thr, mubar, servable, N) | {"leximin_levels": 0.0}
         if s == "relaxed":
             ub = max(1.25 * vals["min_avg_per_vehicle_mbps"], 0.05)
             vals |= {"upper_bound": ub, "gap": 1.0 - vals["min_avg_per_vehicle_mbps"] / ub, "solve_seconds": 0.42}

@@ -38,6 +38,11 @@ from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES
 from pipeline.planning.instance import Instance, Plan
 
 
+#: Clarabel's gap and feasibility tolerances (its defaults, 1e-8 on the gap, left μ̄ off by
+#: 5e-6 relative on a two-area instance; 1e-10 brings it to ~1e-8)
+CLARABEL_TOL = 1e-10
+
+
 def alpha_utility(mubar: np.ndarray, alpha: float) -> float:
     """Σ_p u_α(μ̄_p), u_α(x) = x^(1−α)/(1−α), u_1(x) = log x [1] (−inf at 0 when α ≥ 1)."""
     x = np.asarray(mubar, dtype=float)
@@ -101,7 +106,9 @@ def allocate_alpha_fair(
         s = cp.Variable(nS, nonneg=True)
         x = (W / unit) @ s
         prob = cp.Problem(cp.Maximize(_utility_expr(cp, x, alpha)), [G @ s <= g, s <= 1])
-        opts = {} if time_limit_s is None else {"time_limit": max(float(time_limit_s), 0.1)}
+        opts: dict[str, float] = {"tol_gap_abs": CLARABEL_TOL, "tol_gap_rel": CLARABEL_TOL, "tol_feas": CLARABEL_TOL}
+        if time_limit_s is not None:
+            opts["time_limit"] = max(float(time_limit_s), 0.1)
         try:
             prob.solve(solver=cp.CLARABEL, **opts)
             status = str(prob.status)

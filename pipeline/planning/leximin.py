@@ -70,6 +70,12 @@ TIGHT_RTOL = 1e-4
 #: a pair fixed at v keeps μ̄ ≥ v·(1 − FIX_RTOL) − FIX_ATOL (interior-point tolerance room)
 FIX_RTOL = 1e-6
 FIX_ATOL = 1e-12
+#: the batch saturation test: a candidate whose μ̄ exceeds t* by more than this (relative)
+#: in the test LP's optimum is not blocked
+WITNESS_RTOL = 1e-6
+#: the test LP holds the free pairs at t*·(1 − TEST_RTOL) (feasible within the level LP's
+#: tolerance; far below WITNESS_RTOL, so a blocked pair cannot rise to a false witness)
+TEST_RTOL = 1e-9
 #: a positive dual above this marks a blocked pair in the simplex fallback (Σ duals = 1)
 DUAL_TOL = 1e-9
 
@@ -191,6 +197,37 @@ def _blocked_dual(r: highs.HighsResult, lv: _Levels, free: np.ndarray) -> np.nda
     return free[np.abs(r.row_dual[lv.rows[free]]) > DUAL_TOL]
 
 
+def _verify_blocked(lv: _Levels, cand: np.ndarray, t_star: float, budget: Callable[[], float | None],
+                    unit: float) -> tuple[np.ndarray, int]:
+    """The candidates that are blocked at ``t_star``, exactly (a batch saturation test).
+
+    One LP: max Σ_{p ∈ C} μ̄_p with every free pair ≥ t* and the fixed ones pinned.  A
+    candidate whose μ̄ exceeds t* by more than :data:`WITNESS_RTOL`·t* in its optimum is
+    not blocked (the solution is its witness) and leaves C; repeat until no candidate
+    exceeds t*: then no allocation lifts any of them (the sum's optimum is |C|·t*), so
+    they are all blocked [3].  Returns (blocked pairs, LPs solved); when an LP does not
+    finish, the pairs not yet witnessed free are kept (the next level then has the same
+    value, which is safe)."""
+    m = lv.model
+    col_lo, col_hi = m.col_lo.copy(), m.col_hi.copy()
+    t_test = t_star * (1.0 - TEST_RTOL)
+    col_lo[m.t_col] = col_hi[m.t_col] = t_test
+    lps = 0
+    while len(cand):
+        cost = np.zeros(m.A.shape[1])
+        cost[: m.t_col] = np.asarray(lv.A0[lv.rows[cand]].sum(axis=0)).ravel()
+        r, slack = lv.solve(cost, col_lo, col_hi, solver="ipm", time_limit_s=budget(), unit=unit)
+        lps += 1
+        if slack is None or r.status != "Optimal":
+            break
+        excess = slack[cand] - (t_star - t_test)  # slack is μ̄_p − t at t = t_test
+        witnessed = excess > WITNESS_RTOL * max(t_star, 1e-300)
+        if not witnessed.any():
+            break
+        cand = cand[~witnessed]
+    return cand, lps
+
+
 def _level(lv: _Levels, budget: Callable[[], float | None], unit: float
            ) -> tuple[highs.HighsResult | None, np.ndarray, str]:
     """Solve one level; (result, newly blocked pairs, rule)."""
@@ -201,9 +238,15 @@ def _level(lv: _Levels, budget: Callable[[], float | None], unit: float
         if slack is None or r.x is None or r.status != "Optimal":
             continue
         t_star = max(float(r.x[m.t_col]), 0.0)
-        newly = _blocked_interior(r, slack, lv, free, t_star) if solver == "ipm" else _blocked_dual(r, lv, free)
-        if len(newly):
-            return r, newly, "interior" if solver == "ipm" else "dual"
+        if solver == "ipm":
+            cand = _blocked_interior(r, slack, lv, free, t_star)
+        else:  # a positive dual on a row the solution meets (noise-level duals on slack rows are not)
+            cand = _blocked_dual(r, lv, free)
+            cand = cand[slack[cand] <= TIGHT_RTOL * max(t_star, 1e-300)]
+        if len(cand):
+            cand, _ = _verify_blocked(lv, cand, t_star, budget, unit)
+        if len(cand):
+            return r, cand, ("interior" if solver == "ipm" else "dual") + "+verified"
     return None, np.zeros(0, np.int64), "none"
 
 

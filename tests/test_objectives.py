@@ -1,0 +1,174 @@
+"""The allocation stage of every strategy (objectives.allocate) and the ``stay`` strategy.
+
+Expected values are derived by hand on two-area instances, and on random small instances
+checked against the independent formulations of tests/leximin_check.py (Ogryczak's S_m
+LPs) and tests/reference.py (μ̄, servable, leximin order), never against the planner's
+own helpers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import leximin_check as lc
+import numpy as np
+import pytest
+import reference as ref
+from instances import contract_violations, small
+
+from pipeline.errors import ConfigError, InstanceError
+from pipeline.planning.instance import COVER, RECHARGE, Instance, Plan
+from pipeline.planning.objectives import Objective, allocate
+from pipeline.planning.start import start_sites
+from pipeline.planning.stay import plan_stay, stay_plan
+
+
+def two_zone_instance(T: list[list[float]], N: list[list[float]] | None = None, H: int = 1) -> Instance:
+    """Two recharge zones (both usable from step 0), one UAV per zone."""
+    T_ = np.array(T, dtype=float)
+    N_ = np.ones((T_.shape[0], 1)) if N is None else np.array(N, dtype=float)
+    return Instance(T_mbps=T_, N=N_, is_recharge=np.array([True, True]), links=np.array([[0, 1], [1, 0]]),
+                    drones=2, battery_steps=4, window_steps=H)
+
+
+def cover_all(inst: Instance) -> Plan:
+    """UAV d covers zone d at every step (battery B ≥ K here)."""
+    D, K = inst.drones, inst.steps
+    zone = np.repeat(np.arange(D, dtype=np.int32)[:, None], K, axis=1)
+    batt = np.repeat((inst.battery_steps - 1 - np.arange(K))[None, :], D, axis=0).astype(np.int32)
+    return Plan(action=np.full((D, K), COVER, dtype=np.int8), zone=zone, to_zone=zone.copy(), battery_after=batt)
+
+
+def sorted_mubar(inst: Instance, alloc) -> list[float]:
+    """The leximin vector of an allocation, by tests/reference.py."""
+    thr = ref.area_throughput(inst.T_mbps, zip(alloc.step, alloc.zone, alloc.area, alloc.share),
+                              inst.n_areas, inst.steps)
+    mb = ref.mubar(thr, inst.N, inst.window_steps)
+    srv = ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
+                       inst.battery_steps, inst.window_steps)
+    return ref.leximin_vector(mb, srv)
+
+
+# --------------------------------------------------------------------------- hand-derived
+def test_leximin_two_levels_by_hand() -> None:
+    # zone 0 reaches area 0 only (T = 3); zone 1 reaches both (T = 1).  Level 1: area 1 gets
+    # all of zone 1 (μ̄ = 1) and is blocked there; level 2: area 0 gets zone 0 (μ̄ = 3).
+    inst = two_zone_instance([[3.0, 1.0], [0.0, 1.0]])
+    res = allocate(inst, cover_all(inst), Objective("leximin"))
+    assert sorted_mubar(inst, res.allocation) == pytest.approx([1.0, 3.0], rel=1e-6)
+    assert [round(lv["value"], 6) for lv in res.levels] == [1.0, 3.0]
+    assert [lv["pairs"] for lv in res.levels] == [1, 1]
+    assert res.objective == pytest.approx(1.0, rel=1e-6)  # eq. (10) whatever the objective
+    assert res.allocation.info["objective"] == "leximin" and len(res.allocation.info["levels"]) == 2
+
+
+def test_leximin_equalises_one_shared_zone_by_hand() -> None:
+    # one zone serves both areas, T = 1 and 2: s0 = 2·s1, s0 + s1 = 1 -> μ̄ = (2/3, 2/3)
+    inst = two_zone_instance([[1.0, 0.0], [2.0, 0.0]])
+    res = allocate(inst, cover_all(inst), Objective("leximin"))
+    assert sorted_mubar(inst, res.allocation) == pytest.approx([2 / 3, 2 / 3], rel=1e-6)
+    assert len(res.levels) == 1 and res.levels[0]["pairs"] == 2
+
+
+@pytest.mark.parametrize(
+    ("alpha", "expected"),
+    [
+        (0.0, [0.0, 2.0]),  # max s0 + 2·s1: everything to the better area
+        (1.0, [0.5, 1.0]),  # max log s0 + log 2·s1: s0 = s1 = 1/2
+        (2.0, [math.sqrt(2) / (1 + math.sqrt(2)), 2 / (1 + math.sqrt(2))]),  # 1/s0² = 1/(2·s1²)
+    ],
+)
+def test_alpha_fair_one_shared_zone_by_hand(alpha: float, expected: list[float]) -> None:
+    inst = two_zone_instance([[1.0, 0.0], [2.0, 0.0]])
+    res = allocate(inst, cover_all(inst), Objective("alpha-fair", alpha))
+    assert sorted_mubar(inst, res.allocation) == pytest.approx(expected, abs=2e-6)
+    assert res.allocation.info == {**res.allocation.info, "objective": "alpha-fair", "alpha": alpha}
+    if alpha == 1.0:
+        assert res.objective_value == pytest.approx(math.log(0.5) + math.log(1.0), abs=1e-5)
+
+
+def test_objective_names_and_alpha_are_checked() -> None:
+    with pytest.raises(ConfigError, match="unknown objective 'maxmin'"):
+        Objective("maxmin")
+    with pytest.raises(ConfigError, match=">= 0"):
+        Objective("alpha-fair", -1.0)
+    assert Objective().manifest() == {"objective": "leximin", "alpha": 1.0}
+
+
+# --------------------------------------------------------------------------- small instances
+@pytest.mark.parametrize("seed", [0, 2])
+def test_leximin_equals_the_ordered_sums_lp(seed: int) -> None:
+    """Progressive filling = Ogryczak's S_m LPs (an independent formulation) on stay flights."""
+    inst = small(seed, steps=7)
+    plan = stay_plan(inst)
+    res = allocate(inst, plan, Objective("leximin"))
+    got = sorted_mubar(inst, res.allocation)
+    srv = ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
+                       inst.battery_steps, inst.window_steps)
+    cover = np.minimum(1, plan.coverage_count(inst.n_zones)).astype(float)
+    want = lc.leximin_vector_lp(inst.T_mbps, inst.N, inst.window_steps, cover, srv)
+    assert len(got) == len(want) > 0
+    # the S_m chain keeps each earlier S_j only to 1e-7·S_j (tighter made HiGHS report
+    # infeasible), which lets later θ_m = S_m − S_{m−1} drift up (measured: up to 1.3e-4
+    # relative on seed 2 where 10 pairs tie within 1e-4); the planner's pairs keep
+    # μ̄ ≥ level·(1 − 1e-6)
+    assert np.allclose(got, want, rtol=2e-4, atol=1e-7)
+    # every level value is an entry of the independent vector, to the LPs' tolerance
+    for lv in res.levels:
+        assert np.min(np.abs(np.array(want) - lv["value"])) <= 2e-4 * max(1.0, lv["value"])
+    assert contract_violations(inst, plan, res.allocation) == []
+    # leximin dominates the paper's allocation and alpha-fair on the same flights
+    for other in (Objective("paper"), Objective("alpha-fair", 1.0)):
+        vec = sorted_mubar(inst, allocate(inst, plan, other).allocation)
+        assert ref.leximin_compare(got, vec, rel_tol=1e-5) >= 0
+        assert ref.smallest_sum(got, 1) >= ref.smallest_sum(vec, 1) - 1e-6
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_paper_allocation_keeps_eq10_and_alpha_fair_beats_it_on_its_own_objective(seed: int) -> None:
+    inst = small(seed)
+    plan = stay_plan(inst)
+    paper = allocate(inst, plan, Objective("paper"))
+    lex = allocate(inst, plan, Objective("leximin"))
+    assert paper.objective == pytest.approx(lex.objective, rel=1e-5, abs=1e-9)  # same first level
+    af = allocate(inst, plan, Objective("alpha-fair", 0.5))
+    util = Objective("alpha-fair", 0.5).utility
+    live = [v for v in sorted_mubar(inst, af.allocation) if v > 0]
+    live_lex = [v for v in sorted_mubar(inst, lex.allocation) if v > 0]
+    assert len(live) == len(live_lex)
+    assert util(np.array(live)) >= util(np.array(live_lex)) - 1e-6
+    assert contract_violations(inst, plan, af.allocation) == []
+
+
+# --------------------------------------------------------------------------- stay
+def test_stay_relays_at_shared_sites_and_recharges_a_lone_uav() -> None:
+    inst = small(0, drones=3, battery_steps=3, steps=9)
+    plan = stay_plan(inst)
+    sites = start_sites(inst)
+    assert (plan.zone == sites[:, None]).all() and (plan.to_zone == plan.zone).all()
+    shared = [s for s in np.unique(sites) if (sites == s).sum() == 2][0]
+    lone = [s for s in np.unique(sites) if (sites == s).sum() == 1][0]
+    a, b = np.flatnonzero(sites == shared)
+    # B = 3: the first covers steps 0-2 and 6-8, the second 3-5; exactly one covers at each step
+    assert "".join("C" if x == COVER else "R" for x in plan.action[a]) == "CCCRRRCCC"
+    assert "".join("C" if x == COVER else "R" for x in plan.action[b]) == "RRRCCCRRR"
+    (d,) = np.flatnonzero(sites == lone)
+    assert "".join("C" if x == COVER else "R" for x in plan.action[d]) == "CCCRCCCRC"
+    assert plan.battery_after[d].tolist() == [2, 1, 0, 3, 2, 1, 0, 3, 2]
+    assert (plan.battery_after >= 0).all() and (plan.action[plan.battery_after == 3] == RECHARGE).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_plan_stay_is_feasible_and_has_no_bound(seed: int) -> None:
+    inst = small(seed)
+    res = plan_stay(inst, objective=Objective("leximin"))
+    assert contract_violations(inst, res.plan, res.allocation) == []
+    assert res.upper_bound is None and "reference" in res.bound_reason
+    assert res.levels and res.objective == pytest.approx(res.levels[0]["value"], rel=1e-5, abs=1e-9)
+
+
+def test_allocate_refuses_a_plan_of_another_horizon() -> None:
+    inst = small(0)
+    plan = stay_plan(small(0, steps=5))
+    with pytest.raises(InstanceError, match="plan has 5 steps"):
+        allocate(inst, plan, Objective("leximin"))
