@@ -172,3 +172,35 @@ def test_allocate_refuses_a_plan_of_another_horizon() -> None:
     plan = stay_plan(small(0, steps=5))
     with pytest.raises(InstanceError, match="plan has 5 steps"):
         allocate(inst, plan, Objective("leximin"))
+
+
+# --------------------------------------------------------------------------- run.py
+def test_run_strategies_every_strategy_through_the_objective_and_checked() -> None:
+    """stay and baseline for alpha-fair: contract tables the independent checker accepts,
+    contract 2's metrics present and finite, no bound rows for strategies without a bound."""
+    from plan_checker import check_dataset_plans, tables_from_arrays
+
+    from pipeline.planning.run import DEFAULT_STRATEGIES, STRATEGIES, run_strategies
+
+    assert set(DEFAULT_STRATEGIES) <= set(STRATEGIES) == {"exact", "relaxed", "baseline", "optimized", "stay"}
+    inst = small(1)
+    res = run_strategies(inst, ["stay", "baseline"], objective=Objective("alpha-fair", 1.0), time_limit_s=60)
+    tables = tables_from_arrays(inst.T_mbps, inst.N, inst.is_recharge, inst.links)
+    assert check_dataset_plans(**tables, plans=res.plans, allocation=res.allocation, service=res.service,
+                               metrics=res.metrics, battery_steps=inst.battery_steps,
+                               window_steps=inst.window_steps) == []
+    m = res.metrics
+    assert np.isfinite(m["value"].dropna()).all()
+    for s in ("stay", "baseline"):
+        names = set(m.loc[m["strategy"] == s, "metric"])
+        assert {"mubar_p10_mbps", "jain_index_per_vehicle", "leximin_levels"} <= names
+        assert not names & {"upper_bound", "gap"}
+        assert res.figures[s]["bound_reason"] and res.figures[s]["allocation"]["objective"] == "alpha-fair"
+
+
+def test_an_unknown_strategy_is_one_line_naming_the_new_ones() -> None:
+    from pipeline.planning.run import run_strategies
+
+    with pytest.raises(InstanceError) as err:
+        run_strategies(small(0), ["dual"])
+    assert "'dual'" in str(err.value) and "'stay'" in str(err.value) and "\n" not in str(err.value)
