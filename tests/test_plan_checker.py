@@ -166,3 +166,24 @@ def test_check_dataset_dir_reads_parquet_and_manifest(tmp_path):
                                                                         window_steps=H))
     (tmp_path / "service.parquet").unlink()
     assert check_dataset_dir(tmp_path)[0].startswith("missing table")
+
+
+def test_contract_2_metrics_by_hand():
+    """base_tables by hand: servable (a,k) with μ̄ (weight N): (0,0) 5 (2), (0,2) 2.5 (1),
+    (0,4) 0 (3), (1,3) 3 (2), (1,4) 1.5 (4), (1,5) 1 (1) [(1,0) is not servable: zone 1 is
+    one link away]; cumulative weights of the sorted values 3, 4, 8, 9, 11, 13 -> p01 = p05 =
+    p10 = 0, p50 = 1.5 (cumulative 8 >= 6.5).  Vehicles per step 3, 0, 1, 2, 7, 1 (peak 7):
+    steps 2, 4, 5 are busy with no UAV covering.  Per-vehicle totals 16/6 and 6/8: Jain
+    = (41/12)² / (2·1105/144) = 1681/2210."""
+    t = base_tables()
+    got = dict(zip(t["metrics"]["metric"], t["metrics"]["value"], strict=True))
+    expected = {"mubar_p01_mbps": 0.0, "mubar_p05_mbps": 0.0, "mubar_p10_mbps": 0.0, "mubar_p50_mbps": 1.5,
+                "fleet_idle_busy_steps": 3.0, "jain_index_per_vehicle": 1681 / 2210, "jain_areas": 2.0,
+                "steps_with_vehicles": 5.0, "leximin_levels": 0.0}
+    assert {k: got[k] for k in expected} == pytest.approx(expected, rel=1e-12)
+    wrong = t["metrics"].copy()
+    wrong.loc[wrong["metric"] == "mubar_p50_mbps", "value"] = 2.5
+    wrong.loc[wrong["metric"] == "jain_areas", "value"] = np.inf
+    out = run({**t, "metrics": wrong})
+    assert any(x.startswith("wrong metric") and "mubar_p50_mbps" in x for x in out)
+    assert any(x.startswith("non-finite metric") and "jain_areas" in x for x in out)

@@ -83,6 +83,7 @@ METRIC_NAMES = (
     "jain_index_per_vehicle",
     "jain_areas",
     "steps_with_vehicles",
+    "leximin_levels",
 )
 #: the vehicle-weighted percentiles of μ̄ reported (metric name -> q)
 MUBAR_PERCENTILES = {"mubar_p01_mbps": 0.01, "mubar_p05_mbps": 0.05, "mubar_p10_mbps": 0.10, "mubar_p50_mbps": 0.50}
@@ -262,6 +263,12 @@ def fairness_metrics(instance: Instance, plan: Plan, thr: np.ndarray, mubar: np.
     return out
 
 
+def leximin_levels(allocation: Allocation) -> float:
+    """The leximin levels the allocation stage certified (0 unless its objective was leximin)."""
+    info = allocation.info
+    return float(len(info.get("levels", []))) if info.get("objective") == "leximin" else 0.0
+
+
 def _mean_or_nan(x: np.ndarray) -> float:
     return float(np.mean(x)) if np.size(x) else float("nan")
 
@@ -306,6 +313,7 @@ def strategy_metrics(
         "unservable_pairs": float(np.count_nonzero(unservable)),
         "unservable_vehicle_steps": float(instance.N[unservable].sum()),
         **fairness_metrics(instance, plan, thr, mubar),
+        "leximin_levels": leximin_levels(allocation),
     }
     for key, val in (extra or {}).items():
         if key in values:

@@ -120,7 +120,6 @@ def run_strategy(
         extra["rounding_repairs"] = float(res.report["rounding_repairs"])
     info = res.allocation.info
     levels = info.get("levels", [])
-    extra["leximin_levels"] = float(len(levels)) if info.get("objective") == "leximin" else 0.0
     report["allocation"] = {k: v for k, v in info.items() if k != "levels"}
     report["levels"] = [{k: v for k, v in lv.items() if k in ("level", "value", "bound", "pairs", "rule")}
                         for lv in levels]
