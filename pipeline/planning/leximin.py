@@ -123,6 +123,7 @@ class _Levels:
         self.fixed = np.zeros(model.n_pairs, dtype=bool)
         self.value = np.full(model.n_pairs, np.nan)
         self.lps = 0
+        self.lp_seconds: list[float] = []
         n_rows, n_cols = A.shape
         self.scaled_rows = np.zeros(n_rows, dtype=bool)  # the max-min rows
         self.scaled_rows[r0:r1] = True
@@ -166,6 +167,14 @@ class _Levels:
         """Solve in units of ``unit``; (result in scaled units, x and slack of the
         max-min rows in Mbit/s per vehicle, or None)."""
         self.lps += 1
+        t0 = time.perf_counter()
+        try:
+            return self._solve(cost, col_lo, col_hi, solver=solver, time_limit_s=time_limit_s, unit=unit)
+        finally:
+            self.lp_seconds.append(time.perf_counter() - t0)
+
+    def _solve(self, cost: np.ndarray, col_lo: np.ndarray, col_hi: np.ndarray, *, solver: str,
+               time_limit_s: float | None, unit: float) -> tuple[highs.HighsResult, np.ndarray | None]:
         u = max(float(unit), 1e-300)
         dr = np.where(self.scaled_rows, 1.0 / u, 1.0)
         dc = np.where(self.scaled_cols, u, 1.0)
@@ -205,9 +214,9 @@ def _verify_blocked(lv: _Levels, cand: np.ndarray, t_star: float, budget: Callab
     candidate whose μ̄ exceeds t* by more than :data:`WITNESS_RTOL`·t* in its optimum is
     not blocked (the solution is its witness) and leaves C; repeat until no candidate
     exceeds t*: then no allocation lifts any of them (the sum's optimum is |C|·t*), so
-    they are all blocked [3].  Returns (blocked pairs, LPs solved); when an LP does not
-    finish, the pairs not yet witnessed free are kept (the next level then has the same
-    value, which is safe)."""
+    they are all blocked [3].  Returns (blocked pairs, LPs solved); when the time is up
+    before the test ends, no pair (fixing an unverified pair could be wrong; the level's
+    value stays valid as a floor for every free pair)."""
     m = lv.model
     col_lo, col_hi = m.col_lo.copy(), m.col_hi.copy()
     t_test = t_star * (1.0 - TEST_RTOL)
@@ -216,10 +225,13 @@ def _verify_blocked(lv: _Levels, cand: np.ndarray, t_star: float, budget: Callab
     while len(cand):
         cost = np.zeros(m.A.shape[1])
         cost[: m.t_col] = np.asarray(lv.A0[lv.rows[cand]].sum(axis=0)).ravel()
-        r, slack = lv.solve(cost, col_lo, col_hi, solver="ipm", time_limit_s=budget(), unit=unit)
+        left = budget()
+        if left is not None and lv.lp_seconds and left < lv.lp_seconds[-1]:
+            return np.zeros(0, np.int64), lps  # no time to finish the test: block nothing (safe)
+        r, slack = lv.solve(cost, col_lo, col_hi, solver="ipm", time_limit_s=left, unit=unit)
         lps += 1
         if slack is None or r.status != "Optimal":
-            break
+            return np.zeros(0, np.int64), lps  # test not finished: block nothing (safe)
         excess = slack[cand] - (t_star - t_test)  # slack is μ̄_p − t at t = t_test
         witnessed = excess > WITNESS_RTOL * max(t_star, 1e-300)
         if not witnessed.any():
@@ -245,7 +257,8 @@ def _level(lv: _Levels, budget: Callable[[], float | None], unit: float
             cand = cand[slack[cand] <= TIGHT_RTOL * max(t_star, 1e-300)]
         if len(cand):
             cand, _ = _verify_blocked(lv, cand, t_star, budget, unit)
-        if len(cand):
+            if not len(cand):
+                return r, cand, "value only: the saturation test did not finish"
             return r, cand, ("interior" if solver == "ipm" else "dual") + "+verified"
     return None, np.zeros(0, np.int64), "none"
 
@@ -286,8 +299,13 @@ def leximin_shares(
     level's time, twice: the level and the tie-break).  Returns a :class:`LeximinRun`."""
     t0 = time.perf_counter()
 
-    def budget() -> float | None:
+    def total_left() -> float | None:
         return None if time_limit_s is None else time_limit_s - (time.perf_counter() - t0)
+
+    def budget() -> float | None:  # the levels' budget: the tie-break's time kept back
+        left = total_left()
+        reserve = 1.5 * lv.lp_seconds[0] if lv.lp_seconds else 0.0
+        return None if left is None else left - reserve
 
     run = LeximinRun(x=None)
     lv = _Levels(model)
@@ -311,6 +329,12 @@ def leximin_shares(
             break
         x_last, status = r.x, r.status
         t_star = floor = max(float(r.x[model.t_col]), 0.0)
+        if not len(newly):  # the level's value is exact, its pairs unknown: a floor, then stop
+            x_last = lv.pin(r.x)
+            run.levels.append({"level": len(run.levels) + 1, "value": t_star, "bound": t_star, "pairs": 0,
+                               "rule": rule, "seconds": time.perf_counter() - t_level})
+            status = "time limit in the saturation test"
+            break
         if run.level1_duals is None and r.row_dual is not None:
             run.level1_duals = np.abs(r.row_dual[lv.rows])
         lv.fix(newly, t_star)
@@ -321,7 +345,7 @@ def leximin_shares(
                            "pairs": int(len(newly)), "rule": rule, "seconds": last_s})
     run.complete = bool(lv.fixed.all())
     if x_last is not None or run.complete:
-        tb = _tie_break(lv, floor, budget, unit)
+        tb = _tie_break(lv, floor, total_left, unit)
         if tb is not None:
             x_last = tb.x
         elif x_last is not None:
