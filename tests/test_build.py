@@ -26,6 +26,8 @@ def test_build_publishes_every_contract_table(small_build: Path) -> None:
                 "uav_altitude_m", "ue_height_m", "frequency_ghz", "tx_power_dbm", "noise_dbm",
                 "resource_blocks"):
         assert key in man["parameters"], key
+    p = man["parameters"]  # contract 2
+    assert p["objective"] == "leximin" and p["alpha"] == 1.0 and len(p["start_sites"]) == p["drones"]
     assert set(man["stage_seconds"]) >= {"hazard", "people", "roads", "traffic", "areas", "zones",
                                          "radio", "plan"}
     for k, v in man["inputs"].items():
@@ -72,11 +74,19 @@ def test_cli_build_bad_setting_is_one_line(tmp_path: Path, capsys) -> None:
 
 def test_cli_plan_on_a_published_instance(small_build: Path, tmp_path: Path) -> None:
     out = tmp_path / "planned"
-    assert main(["plan", str(small_build), "--strategy", "baseline", "--drones", "2",
-                 "--battery-steps", "5", "--window-steps", "3", "--out", str(out)]) == 0
+    assert main(["plan", str(small_build), "--strategy", "baseline", "--strategy", "stay", "--drones", "2",
+                 "--battery-steps", "5", "--window-steps", "3", "--objective", "alpha-fair", "--alpha", "2",
+                 "--out", str(out)]) == 0
     assert check_dataset_dir(out, battery_steps=5, window_steps=3) == []
     plans = pd.read_parquet(out / "plans.parquet")
-    assert plans["drone"].nunique() == 2
+    assert plans["drone"].nunique() == 2 and set(plans["strategy"]) == {"baseline", "stay"}
+    man = json.loads((out / "manifest.json").read_text())
+    p = man["parameters"]
+    assert (p["objective"], p["alpha"], len(p["start_sites"])) == ("alpha-fair", 2.0, 2)
+    # no bound for either: no upper_bound/gap rows, and the manifest says why
+    metrics = pd.read_parquet(out / "metrics.parquet")
+    assert not set(metrics["metric"]) & {"upper_bound", "gap"}
+    assert set(man["planning"]["bounds"]) == {"baseline", "stay"}
 
 
 @pytest.mark.parametrize("bad", [["--drones", "0"], ["--battery-steps", "1"], ["--window-steps", "99"]])

@@ -69,6 +69,10 @@ def test_minimal_file_takes_defaults(tmp_path: Path) -> None:
         ("[time]\nsteps = 10\n[fleet]\nwindow_steps = 30\n", "<top>", "exceeds"),
         ("[traffic]\nengine = 'sumo'\n", "traffic.engine", "queue"),
         ("colour = 'red'\n", "colour", "unknown key"),
+        # contract 2: an old or unknown strategy or objective names the new ones
+        ("[planning]\nstrategies = ['dual']\n", "planning.strategies", "'optimized' or 'stay'"),
+        ("[planning]\nobjective = 'maxmin'\n", "planning.objective", "'leximin', 'paper' or 'alpha-fair'"),
+        ("[planning]\nalpha = -1\n", "planning.alpha", "greater than or equal to 0"),
     ],
 )
 def test_bad_values_name_key_and_file(tmp_path: Path, extra: str, key: str, words: str) -> None:
@@ -94,3 +98,14 @@ def test_input_path_may_not_escape_data_dir(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="leaves the data folder"):
         sf.input_path("../../etc/passwd", "roads.path")
     assert sf.input_path("sub/ok.osm", "roads.path") == (tmp_path / "sub" / "ok.osm").resolve()
+
+
+def test_planning_defaults_are_contract_2s() -> None:
+    from flows.cli import OBJECTIVE_CHOICES, STRATEGY_CHOICES
+    from pipeline.config import PlanningSettings
+    from pipeline.planning.objectives import OBJECTIVES
+    from pipeline.planning.run import DEFAULT_STRATEGIES, STRATEGIES
+
+    p = PlanningSettings()
+    assert (tuple(p.strategies), p.objective, p.alpha) == (DEFAULT_STRATEGIES, "leximin", 1.0)
+    assert STRATEGY_CHOICES == STRATEGIES and OBJECTIVE_CHOICES == OBJECTIVES
