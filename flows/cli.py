@@ -169,9 +169,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="strategy to run, repeatable, e.g. --strategy optimized --strategy stay")
     pl.add_argument("--objective", choices=list(OBJECTIVE_CHOICES), default="leximin",
                     help="what the allocation maximises: leximin (default: the sorted mu-bar vector), "
-                         "paper (eq. 10 alone) or alpha-fair (with --alpha)")
+                         "paper (eq. 10 alone) or alpha-fair (with --alpha), e.g. --objective paper")
     pl.add_argument("--alpha", type=_non_negative, default=1.0,
-                    help="alpha of --objective alpha-fair, >= 0 (1: sum of log mu-bar; default 1)")
+                    help="alpha of --objective alpha-fair, >= 0 (1: sum of log mu-bar; default 1), e.g. --alpha 2")
     pl.add_argument("--drones", type=int, required=True, help="number of UAVs D, e.g. --drones 20")
     pl.add_argument("--battery-steps", type=int, required=True,
                     help="battery B in steps of flight, e.g. --battery-steps 20")

@@ -185,7 +185,7 @@ def build_allocation_lp(instance: Instance, capacity: np.ndarray) -> AllocationL
     N = instance.N
     servable = instance.servable()
     pair_a, pair_k = np.nonzero(servable)
-    s_a, s_k, s_z = _share_columns(instance, capacity, servable.any(axis=1))
+    s_a, s_k, s_z = _share_columns(instance, capacity, np.asarray(servable.any(axis=1)))
     s_T = instance.T_mbps[s_a, s_z]
     nS = len(s_a)
     is_event = np.zeros((A_, K), dtype=bool)
