@@ -37,7 +37,6 @@ from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, p
 from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES
 from pipeline.planning.instance import Instance, Plan
 
-
 #: Clarabel's gap and feasibility tolerances (its defaults, 1e-8 on the gap, left μ̄ off by
 #: 5e-6 relative on a two-area instance; 1e-10 brings it to ~1e-8)
 CLARABEL_TOL = 1e-10
