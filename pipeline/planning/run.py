@@ -100,6 +100,29 @@ class PlanningTables:
     outcomes: list[StrategyOutcome]
 
 
+def _through_the_objective(instance: Instance, res: PlanResult, objective: Objective, left_s: float
+                           ) -> PlanResult:
+    """The result with its allocation from :func:`~pipeline.planning.objectives.allocate`
+    for ``objective``: a planner whose allocation came from elsewhere (its own LP) is
+    re-allocated on its flights, so that every strategy's shares follow the build's
+    objective.  Its bound (on eq. 10 over all plans) stays; the gap is recomputed."""
+    from pipeline.planning.objectives import allocate
+    from pipeline.planning.result import relative_gap
+
+    info = res.allocation.info
+    if info.get("objective") == objective.name and info.get("alpha") == float(objective.alpha):
+        return res
+    alloc = allocate(instance, res.plan, objective, time_limit_s=max(left_s, 10.0))
+    res.allocation, res.objective = alloc.allocation, alloc.objective
+    res.total_throughput_mbps = alloc.total_throughput_mbps
+    res.solve_seconds += alloc.solve_seconds
+    if res.upper_bound is not None and np.isfinite(res.upper_bound):
+        res.upper_bound = max(float(res.upper_bound), alloc.objective)
+        res.gap = relative_gap(alloc.objective, res.upper_bound)
+    res.report["reallocated_for_objective"] = objective.name
+    return res
+
+
 def run_strategy(
     instance: Instance, name: str, *, objective: Objective | None = None, time_limit_s: float = 600.0
 ) -> StrategyOutcome:
@@ -108,7 +131,9 @@ def run_strategy(
     (never a non-finite metric) and ``report["bound_reason"]`` says why."""
     check_strategy(name)
     objective = Objective() if objective is None else objective
+    t0 = time.perf_counter()
     res = PLANNERS[name](instance, objective=objective, time_limit_s=time_limit_s)
+    res = _through_the_objective(instance, res, objective, time_limit_s - (time.perf_counter() - t0))
     extra: dict[str, float] = {"solve_seconds": float(res.solve_seconds)}
     report: dict[str, Any] = {"status": res.status, **res.report}
     ub = res.upper_bound
