@@ -19,6 +19,7 @@ from pathlib import Path
 import geopandas as gpd
 import numpy as np
 import pandas as pd
+from plan_checker import contract_2_metrics
 from shapely.geometry import LineString, Point, Polygon, box
 
 from pipeline.dataset.publish import publish
@@ -284,6 +285,8 @@ def _metrics(plans, service, zones, zone_links, throughput, vehicles, strategies
             "unservable_pairs": float(((N > 0) & ~servable).sum()),
             "unservable_vehicle_steps": float(N[(N > 0) & ~servable].sum()),
         }
+        # contract 2's metrics, by the independent checker's definitions
+        vals |= contract_2_metrics(p, thr, mubar, servable, N) | {"leximin_levels": 0.0}
         if s in ("relaxed", "optimized", "exact"):
             ub = max(1.25 * vals["min_avg_per_vehicle_mbps"], 0.05)
             vals |= {"upper_bound": ub, "gap": 1.0 - vals["min_avg_per_vehicle_mbps"] / ub, "solve_seconds": 0.42}
@@ -323,6 +326,9 @@ def small_manifest() -> dict:
             "steps": K, "step_minutes": STEP_MIN, "drones": D, "battery_steps": B, "window_steps": H,
             "zone_link_max_m": 1000.0, "uav_altitude_m": ALT_M, "ue_height_m": UE_M,
             "frequency_ghz": F_GHZ, "tx_power_dbm": TX_DBM, "noise_dbm": NOISE_DBM, "resource_blocks": RB,
+            # contract 2: the objective and each UAV's start site (the home sites of _LOOPS)
+            "objective": "leximin", "alpha": 1.0, "start_sites": [home for home, _ in _LOOPS["baseline"]],
+            "radio_model": "paper-literal",
         },
         "inputs": {},
         "versions": {"uavcover": "test"},

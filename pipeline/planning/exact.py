@@ -18,7 +18,6 @@ Either way the flights are then fixed and the spectrum re-allocated by
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -28,37 +27,10 @@ from pipeline.errors import InstanceError, SolverError
 from pipeline.planning import highs
 from pipeline.planning.allocation import AllocationResult, allocate_spectrum
 from pipeline.planning.flow_model import build_model
-from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Allocation, Instance, Plan, window_counts
+from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Instance, Plan, window_counts
 from pipeline.planning.network import decompose_flow
+from pipeline.planning.result import PlanResult, relative_gap  # re-exported: planners import them from here
 from pipeline.planning.start import start_sites
-
-
-@dataclass
-class PlanResult:
-    """What a planner returns.
-
-    ``objective``: min μ̄ over the servable pairs of (plan, allocation), Mbit/s per
-    vehicle; ``upper_bound``: a proven bound on the optimum (MILP dual bound or LP
-    relaxation); ``gap`` = 1 − objective/upper_bound (0 when both are 0);
-    ``status``: solver status string; ``proven_optimal``: the gap is closed;
-    ``report``: LP size, method, repair counts, timings; ``levels``: one dict per
-    objective level (level, value, bound or None); ``bound_reason``: why
-    ``upper_bound`` is not a finite number, when it is not (the metrics then leave the
-    bound and gap rows out).
-    """
-
-    plan: Plan
-    allocation: Allocation
-    objective: float
-    upper_bound: float
-    gap: float
-    solve_seconds: float
-    status: str
-    proven_optimal: bool = False
-    total_throughput_mbps: float = float("nan")
-    report: dict = field(default_factory=dict)
-    levels: list[dict[str, Any]] = field(default_factory=list)
-    bound_reason: str = ""
 
 
 def final_allocation(
@@ -66,28 +38,16 @@ def final_allocation(
 ) -> AllocationResult:
     """The allocation stage every strategy ends with, on the flights of ``plan``.
 
-    ``objective`` is the build's objective (``objectives.Objective``): when the
-    objectives module is present its ``allocate`` runs; until then (and for
-    ``objective=None``) the paper's lexicographic allocation
+    ``objective`` is the build's objective (:class:`~pipeline.planning.objectives.Objective`):
+    :func:`~pipeline.planning.objectives.allocate` runs for it; ``objective=None`` keeps
+    the paper's lexicographic allocation
     :func:`~pipeline.planning.allocation.allocate_spectrum` (eq. 10, then fair totals,
     then total throughput)."""
     if objective is not None:
-        try:
-            from pipeline.planning import objectives  # type: ignore[attr-defined]
-        except ImportError:
-            objectives = None
-        if objectives is not None:
-            return objectives.allocate(instance, plan, objective, time_limit_s=time_limit_s)
+        from pipeline.planning import objectives
+
+        return objectives.allocate(instance, plan, objective, time_limit_s=time_limit_s)
     return allocate_spectrum(instance, plan, time_limit_s=time_limit_s)
-
-
-def relative_gap(objective: float, upper_bound: float) -> float:
-    """1 − objective/upper_bound (0 when the bound is ≤ 0 and the objective matches)."""
-    if not np.isfinite(upper_bound):
-        return float("nan")
-    if upper_bound <= 1e-12:
-        return 0.0
-    return float(max(0.0, 1.0 - objective / upper_bound))
 
 
 def plan_exact(
