@@ -145,3 +145,28 @@ def test_evacuation_waves_arrive_at_different_times_from_first_step():
     assert len(np.unique(first)) >= 2  # parts of the area fill at different steps
     assert (a.T_mbps > 0).mean() < 0.5  # a sparse radio
     assert evacuation_waves(**{**kw, "seed": 8}).N.tolist() != a.N.tolist()
+
+
+def test_a_milp_plan_that_leaves_a_pair_at_zero_loses_to_the_papers_rounding(monkeypatch):
+    """Seen at full size on late-wave instances: the restricted MILP's best plan left a
+    servable pair at 0 while the LP served every pair.  Forced here: the MILP 'returns'
+    a fleet that only recharges at its sites (eq. 10 = 0 on pairs away from the sites);
+    the paper's rounding of the LP is then kept, and the plan serves every pair."""
+    from pipeline.planning.instance import RECHARGE, Plan
+    from pipeline.planning.network import plan_arcs
+
+    inst = small(1, **MID)
+
+    def grounded(master, st, first, **kw):
+        net, cut = master.net, master.instance
+        site = np.asarray(net.start_zone)[:, None].repeat(cut.steps, axis=1)
+        plan = Plan(action=np.full(site.shape, RECHARGE, dtype=np.int8), zone=site, to_zone=site,
+                    battery_after=np.full(site.shape, cut.battery_steps))
+        return plan_arcs(net, plan), 0.0, "forced: grounded"
+
+    monkeypatch.setattr(optimized, "_integer_plan", grounded)
+    res = plan_optimized(inst, time_limit_s=60)
+    assert contract_violations(inst, res.plan, res.allocation) == []
+    assert res.objective > 0 and res.objective == pytest.approx(reference_objective(inst, res.allocation), rel=1e-6)
+    assert "paper rounding" in res.report["method"] or "paper rounding" in str(res.report)
+    assert any(h.get("stage") == "candidates" for h in res.report["history"])

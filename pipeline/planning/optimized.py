@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.planning import highs
+from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
@@ -368,6 +369,23 @@ def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.nd
     return first, "greedy first columns"
 
 
+def _better_of(instance: Instance, net: Any, master: PathMaster, r: Any, arcs: np.ndarray, how: str,
+               st: _State) -> tuple[np.ndarray, str]:
+    """Of ``arcs`` and the paper's rounding of the LP, the flights with the higher eq. (10)
+    under the stage-one allocation (ties: ``arcs``)."""
+    rounded, how_r = _fallback_plan(master, r, arcs)
+    if rounded is arcs:
+        return arcs, how
+    t = time.perf_counter()
+    scores = []
+    for cand in (arcs, rounded):
+        plan = tail_plan(instance, plan_from_arcs(net, cand))
+        scores.append(allocate_spectrum(instance, plan, lexicographic=False).objective)
+    st.mark("candidates", t)
+    st.history.append({"stage": "candidates", "milp": scores[0], "paper_rounding": scores[1]})
+    return (rounded, how_r + " (the MILP's plan left a pair at 0)") if scores[1] > scores[0] else (arcs, how)
+
+
 def plan_optimized(
     instance: Instance,
     *,
@@ -406,6 +424,10 @@ def plan_optimized(
         r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
     if arcs is None:
         arcs, how = _fallback_plan(master, r, first)
+    elif milp_t <= 1e-12 and r is not None and r.x is not None and st.total_left() > 0.5 * st.reserve:
+        # the MILP left some servable pair at 0 although the LP serves every pair: the
+        # paper's rounding of the LP is a second candidate, kept if its eq. (10) is higher
+        arcs, how = _better_of(instance, net, master, r, arcs, how, st)
     plan = tail_plan(instance, plan_from_arcs(net, arcs))
     t = time.perf_counter()
     alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()))
