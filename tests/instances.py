@@ -9,9 +9,11 @@ import math
 
 import numpy as np
 import reference as ref
+from plan_checker import check_dataset_plans, tables_from_arrays
 
 from pipeline.coverage import radio
 from pipeline.planning.instance import RECHARGE, TRAVEL, Allocation, Instance, Plan
+from pipeline.planning.metrics import service_table, strategy_metrics
 from pipeline.planning.random_instance import random_instance
 
 #: T(d) of the paper's radio reading (``paper-literal``: flat, CQI 15 to ~6.6 km) for a UAV
@@ -77,3 +79,18 @@ def reference_objective(inst: Instance, alloc: Allocation) -> float:
     srv = ref.servable(T, N, inst.links.tolist(), inst.is_recharge.tolist(), inst.battery_steps, inst.window_steps)
     value = ref.paper_objective(ref.mubar(thr, N, inst.window_steps), srv)
     return 0.0 if math.isnan(value) else value
+
+
+def checker_problems(inst: Instance, plan: Plan, alloc: Allocation, strategy: str,
+                     extra: dict | None = None) -> list[str]:
+    """What the independent checker (tests/plan_checker.py) finds wrong with one
+    strategy's plan, allocation, service and metrics tables on ``inst``."""
+    return check_dataset_plans(
+        **tables_from_arrays(inst.T_mbps, inst.N, inst.is_recharge, inst.links),
+        plans=plan.to_frame(strategy),
+        allocation=alloc.to_frame(strategy),
+        service=service_table(inst, alloc, strategy),
+        metrics=strategy_metrics(inst, plan, alloc, strategy=strategy, extra=extra),
+        battery_steps=inst.battery_steps,
+        window_steps=inst.window_steps,
+    )

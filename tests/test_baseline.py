@@ -4,11 +4,11 @@ site) on small hand-made instances, expected actions traced by hand."""
 from __future__ import annotations
 
 import numpy as np
-from plan_checker import check_dataset_plans, tables_from_arrays
+from instances import checker_problems
 
 from pipeline.planning.baseline import baseline_flights, plan_baseline, zone_hops
 from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Allocation, Instance, Plan
-from pipeline.planning.metrics import mission_lengths, service_table, strategy_metrics
+from pipeline.planning.metrics import mission_lengths
 from pipeline.planning.start import start_sites
 
 
@@ -69,17 +69,7 @@ def greedy_allocation(inst: Instance, plan: Plan) -> Allocation:
 
 
 def check(inst: Instance, plan: Plan) -> list[str]:
-    tables = tables_from_arrays(inst.T_mbps, inst.N, inst.is_recharge, inst.links)
-    alloc = greedy_allocation(inst, plan)
-    return check_dataset_plans(
-        **tables,
-        plans=plan.to_frame("base"),
-        allocation=alloc.to_frame("base"),
-        service=service_table(inst, alloc, "base"),
-        metrics=strategy_metrics(inst, plan, alloc, strategy="base"),
-        battery_steps=inst.battery_steps,
-        window_steps=inst.window_steps,
-    )
+    return checker_problems(inst, plan, greedy_allocation(inst, plan), "base")
 
 
 C, T, R = COVER, TRAVEL, RECHARGE

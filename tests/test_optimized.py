@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import RADIOS, contract_violations, reference_objective, small
-from plan_checker import check_dataset_plans, tables_from_arrays
+from instances import RADIOS, checker_problems, contract_violations, reference_objective, small
 
 from pipeline.planning import optimized
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.instance import Instance
-from pipeline.planning.metrics import service_table, strategy_metrics
+from pipeline.planning.metrics import strategy_metrics
 from pipeline.planning.optimized import plan_optimized
 from pipeline.planning.random_instance import evacuation_waves
 from pipeline.planning.run import run_strategy
@@ -83,17 +82,8 @@ def test_on_small_instances_the_restricted_milp_finds_the_optimum(case):
 def test_plans_pass_the_independent_checker(seed):
     inst = small(seed, **MID)
     res = plan_optimized(inst, time_limit_s=15)
-    tables = tables_from_arrays(inst.T_mbps, inst.N, inst.is_recharge, inst.links)
     extra = {"upper_bound": res.upper_bound, "gap": res.gap}
-    problems = check_dataset_plans(
-        **tables,
-        plans=res.plan.to_frame("optimized"),
-        allocation=res.allocation.to_frame("optimized"),
-        service=service_table(inst, res.allocation, "optimized"),
-        metrics=strategy_metrics(inst, res.plan, res.allocation, strategy="optimized", extra=extra),
-        battery_steps=inst.battery_steps,
-        window_steps=inst.window_steps,
-    )
+    problems = checker_problems(inst, res.plan, res.allocation, "optimized", extra)
     assert problems == []
     assert 0.0 <= res.gap <= 1.0 and res.upper_bound >= res.objective
 

@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import PAPER_LITERAL_T, contract_violations, small
-from plan_checker import check_dataset_plans, tables_from_arrays
+from instances import PAPER_LITERAL_T, checker_problems, contract_violations, small
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
@@ -15,7 +14,6 @@ from pipeline.planning.exact import plan_exact
 from pipeline.planning.flow_model import build_model
 from pipeline.planning.instance import COVER, RECHARGE, TRAVEL, Instance, Plan
 from pipeline.planning.lagrangian import lagrangian_bound
-from pipeline.planning.metrics import service_table, strategy_metrics
 from pipeline.planning.network import build_network, plan_arcs, plan_to_flow
 from pipeline.planning.relaxation import cut_horizon, solve_relaxation
 from pipeline.planning.relaxed import dual_multipliers, plan_relaxed
@@ -91,17 +89,8 @@ def test_relaxed_bound_never_below_the_exact_optimum_and_plans_are_feasible(case
 def test_relaxed_plans_pass_the_independent_checker(seed):
     inst = small(seed, **MID)
     res = plan_relaxed(inst)
-    tables = tables_from_arrays(inst.T_mbps, inst.N, inst.is_recharge, inst.links)
     extra = {"upper_bound": res.upper_bound, "gap": res.gap}
-    problems = check_dataset_plans(
-        **tables,
-        plans=res.plan.to_frame("relaxed"),
-        allocation=res.allocation.to_frame("relaxed"),
-        service=service_table(inst, res.allocation, "relaxed"),
-        metrics=strategy_metrics(inst, res.plan, res.allocation, strategy="relaxed", extra=extra),
-        battery_steps=inst.battery_steps,
-        window_steps=inst.window_steps,
-    )
+    problems = checker_problems(inst, res.plan, res.allocation, "relaxed", extra)
     assert problems == []
 
 
