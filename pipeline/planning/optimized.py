@@ -41,10 +41,10 @@ from typing import Any
 import numpy as np
 
 from pipeline.planning import highs
-from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
+from pipeline.planning.local_search import PlanScorer, Score, better, local_search, repair_cover
 from pipeline.planning.network import build_network, plan_arcs
 from pipeline.planning.relaxation import (
     MasterDuals,
@@ -307,9 +307,11 @@ def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int
 # ---------------------------------------------------------------------------------------
 def _integer_plan(
     master: PathMaster, st: _State, first: np.ndarray, *, lp_value: float, tie_break: str, milp_share: float,
-    threads: int | None, verbose: bool,
+    keep_s: float, threads: int | None, verbose: bool,
 ) -> tuple[np.ndarray | None, float, str]:
-    """Steps 2-3: (arcs (D, K_cut) or None, the MILP's eq. (10) value, how it ended)."""
+    """Steps 2-3: (arcs (D, K_cut) or None, the MILP's eq. (10) value, how it ended);
+    ``keep_s`` seconds of the planning time are left for the candidates and the local
+    search (steps 4-5)."""
     milp = RestrictedMILP(master, threads=threads, verbose=verbose)
     tb_cost = _tie_break_cost(master, tie_break)
     best: np.ndarray | None = None
@@ -318,9 +320,9 @@ def _integer_plan(
     rounds = 0
     if lp_value <= 1e-12:  # the restricted MILP is <= its LP = 0: only the tie-break tells plans apart
         best, best_t, how = first, 0.0, "greedy first columns (LP value 0)"
-    while lp_value > 1e-12 and st.left() > 5.0:
+    while lp_value > 1e-12 and st.left() - keep_s > 5.0:
         t = time.perf_counter()
-        limit = min(st.left() - 2.0, milp_share * st.budget if rounds == 0 else 0.1 * st.budget)
+        limit = min(st.left() - keep_s - 2.0, milp_share * st.budget if rounds == 0 else 0.1 * st.budget)
         r = milp.solve(limit, start=start)
         t = st.mark("milp", t)
         st.history.append({"stage": "milp", "round": rounds, "status": r.status, "objective": r.objective,
@@ -335,16 +337,16 @@ def _integer_plan(
                 best, best_t, how = arcs, float(r.objective), f"restricted MILP ({r.status})"
         start = _counts_from_arcs(master, best) if best is not None else lam
         rounds += 1
-        if st.left() < 0.3 * st.budget or r.status != "Optimal" and rounds > 1:
+        if st.left() - keep_s < 0.15 * st.budget or r.status != "Optimal" and rounds > 1:
             break
-        added = _dive_round(master, start, min(st.left() - 2.0, 0.1 * st.budget))
+        added = _dive_round(master, start, min(st.left() - keep_s - 2.0, 0.1 * st.budget))
         st.mark("dive", t)
         st.history.append({"stage": "dive", "round": rounds, "columns_added": added})
         if added == 0:
             break
-    if best is not None and tb_cost is not None and st.left() > 10.0:
+    if best is not None and tb_cost is not None and st.left() - keep_s > 10.0:
         t = time.perf_counter()
-        r = milp.solve(min(st.left() - 5.0, 0.1 * st.budget), start=_counts_from_arcs(master, best),
+        r = milp.solve(min(st.left() - keep_s - 5.0, 0.1 * st.budget), start=_counts_from_arcs(master, best),
                        tie_break_cost=tb_cost, t_min=max(0.0, best_t * (1 - T_KEEP)))
         st.mark("milp_tie_break", t)
         st.history.append({"stage": "milp-tie-break", "status": r.status, "objective": r.objective,
@@ -369,21 +371,75 @@ def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.nd
     return first, "greedy first columns"
 
 
-def _better_of(instance: Instance, net: Any, master: PathMaster, r: Any, arcs: np.ndarray, how: str,
-               st: _State) -> tuple[np.ndarray, str]:
-    """Of ``arcs`` and the paper's rounding of the LP, the flights with the higher eq. (10)
-    under the stage-one allocation (ties: ``arcs``)."""
-    rounded, how_r = _fallback_plan(master, r, arcs)
-    if rounded is arcs:
-        return arcs, how
+def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
+                first: np.ndarray) -> list[tuple[np.ndarray, str]]:
+    """The flights the integer phase compares: the restricted MILP's (if any), the paper's
+    rounding of the LP's path flows (always, when an LP was solved: the ``relaxed``
+    strategy's rule on the same master), and the greedy first columns when there is no
+    MILP plan."""
+    out: list[tuple[np.ndarray, str]] = []
+    if arcs is not None:
+        out.append((arcs, how))
+    rounded, how_r = _fallback_plan(master, r, first)
+    if rounded is not first:
+        out.append((rounded, how_r))
+    if arcs is None:
+        out.append((first, "greedy first columns"))
+    return out
+
+
+def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st: _State
+                    ) -> tuple[np.ndarray, str, Score]:
+    """The candidate with the best score (:func:`~pipeline.planning.local_search.better`:
+    fewer structural zeros, then eq. (10), then the build's next criterion); ties: the
+    earlier one.  Each candidate costs one allocation LP (the city: ~16 s)."""
     t = time.perf_counter()
-    scores = []
-    for cand in (arcs, rounded):
-        plan = tail_plan(instance, plan_from_arcs(net, cand))
-        scores.append(allocate_spectrum(instance, plan, lexicographic=False).objective)
+    best_i, best = 0, scorer.score(cands[0][0])
+    row: dict[str, Any] = {"stage": "candidates", cands[0][1]: best.t}
+    for i in range(1, len(cands)):
+        sc = scorer.score(cands[i][0])
+        if sc.ties(best):
+            scorer.second(best)
+            scorer.second(sc)
+        row[cands[i][1]] = sc.t
+        if better(sc, best):
+            best_i, best = i, sc
+    row["chosen"] = cands[best_i][1]
+    st.history.append(row)
     st.mark("candidates", t)
-    st.history.append({"stage": "candidates", "milp": scores[0], "paper_rounding": scores[1]})
-    return (rounded, how_r + " (beat the MILP's plan)") if scores[1] > scores[0] else (arcs, how)
+    arcs, how = cands[best_i]
+    if best_i > 0 and len(cands) > 1 and cands[0][1].startswith("restricted MILP"):
+        how += " (beat the MILP's plan)"
+    return arcs, how, best
+
+
+def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _State
+             ) -> tuple[np.ndarray, str, dict[str, Any]]:
+    """Covering repair while some servable pair is a structural zero, then the local
+    search (re-plan one UAV against the others) until the planning time is used up."""
+    info: dict[str, Any] = {}
+    best = start
+    if best.zeros > 0:
+        t = time.perf_counter()
+        fixed, rep = repair_cover(scorer.inst, scorer.net, arcs, deadline=t + max(5.0, 0.5 * st.left()))
+        st.mark("repair", t)
+        info["repair"] = rep
+        st.history.append({"stage": "repair", **rep})
+        if rep["moves"]:
+            sc = scorer.score(fixed)
+            if better(sc, best):
+                arcs, best, how = fixed, sc, how + f" + cover repair ({rep['zeros_before']} -> {rep['zeros_after']} "\
+                    "unserved pairs)"
+    t = time.perf_counter()
+    deadline = st.t0 + st.budget - st.reserve
+    if deadline - t > 2.0 * max(best.seconds, 0.5):
+        arcs, srep = local_search(scorer, arcs, deadline=deadline, start=best)
+        st.history.extend(srep.history)
+        info["local_search"] = srep.as_dict()
+        if srep.accepted:
+            how += f" + local search ({srep.accepted} of {srep.tried} moves kept)"
+    st.mark("local_search", t)
+    return arcs, how, info
 
 
 def plan_optimized(
@@ -394,6 +450,7 @@ def plan_optimized(
     lp_share: float = 0.45,
     milp_share: float = 0.25,
     alloc_share: float = 0.2,
+    search_share: float = 0.15,
     threads: int | None = None,
     verbose: bool = False,
 ) -> PlanResult:
@@ -419,22 +476,27 @@ def plan_optimized(
         lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
         arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value,
                                           tie_break=tie_break if r is not None else "none",
-                                          milp_share=milp_share, threads=threads, verbose=verbose)
+                                          milp_share=milp_share, keep_s=search_share * budget, threads=threads,
+                                          verbose=verbose)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
-    if arcs is None:
+    search: dict[str, Any] = {}
+    if cut.servable().any():
+        # the paper's rounding of the LP is always a candidate (measured on the default
+        # city: the restricted MILP's plan scored 0.079 where the rounding scored 0.127;
+        # on late-wave instances the MILP's plan left a servable pair at 0), then the
+        # covering repair and the local search improve the best
+        scorer = PlanScorer(cut, net, secondary=tie_break, threads=threads)
+        arcs, how, start = _best_candidate(scorer, _candidates(master, r, arcs, how, first), st)
+        arcs, how, search = _improve(scorer, arcs, how, start, st)
+    elif arcs is None:
         arcs, how = _fallback_plan(master, r, first)
-    elif r is not None and r.x is not None and st.total_left() > 0.5 * st.reserve:
-        # the paper's rounding of the LP is a second candidate, kept if its eq. (10) is
-        # higher: measured on the default city, the restricted MILP's plan (time limit)
-        # scored 0.079 where the rounding of a relaxation scored 0.127; on late-wave
-        # instances the MILP's plan left a servable pair at 0
-        arcs, how = _better_of(instance, net, master, r, arcs, how, st)
     plan = tail_plan(instance, plan_from_arcs(net, arcs))
     t = time.perf_counter()
     alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()))
     st.mark("allocation", t)
     return _result(instance, plan, alloc, st, bound=bound, converged=converged, how=how, milp_t=milp_t,
+                   search=search,
                    lp_value=float(r.objective) if r is not None and r.x is not None else float("nan"),
                    size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states,
                          "share_vars": int(len(master.model.s_a)), "servable_pairs": int(master.model.servable_pairs),
@@ -442,7 +504,7 @@ def plan_optimized(
 
 
 def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: float, converged: bool, how: str,
-            milp_t: float, lp_value: float, size: dict[str, Any]) -> PlanResult:
+            milp_t: float, lp_value: float, size: dict[str, Any], search: dict[str, Any]) -> PlanResult:
     """The :class:`PlanResult`: bound, gap, levels, the method's history."""
     obj = float(alloc.objective)
     if np.isfinite(bound):
@@ -463,7 +525,7 @@ def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: fl
         total_throughput_mbps=float(getattr(alloc, "total_throughput_mbps", float("nan"))),
         levels=levels, bound_reason=reason,
         report={"method": "optimized-cg-milp", "integer_plan": how, "lp_value": lp_value, "lp_bound": bound,
-                "lp_converged": converged, "milp_value": milp_t, "seconds": dict(st.seconds), "size": size,
+                "lp_converged": converged, "milp_value": milp_t, **search, "seconds": dict(st.seconds), "size": size,
                 "history": st.history, "allocation_seconds": float(getattr(alloc, "solve_seconds", 0.0))},
     )
 

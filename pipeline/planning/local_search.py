@@ -1,0 +1,372 @@
+"""The integer phase's last steps (issue 19): score fixed flights, repair cover, re-plan
+one UAV against the others.
+
+Every function here works on per-UAV arc sequences ``arcs`` (int (D, K)) of a flight
+network (:mod:`pipeline.planning.network`): any such array is a feasible plan
+(eqs. 1-5), so every move keeps the plan feasible by construction.
+
+* **Score** (:class:`PlanScorer`): flights are compared by (1) the number of servable
+  pairs no covered zone can serve within their window (structural zeros: μ̄(a,k) = 0
+  whatever the shares, so eq. (10) = 0), fewer first; (2) eq. (10), the max-min μ̄ of
+  the allocation LP on the flights (eqs. 6-10, :func:`~pipeline.planning.allocation_lp.build_allocation_lp`);
+  (3) on a tie, the build's next criterion: ``"worst-share"`` (leximin): the mean μ̄ of
+  the worst 10 % of the servable pairs with t kept at its value (Ogryczak's LP, the
+  leximin order's next levels in one LP), ``"throughput"``: Σ T(a,z)·s(a,k,z).
+* **Covering repair** (:func:`repair_cover`): while some pair is a structural zero,
+  re-route one UAV at a time (the others fixed) on the longest path whose cover arcs are
+  worth the zero pairs (given the others) they would serve; a move is kept when the
+  number of structural zeros falls.  No LP: the count is a few array products.
+* **Local search** (:func:`local_search`): re-route UAV d, the others fixed, by one
+  longest-path pass over the weights m_w(k,z) = max_a T(a,z)·Wsum_w(a,k)/N(a,k)
+  (:func:`~pipeline.planning.lagrangian.capacity_value`: what one unit of spectrum at
+  (k,z) is worth at the current allocation's pair duals w of the eq. (9)-(10) rows),
+  zero where another UAV already covers (k,z) (u ≤ 1: a second UAV adds no spectrum);
+  the move is kept when the score improves.  UAVs are tried in index order, the weights
+  in a fixed schedule (the duals, then the worst 10 % and 30 % of pairs by μ̄), so the
+  search is deterministic; it ends at its deadline or after a pass without a change.
+  When one LP takes long (the default city: ~16 s per evaluation on this machine),
+  several UAVs are re-routed in turn before one evaluation (``batch``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.planning import highs
+from pipeline.planning.allocation import SIMPLEX_MAX_SHARES
+from pipeline.planning.allocation_lp import build_allocation_lp
+from pipeline.planning.flow_model import ROW_MAXMIN
+from pipeline.planning.instance import COVER, Instance
+from pipeline.planning.lagrangian import capacity_value, normalise_weights, path_cover
+from pipeline.planning.network import FlightNetwork
+
+#: relative tolerance of "better" on eq. (10) and on the secondary criterion
+REL_TOL = 1e-6
+#: the share of servable pairs whose mean μ̄ is the ``worst-share`` criterion (as in relaxation)
+WORST_SHARE = 0.1
+SECONDARY = ("none", "worst-share", "throughput")
+
+
+# ---------------------------------------------------------------------------------------
+# cover of fixed flights
+# ---------------------------------------------------------------------------------------
+def cover_of(net: FlightNetwork, arcs: np.ndarray) -> np.ndarray:
+    """c(k,z): UAVs of ``arcs`` (int (D, K) or (K,)) covering zone z at step k, int (K, Z)."""
+    a = np.asarray(arcs).ravel()
+    a = a[net.arc_kind[a] == COVER]
+    out = np.zeros((net.steps, net.n_zones), dtype=np.int64)
+    np.add.at(out, (net.arc_k[a], net.arc_z[a]), 1)
+    return out
+
+
+def _window_any(x: np.ndarray, H: int) -> np.ndarray:
+    """bool (A, K): some h in [k−H+1, k] with x(a,h) (running counts)."""
+    c = np.cumsum(x.astype(np.int64), axis=1)
+    sh = np.zeros_like(c)
+    sh[:, H:] = c[:, :-H]
+    return (c - sh) > 0
+
+
+def structural_zeros(inst: Instance, covered: np.ndarray) -> np.ndarray:
+    """bool (A, K): servable pairs (a,k) with no step h of their window where N(a,h) > 0
+    and a covered zone z has T(a,z) > 0: μ̄(a,k) = 0 for every allocation (eqs. 8-9)."""
+    served = ((inst.T_mbps > 0).astype(float) @ (covered > 0).T.astype(float) > 0) & (inst.N > 0)  # (A, K)
+    return inst.servable() & ~_window_any(served, inst.window_steps)
+
+
+# ---------------------------------------------------------------------------------------
+# the score of fixed flights
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Score:
+    """How good fixed flights are (module docstring): ``zeros`` structural zeros, ``t``
+    eq. (10), ``second`` the secondary criterion (nan: not computed), ``w`` (A, K) the
+    pair weights for the next move, ``mubar`` μ̄ per servable pair at the LP's shares."""
+
+    zeros: int
+    t: float
+    second: float = float("nan")
+    w: np.ndarray | None = field(default=None, repr=False)
+    mubar: np.ndarray | None = field(default=None, repr=False)
+    seconds: float = 0.0
+    lp: object = field(default=None, repr=False)  # the allocation LP, kept for a later secondary
+
+    def ties(self, other: Score) -> bool:
+        """Same structural zeros and eq. (10) equal within :data:`REL_TOL`."""
+        return self.zeros == other.zeros and abs(self.t - other.t) <= REL_TOL * max(abs(self.t), abs(other.t), 1e-12)
+
+
+def better(a: Score, b: Score) -> bool:
+    """``a`` strictly better than ``b``: fewer zeros, else eq. (10) higher by more than
+    :data:`REL_TOL`, else (eq. (10) tied within it) a higher secondary criterion."""
+    if a.zeros != b.zeros:
+        return a.zeros < b.zeros
+    tol = REL_TOL * max(abs(a.t), abs(b.t), 1e-12)
+    if a.t > b.t + tol:
+        return True
+    if a.t < b.t - tol or not (np.isfinite(a.second) and np.isfinite(b.second)):
+        return False
+    return a.second > b.second + REL_TOL * max(abs(a.second), abs(b.second), 1e-12)
+
+
+class PlanScorer:
+    """Scores flights of one (cut) instance and network (module docstring).  The LPs are
+    built per plan (their share columns are the plan's covered (k,z)); dual simplex up to
+    :data:`~pipeline.planning.allocation.SIMPLEX_MAX_SHARES` shares, IPM above (as the
+    allocation stage)."""
+
+    def __init__(self, inst: Instance, net: FlightNetwork, *, secondary: str = "worst-share",
+                 threads: int | None = None) -> None:
+        self.inst, self.net, self.secondary, self.threads = inst, net, secondary, threads
+        self.srv = inst.servable()
+        self.evaluations = 0
+        self.lp_seconds = 0.0
+
+    def zeros(self, arcs: np.ndarray) -> int:
+        return int(structural_zeros(self.inst, cover_of(self.net, arcs)).sum())
+
+    def _solver(self, lp) -> tuple[str, dict]:
+        if len(lp.s_a) <= SIMPLEX_MAX_SHARES:
+            return "simplex", {}
+        return "ipm", {"run_crossover": False}
+
+    def score(self, arcs: np.ndarray, *, with_second: bool = False, time_limit_s: float | None = None) -> Score:
+        """The :class:`Score` of ``arcs``: eq. (10) by the allocation LP, then (when
+        ``with_second``) the secondary LP (else later, by :meth:`second`, on a tie)."""
+        t0 = time.perf_counter()
+        zeros = self.zeros(arcs)
+        if not self.srv.any():
+            return Score(zeros=0, t=0.0, second=0.0, seconds=time.perf_counter() - t0)
+        cap = np.minimum(1.0, cover_of(self.net, arcs).astype(float))
+        lp = build_allocation_lp(self.inst, cap)
+        solver, kw = self._solver(lp)
+        r = highs.solve(lp.c, lp.A, lp.row_lo, lp.row_hi, lp.col_lo, lp.col_hi, solver=solver,
+                        time_limit_s=time_limit_s, threads=self.threads, **kw)
+        self.evaluations += 1
+        if r.x is None or not r.optimal:
+            self.lp_seconds += time.perf_counter() - t0
+            return Score(zeros=zeros, t=-np.inf, seconds=time.perf_counter() - t0)
+        t = max(0.0, float(r.x[lp.t_col])) if zeros == 0 else 0.0
+        w = np.zeros(self.inst.N.shape)
+        if r.row_dual is not None:
+            w[lp.pair_a, lp.pair_k] = np.abs(lp.row_block(r.row_dual, ROW_MAXMIN))
+        sc = Score(zeros=zeros, t=t, w=w, mubar=lp.pair_mubar(r.x), lp=lp)
+        sc.seconds = time.perf_counter() - t0
+        self.lp_seconds += sc.seconds
+        if with_second:
+            self.second(sc, time_limit_s=time_limit_s)
+        return sc
+
+    def second(self, sc: Score, *, time_limit_s: float | None = None) -> None:
+        """Fill ``sc.second`` (once) by the secondary LP of its allocation LP."""
+        if np.isfinite(sc.second) or sc.lp is None or self.secondary == "none" or not np.isfinite(sc.t):
+            return
+        t0 = time.perf_counter()
+        lp = sc.lp
+        solver, kw = self._solver(lp)
+        self._second_lp(lp, sc, solver, kw, time_limit_s)
+        self.evaluations += 1
+        self.lp_seconds += time.perf_counter() - t0
+
+    def _second_lp(self, lp, sc: Score, solver: str, kw: dict, time_limit_s: float | None) -> None:
+        """Secondary LP with t ≥ t·(1 − 1e-6) (eq. 10 kept): ``throughput`` max Σ T·s;
+        ``worst-share`` max m·r − Σ_i d_i, d_i ≥ r − μ̄_i, d_i ≥ 0 (Ogryczak: the sum of
+        the m smallest μ̄), reported as the mean of the worst m.  Its μ̄-row duals (worst
+        share) join ``sc.w``."""
+        col_lo = lp.col_lo.copy()
+        col_lo[lp.t_col] = max(0.0, sc.t * (1 - REL_TOL))
+        if self.secondary == "throughput":
+            c = np.zeros(len(lp.c))
+            lo, hi = lp.cols["s"]
+            c[lo:hi] = lp.s_T
+            r = highs.solve(c, lp.A, lp.row_lo, lp.row_hi, col_lo, lp.col_hi, solver=solver,
+                            time_limit_s=time_limit_s, threads=self.threads, **kw)
+            if r.optimal and r.x is not None:
+                sc.second = float(r.objective)
+            return
+        A, c, row_lo, row_hi, col_lo2, col_hi, m = _worst_share_lp(lp, col_lo)
+        r = highs.solve(c, A, row_lo, row_hi, col_lo2, col_hi, solver=solver, time_limit_s=time_limit_s,
+                        threads=self.threads, **kw)
+        if r.optimal and r.x is not None:
+            sc.second = float(r.objective) / m
+            n_rows = lp.A.shape[0]
+            if r.row_dual is not None and sc.w is not None:
+                extra = np.zeros_like(sc.w)
+                extra[lp.pair_a, lp.pair_k] = np.abs(r.row_dual[n_rows:])
+                sc.w = sc.w / max(sc.w.sum(), 1e-300) + extra / max(extra.sum(), 1e-300)
+
+
+def _worst_share_lp(lp, col_lo: np.ndarray):
+    """The allocation LP plus Ogryczak's rows for the sum of the m smallest μ̄ (m =
+    ⌈:data:`WORST_SHARE` · pairs⌉): columns r (free), d_i ≥ 0; rows μ̄_i + d_i − r ≥ 0."""
+    lo, hi = lp.rows[ROW_MAXMIN]
+    n_pairs = hi - lo
+    n = lp.A.shape[1]
+    M = sp.csr_matrix(lp.A)[lo:hi].tolil()
+    M[:, lp.t_col] = 0.0
+    block = sp.hstack([sp.csr_matrix(M), sp.eye(n_pairs, format="csr"), -np.ones((n_pairs, 1))], format="csr")
+    A = sp.vstack([sp.hstack([lp.A, sp.csr_matrix((lp.A.shape[0], n_pairs + 1))]), block], format="csc")
+    m = max(1, int(np.ceil(WORST_SHARE * n_pairs)))
+    c = np.r_[np.zeros(n), -np.ones(n_pairs), float(m)]
+    row_lo = np.r_[lp.row_lo, np.zeros(n_pairs)]
+    row_hi = np.r_[lp.row_hi, np.full(n_pairs, np.inf)]
+    col_lo2 = np.r_[col_lo, np.zeros(n_pairs), -np.inf]
+    col_hi = np.r_[lp.col_hi, np.full(n_pairs, np.inf), np.inf]
+    return A, c, row_lo, row_hi, col_lo2, col_hi, m
+
+
+# ---------------------------------------------------------------------------------------
+# one UAV against the others
+# ---------------------------------------------------------------------------------------
+def reroute(net: FlightNetwork, arcs: np.ndarray, d: int, value_kz: np.ndarray) -> np.ndarray:
+    """UAV d's best path from its site (one longest-path pass) when covering (k,z) is
+    worth ``value_kz`` unless another UAV of ``arcs`` covers it (then 0)."""
+    others = cover_of(net, np.delete(arcs, d, axis=0)) > 0
+    v = np.where(others, 0.0, np.maximum(value_kz, 0.0))
+    weight = np.where(net.arc_kind == COVER, v[net.arc_k, net.arc_z], 0.0)
+    _, path = path_cover(net, weight, start_zone=int(net.start_zone[d]))
+    return path
+
+
+def zero_pair_value(inst: Instance, net: FlightNetwork, zero: np.ndarray) -> np.ndarray:
+    """v(h,z) = Σ over the structural-zero pairs (a,k) that covering z at h would serve
+    (h in the window of k, N(a,h) > 0, T(a,z) > 0) of 1/(cells that could serve the
+    pair): a pair with few ways to be served counts more.  float (K, Z)."""
+    H = inst.window_steps
+    Tpos = (inst.T_mbps > 0).astype(float)
+    has = (inst.N > 0).astype(float)
+    cov = net.coverable().astype(float)
+    cells = (Tpos @ cov.T) * has  # (A, K): cells at step h able to serve area a
+    c = np.cumsum(cells, axis=1)
+    sh = np.zeros_like(c)
+    sh[:, H:] = c[:, :-H]
+    n_cells = c - sh  # (A, K): over the window of k
+    q = np.divide(zero.astype(float), n_cells, out=np.zeros_like(n_cells), where=n_cells > 0)
+    # step h receives from every pair (a,k) with k in [h, h+H−1]: reverse running sums
+    rc = np.cumsum(q[:, ::-1], axis=1)[:, ::-1]
+    recv = rc.copy()
+    if H < rc.shape[1]:
+        recv[:, :-H] -= rc[:, H:]
+    recv *= has
+    return (recv.T @ Tpos) * cov
+
+
+def repair_cover(inst: Instance, net: FlightNetwork, arcs: np.ndarray, *, deadline: float,
+                 max_passes: int = 5) -> tuple[np.ndarray, dict]:
+    """Covering repair (module docstring).  Returns (arcs, report: zeros before/after,
+    moves)."""
+    arcs = arcs.copy()
+    zero = structural_zeros(inst, cover_of(net, arcs))
+    before, moves = int(zero.sum()), 0
+    for _ in range(max_passes):
+        changed = False
+        for d in range(arcs.shape[0]):
+            if not zero.any() or time.perf_counter() >= deadline:
+                break
+            # the pairs left at zero without UAV d: d's current service counts too
+            zero_wo = structural_zeros(inst, cover_of(net, np.delete(arcs, d, axis=0)))
+            path = reroute(net, arcs, d, zero_pair_value(inst, net, zero_wo))
+            if np.array_equal(path, arcs[d]):
+                continue
+            trial = arcs.copy()
+            trial[d] = path
+            z_new = structural_zeros(inst, cover_of(net, trial))
+            if z_new.sum() < zero.sum():
+                arcs, zero, moves, changed = trial, z_new, moves + 1, True
+        if not changed or not zero.any():
+            break
+    return arcs, {"zeros_before": before, "zeros_after": int(zero.sum()), "moves": moves}
+
+
+# ---------------------------------------------------------------------------------------
+# the local search
+# ---------------------------------------------------------------------------------------
+def _weights(scorer: PlanScorer, sc: Score, kind: str) -> np.ndarray:
+    """m_w(k,z) for the pair weights of ``kind``: ``duals`` (the score's w), ``worstX``
+    (uniform over the X % of servable pairs with the lowest μ̄ at the LP's shares)."""
+    inst, srv = scorer.inst, scorer.srv
+    w = np.zeros(inst.N.shape)
+    if kind == "duals" and sc.w is not None and sc.w[srv].sum() > 0:
+        w = sc.w
+    elif kind.startswith("worst") and sc.mubar is not None and len(sc.mubar):
+        share = float(kind[5:]) / 100.0
+        pa, pk = np.nonzero(srv)
+        m = max(1, int(np.ceil(share * len(pa))))
+        pick = np.argsort(sc.mubar, kind="stable")[:m]
+        w[pa[pick], pk[pick]] = 1.0
+    m_kz, _ = capacity_value(inst, normalise_weights(inst, w, srv), scorer.net.coverable())
+    return m_kz
+
+
+@dataclass
+class SearchReport:
+    start: Score
+    best: Score
+    tried: int = 0
+    accepted: int = 0
+    passes: int = 0
+    batch: int = 1
+    history: list[dict] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"start_t": self.start.t, "start_zeros": self.start.zeros, "best_t": self.best.t,
+                "best_zeros": self.best.zeros, "best_second": self.best.second, "tried": self.tried,
+                "accepted": self.accepted, "passes": self.passes, "batch": self.batch}
+
+
+SCHEDULE = ("duals", "worst10", "worst30")
+
+
+def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start: Score | None = None,
+                 batch: int | None = None) -> tuple[np.ndarray, SearchReport]:
+    """Re-plan one UAV against the others until ``deadline`` (module docstring).  The
+    result's score is never below ``start``'s (only strictly better moves are kept).
+    ``batch``: UAVs re-routed in turn before one evaluation (default: 1, or more when
+    the first evaluation says fewer than 3·D evaluations fit before the deadline)."""
+    net = scorer.net
+    D = arcs.shape[0]
+    best_arcs = arcs.copy()
+    best = scorer.score(best_arcs) if start is None else start
+    rep = SearchReport(start=best, best=best)
+    if batch is None:
+        per_eval = max(best.seconds, 1e-3)
+        fits = (deadline - time.perf_counter()) / per_eval
+        batch = 1 if fits >= 3 * D else max(1, min(D, int(np.ceil(3 * D / max(fits, 1.0)))))
+    rep.batch = batch
+    stale = 0  # weight kinds in a row that changed nothing
+    while time.perf_counter() < deadline and stale < len(SCHEDULE):
+        kind = SCHEDULE[rep.passes % len(SCHEDULE)]
+        rep.passes += 1
+        improved = False
+        for d0 in range(0, D, batch):
+            if time.perf_counter() + best.seconds > deadline:
+                break
+            value = _weights(scorer, best, kind)
+            trial = best_arcs.copy()
+            for d in range(d0, min(D, d0 + batch)):
+                trial[d] = reroute(net, trial, d, value)
+            if np.array_equal(trial, best_arcs):
+                continue
+            sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()))
+            rep.tried += 1
+            ok = better(sc, best)
+            if not ok and sc.ties(best) and scorer.secondary != "none":
+                scorer.second(best)
+                scorer.second(sc)
+                ok = better(sc, best)
+            rep.history.append({"stage": "local-search", "weights": kind, "uavs": [d0, min(D, d0 + batch)],
+                                "zeros": sc.zeros, "t": sc.t, "second": sc.second, "accepted": ok,
+                                "seconds": sc.seconds})
+            if ok:
+                best_arcs, best, improved = trial, sc, True
+                rep.accepted += 1
+        stale = 0 if improved else stale + 1
+    rep.best = best
+    return best_arcs, rep
+
+
+__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "structural_zeros"]
