@@ -1,0 +1,180 @@
+"""The integer phase of ``optimized`` (issue 19): structural zeros by hand, the score's
+order, the covering repair on a wave instance, and the local search (never lower, every
+kept move feasible, within the exact optimum)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from instances import checker_problems, reference_objective, small
+
+from pipeline.planning.allocation import allocate_spectrum
+from pipeline.planning.exact import plan_exact
+from pipeline.planning.instance import RECHARGE, Instance, Plan
+from pipeline.planning.local_search import (
+    PlanScorer,
+    Score,
+    better,
+    cover_of,
+    local_search,
+    repair_cover,
+    structural_zeros,
+)
+from pipeline.planning.network import FlightNetwork, build_network, plan_arcs
+from pipeline.planning.optimized import plan_optimized
+from pipeline.planning.random_instance import evacuation_waves
+from pipeline.planning.relaxation import PathMaster, _initial_paths, cut_horizon
+from pipeline.planning.rounding import plan_from_arcs, tail_plan
+from pipeline.planning.start import start_sites
+
+
+def setup(inst: Instance) -> tuple[Instance, FlightNetwork, np.ndarray]:
+    """(cut instance, its network, the greedy first flights of ``optimized``)."""
+    cut, _ = cut_horizon(inst)
+    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
+    first = np.asarray([a for _, a in _initial_paths(cut, net, PathMaster(cut, net))])
+    return cut, net, first
+
+
+def eq10(inst: Instance, net: FlightNetwork, arcs: np.ndarray) -> float:
+    plan = tail_plan(inst, plan_from_arcs(net, arcs))
+    return allocate_spectrum(inst, plan, lexicographic=False).objective
+
+
+def grounded(net: FlightNetwork, cut: Instance) -> np.ndarray:
+    """Every UAV recharging at its site all the time (a feasible plan that serves only
+    the areas its sites reach)."""
+    site = np.asarray(net.start_zone)[:, None].repeat(cut.steps, axis=1)
+    plan = Plan(action=np.full(site.shape, RECHARGE, dtype=np.int8), zone=site, to_zone=site,
+                battery_after=np.full(site.shape, cut.battery_steps))
+    return plan_arcs(net, plan)
+
+
+WAVES_SMALL = dict(n_areas=8, n_zones=6, n_sites=2, steps=12, drones=2, battery_steps=4, window_steps=3, seed=3,
+                   n_waves=2, first_step=3, spacing_m=700, cutoff_m=1200)
+
+
+def test_structural_zeros_by_hand():
+    """Zones 0 (site) - 1 - 2 in a line, B = 4, H = 1, K = 4.  e = (0, 1, 2); zone 2 is
+    not usable (2·2 + 1 > 4), so area 1 (T > 0 at zone 2 only) is not servable; area 0
+    (T > 0 at zone 1) is servable from step e(1) = 1: pairs (0,1), (0,2), (0,3).
+    Covering zone 1 at step 1 only serves (0,1): (0,2) and (0,3) are structural zeros."""
+    T = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    links = np.array([[0, 1], [1, 0], [1, 2], [2, 1]], dtype=np.int32)
+    inst = Instance(T_mbps=T, N=np.ones((2, 4)), is_recharge=np.array([True, False, False]), links=links,
+                    drones=1, battery_steps=4, window_steps=1)
+    np.testing.assert_array_equal(inst.servable(), [[False, True, True, True], [False] * 4])
+    covered = np.zeros((4, 3), dtype=int)
+    covered[1, 1] = 1
+    np.testing.assert_array_equal(structural_zeros(inst, covered), [[False, False, True, True], [False] * 4])
+    covered[2, 0] = 1  # zone 0 has T(0,0) = 0: no help
+    assert structural_zeros(inst, covered).sum() == 2
+    covered[3, 1] = 1
+    assert structural_zeros(inst, covered).sum() == 1  # (0,2) left
+    # with H = 2, (0,2)'s window {1,2} holds the covered step 1: no zero left
+    inst2 = Instance(T_mbps=T, N=np.ones((2, 4)), is_recharge=inst.is_recharge, links=links, drones=1,
+                     battery_steps=4, window_steps=2)
+    assert structural_zeros(inst2, covered).sum() == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_no_structural_zero_exactly_when_eq10_is_positive(seed):
+    """eq. (10) > 0 on fixed flights iff no servable pair is a structural zero."""
+    inst = small(seed)
+    cut, net, first = setup(inst)
+    for arcs in (first, grounded(net, cut)):
+        zeros = int(structural_zeros(cut, cover_of(net, arcs)).sum())
+        assert (zeros == 0) == (eq10(inst, net, arcs) > 1e-12)
+
+
+def test_better_orders_by_zeros_then_eq10_then_the_secondary():
+    assert better(Score(zeros=0, t=0.0), Score(zeros=1, t=0.0))
+    assert not better(Score(zeros=1, t=5.0), Score(zeros=0, t=0.1))
+    assert better(Score(zeros=0, t=0.2), Score(zeros=0, t=0.1, second=9.0))
+    assert not better(Score(zeros=0, t=0.1 * (1 + 1e-8), second=0.0), Score(zeros=0, t=0.1, second=1.0))
+    assert better(Score(zeros=0, t=0.1, second=2.0), Score(zeros=0, t=0.1 * (1 + 1e-8), second=1.0))
+    assert not better(Score(zeros=0, t=0.1), Score(zeros=0, t=0.1))  # unknown secondary: a tie is no gain
+
+
+class RecordingScorer(PlanScorer):
+    """Keeps every scored plan, in order."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.scored: list[np.ndarray] = []
+
+    def score(self, arcs, **kw):
+        self.scored.append(arcs.copy())
+        return super().score(arcs, **kw)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 4])
+def test_local_search_never_lowers_eq10_and_every_kept_move_is_a_feasible_plan(seed):
+    inst = small(seed, n_areas=10, n_zones=8, steps=12, drones=3, battery_steps=5)
+    cut, net, _ = setup(inst)
+    start = grounded(net, cut)
+    scorer = RecordingScorer(cut, net, secondary="worst-share")
+    arcs, rep = local_search(scorer, start, deadline=time.perf_counter() + 20)
+    assert eq10(inst, net, arcs) >= eq10(inst, net, start) - 1e-9
+    assert not better(rep.start, rep.best)
+    trials = scorer.scored[1:]  # the first is the start
+    kept = [a for a, h in zip(trials, rep.history, strict=True) if h["accepted"]]
+    assert len(kept) == rep.accepted
+    for a in kept:
+        plan = tail_plan(inst, plan_from_arcs(net, a))
+        alloc = allocate_spectrum(inst, plan)
+        assert checker_problems(inst, plan, alloc.allocation, "optimized") == []
+    values = [eq10(inst, net, a) for a in kept]
+    assert all(b >= a * (1 - 1e-6) - 1e-9 for a, b in zip(values, values[1:], strict=False))  # never lower
+
+
+#: seed -> the share of the exact optimum the local search alone reaches from a grounded
+#: fleet (measured: seed 1 reaches it; seeds 0 and 2 stop at a local optimum of one-UAV
+#: moves, 95.6 % and 96.2 % of it; ``optimized`` as a whole reaches the optimum on all
+#: three, test_optimized.py)
+LOCAL_SEARCH_REACHES_EXACT = {0: 0.95, 1: 1.0, 2: 0.95}
+
+
+@pytest.mark.parametrize("seed", sorted(LOCAL_SEARCH_REACHES_EXACT))
+def test_local_search_from_a_grounded_fleet_stays_within_the_exact_optimum(seed):
+    inst = small(seed)
+    exact = plan_exact(inst, time_limit_s=60)
+    assert exact.proven_optimal
+    cut, net, _ = setup(inst)
+    arcs, rep = local_search(PlanScorer(cut, net), grounded(net, cut), deadline=time.perf_counter() + 20)
+    got = eq10(inst, net, arcs)
+    assert got <= exact.objective * (1 + 1e-6) + 1e-9
+    if LOCAL_SEARCH_REACHES_EXACT[seed] == 1.0:
+        assert got == pytest.approx(exact.objective, rel=1e-6)
+    else:
+        assert got >= LOCAL_SEARCH_REACHES_EXACT[seed] * exact.objective
+
+
+def test_cover_repair_gives_a_small_wave_instance_a_positive_plan():
+    """The greedy first flights leave 2 servable pairs with no covered zone in their
+    window (eq. 10 = 0); one re-routed UAV serves them, and ``optimized`` ends positive."""
+    inst = evacuation_waves(**WAVES_SMALL)
+    cut, net, first = setup(inst)
+    assert structural_zeros(cut, cover_of(net, first)).sum() == 2 and eq10(inst, net, first) == 0.0
+    fixed, rep = repair_cover(cut, net, first, deadline=time.perf_counter() + 10)
+    assert rep == {"zeros_before": 2, "zeros_after": 0, "moves": 1}
+    assert eq10(inst, net, fixed) > 0
+    res = plan_optimized(inst, time_limit_s=20)
+    assert res.objective > 0
+    assert reference_objective(inst, res.allocation) == pytest.approx(res.objective, rel=1e-6)
+    assert checker_problems(inst, res.plan, res.allocation, "optimized",
+                            {"upper_bound": res.upper_bound, "gap": res.gap}) == []
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_optimized_is_never_below_its_candidates(seed):
+    """The plan kept is at least as good on eq. (10) as the restricted MILP's and the
+    paper's rounding of the LP (``relaxed``'s rule on the same master)."""
+    inst = small(seed, n_areas=10, n_zones=8, steps=12, drones=3, battery_steps=5)
+    res = plan_optimized(inst, time_limit_s=15)
+    row = next(h for h in res.report["history"] if h.get("stage") == "candidates")
+    values = [v for k, v in row.items() if k not in ("stage", "chosen")]
+    assert any(k.startswith("paper rounding") for k in row)
+    assert res.objective >= max(values) * (1 - 1e-6) - 1e-9
