@@ -125,6 +125,7 @@ class PlanScorer:
         self.srv = inst.servable()
         self.evaluations = 0
         self.lp_seconds = 0.0
+        self._cache: dict[bytes, Score] = {}  # scores by flights: a candidate met twice costs nothing
 
     def zeros(self, arcs: np.ndarray) -> int:
         return int(structural_zeros(self.inst, cover_of(self.net, arcs)).sum())
@@ -136,7 +137,22 @@ class PlanScorer:
 
     def score(self, arcs: np.ndarray, *, with_second: bool = False, time_limit_s: float | None = None) -> Score:
         """The :class:`Score` of ``arcs``: eq. (10) by the allocation LP, then (when
-        ``with_second``) the secondary LP (else later, by :meth:`second`, on a tie)."""
+        ``with_second``) the secondary LP (else later, by :meth:`second`, on a tie).
+        Flights scored before are not solved again."""
+        key = np.ascontiguousarray(arcs, dtype=np.int64).tobytes()
+        if key in self._cache:
+            sc = self._cache[key]
+            if with_second:
+                self.second(sc, time_limit_s=time_limit_s)
+            return sc
+        sc = self._score(arcs, time_limit_s=time_limit_s)
+        if np.isfinite(sc.t):
+            self._cache[key] = sc
+        if with_second:
+            self.second(sc, time_limit_s=time_limit_s)
+        return sc
+
+    def _score(self, arcs: np.ndarray, *, time_limit_s: float | None) -> Score:
         t0 = time.perf_counter()
         zeros = self.zeros(arcs)
         if not self.srv.any():
@@ -157,8 +173,6 @@ class PlanScorer:
         sc = Score(zeros=zeros, t=t, w=w, mubar=lp.pair_mubar(r.x), lp=lp)
         sc.seconds = time.perf_counter() - t0
         self.lp_seconds += sc.seconds
-        if with_second:
-            self.second(sc, time_limit_s=time_limit_s)
         return sc
 
     def second(self, sc: Score, *, time_limit_s: float | None = None) -> None:

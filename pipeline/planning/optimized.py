@@ -307,11 +307,14 @@ def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int
 # ---------------------------------------------------------------------------------------
 def _integer_plan(
     master: PathMaster, st: _State, first: np.ndarray, *, lp_value: float, tie_break: str, milp_share: float,
-    keep_s: float, threads: int | None, verbose: bool,
+    keep_s: float, first_t: float, threads: int | None, verbose: bool,
 ) -> tuple[np.ndarray | None, float, str]:
     """Steps 2-3: (arcs (D, K_cut) or None, the MILP's eq. (10) value, how it ended);
     ``keep_s`` seconds of the planning time are left for the candidates and the local
-    search (steps 4-5)."""
+    search (steps 4-5).  ``first_t``: eq. (10) of the greedy first columns; when it
+    already equals the restricted LP's value, no max-t MILP can beat it (MILP ≤ LP) and
+    only the tie-break MILP runs (measured on the default city: 215 s of MILP for the
+    greedy's own 0.0790)."""
     milp = RestrictedMILP(master, threads=threads, verbose=verbose)
     tb_cost = _tie_break_cost(master, tie_break)
     best: np.ndarray | None = None
@@ -320,7 +323,10 @@ def _integer_plan(
     rounds = 0
     if lp_value <= 1e-12:  # the restricted MILP is <= its LP = 0: only the tie-break tells plans apart
         best, best_t, how = first, 0.0, "greedy first columns (LP value 0)"
-    while lp_value > 1e-12 and st.left() - keep_s > 5.0:
+    elif first_t >= lp_value * (1 - T_KEEP):
+        best, best_t, how = first, first_t, "greedy first columns (= the restricted LP's value)"
+    run_milp = best is None
+    while run_milp and st.left() - keep_s > 5.0:
         t = time.perf_counter()
         limit = min(st.left() - keep_s - 2.0, milp_share * st.budget if rounds == 0 else 0.1 * st.budget)
         r = milp.solve(limit, start=start)
@@ -471,10 +477,14 @@ def plan_optimized(
     first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
     st.mark("build", t0)
     r: Any = None
+    scorer = PlanScorer(cut, net, secondary=tie_break, threads=threads)
     if cut.servable().any():
         r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break)
         lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
-        arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value,
+        t = time.perf_counter()
+        first_t = scorer.score(first).t
+        st.mark("candidates", t)
+        arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                           tie_break=tie_break if r is not None else "none",
                                           milp_share=milp_share, keep_s=search_share * budget, threads=threads,
                                           verbose=verbose)
@@ -483,10 +493,9 @@ def plan_optimized(
     search: dict[str, Any] = {}
     if cut.servable().any():
         # the paper's rounding of the LP is always a candidate (measured on the default
-        # city: the restricted MILP's plan scored 0.079 where the rounding scored 0.127;
+        # city: the restricted MILP's plan scored 0.079 where relaxed's rounding scored 0.127;
         # on late-wave instances the MILP's plan left a servable pair at 0), then the
         # covering repair and the local search improve the best
-        scorer = PlanScorer(cut, net, secondary=tie_break, threads=threads)
         arcs, how, start = _best_candidate(scorer, _candidates(master, r, arcs, how, first), st)
         arcs, how, search = _improve(scorer, arcs, how, start, st)
     elif arcs is None:
