@@ -21,10 +21,18 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    to the incumbent's paths, the LP's duals price new paths for the free UAV (the
    longest path over (zone, battery, step) with weight α on cover arcs); they enter the
    master and the MILP is re-solved from the incumbent, while time remains.
-4. Fallbacks: the paper's rounding of the LP's path flows
-   (:func:`~pipeline.planning.rounding.round_paper`), then the greedy first columns
-   (each a feasible flight), so a plan always exists.
-5. After the last step with a servable pair, the tail hovers and goes home
+4. Candidates (:func:`_best_candidate`): the MILP's plan, the paper's rounding of the
+   LP's path flows (:func:`~pipeline.planning.rounding.round_paper`, computed whenever an
+   LP was solved: ``relaxed``'s rule on this master) and, without a MILP plan, the greedy
+   first columns (each a feasible flight), scored by
+   :class:`~pipeline.planning.local_search.PlanScorer`: fewest servable pairs left
+   without any covered zone in their window, then eq. (10), then the build's next
+   criterion (leximin: the mean μ̄ of the worst 10 %).
+5. Improvement (:func:`_improve`): a covering repair while a servable pair is
+   unserved, then the local search that re-plans one UAV against the others
+   (:mod:`pipeline.planning.local_search`) for the rest of the planning time
+   (``search_share`` of the budget is kept for steps 4-5).
+6. After the last step with a servable pair, the tail hovers and goes home
    (:func:`~pipeline.planning.rounding.tail_plan`); the allocation is
    :func:`~pipeline.planning.exact.final_allocation` for the build's objective.
 
