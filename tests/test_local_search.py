@@ -110,13 +110,14 @@ class RecordingScorer(PlanScorer):
         return super().score(arcs, **kw)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 4])
-def test_local_search_never_lowers_eq10_and_every_kept_move_is_a_feasible_plan(seed):
+@pytest.mark.parametrize(("seed", "ranked"), [(0, False), (1, False), (2, True), (4, False), (4, True)])
+def test_local_search_never_lowers_eq10_and_every_kept_move_is_a_feasible_plan(seed, ranked):
     inst = small(seed, n_areas=10, n_zones=8, steps=12, drones=3, battery_steps=5)
     cut, net, _ = setup(inst)
     start = grounded(net, cut)
     scorer = RecordingScorer(cut, net, secondary="worst-share")
-    arcs, rep = local_search(scorer, start, deadline=time.perf_counter() + 20)
+    arcs, rep = local_search(scorer, start, deadline=time.perf_counter() + 20, ranked=ranked)
+    assert rep.ranked == ranked and rep.accepted > 0  # the grounded fleet leaves room to improve
     assert eq10(inst, net, arcs) >= eq10(inst, net, start) - 1e-9
     assert not better(rep.start, rep.best)
     trials = scorer.scored[1:]  # the first is the start

@@ -25,7 +25,8 @@ network (:mod:`pipeline.planning.network`): any such array is a feasible plan
   in a fixed schedule (the duals, then the worst 10 % and 30 % of pairs by μ̄), so the
   search is deterministic; it ends at its deadline or after a pass without a change.
   When one LP takes long (the default city: ~16 s per evaluation on this machine),
-  several UAVs are re-routed in turn before one evaluation (``batch``).
+  every UAV's re-route is priced in the weights first and the moves are evaluated best
+  gain first (``ranked``).
 """
 
 from __future__ import annotations
@@ -323,61 +324,93 @@ class SearchReport:
     tried: int = 0
     accepted: int = 0
     passes: int = 0
-    batch: int = 1
+    ranked: bool = False
     history: list[dict] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         return {"start_t": self.start.t, "start_zeros": self.start.zeros, "best_t": self.best.t,
                 "best_zeros": self.best.zeros, "best_second": self.best.second, "tried": self.tried,
-                "accepted": self.accepted, "passes": self.passes, "batch": self.batch}
+                "accepted": self.accepted, "passes": self.passes, "ranked": self.ranked}
 
 
 SCHEDULE = ("duals", "worst10", "worst30")
 
 
+def _path_value(net: FlightNetwork, path: np.ndarray, v: np.ndarray) -> float:
+    c = path[net.arc_kind[path] == COVER]
+    return float(v[net.arc_k[c], net.arc_z[c]].sum())
+
+
+def _ranked_moves(net: FlightNetwork, arcs: np.ndarray, value_kz: np.ndarray) -> list[tuple[float, int, np.ndarray]]:
+    """Every UAV's re-route for ``value_kz`` (the others fixed) with its gain in those
+    weights over its current path, best gain first (ties: lower UAV index); only
+    changed paths with a positive gain."""
+    out = []
+    for d in range(arcs.shape[0]):
+        path = reroute(net, arcs, d, value_kz)
+        if np.array_equal(path, arcs[d]):
+            continue
+        v = np.where(cover_of(net, np.delete(arcs, d, axis=0)) > 0, 0.0, np.maximum(value_kz, 0.0))
+        gain = _path_value(net, path, v) - _path_value(net, arcs[d], v)
+        if gain > 0:
+            out.append((gain, d, path))
+    out.sort(key=lambda g: (-g[0], g[1]))
+    return out
+
+
+def _try(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float) -> tuple[Score, bool]:
+    """Score ``trial`` and say whether it beats ``best`` (secondary LPs on a tie)."""
+    sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()))
+    ok = better(sc, best)
+    if not ok and sc.ties(best) and scorer.secondary != "none":
+        scorer.second(best)
+        scorer.second(sc)
+        ok = better(sc, best)
+    return sc, ok
+
+
 def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start: Score | None = None,
-                 batch: int | None = None) -> tuple[np.ndarray, SearchReport]:
+                 ranked: bool | None = None) -> tuple[np.ndarray, SearchReport]:
     """Re-plan one UAV against the others until ``deadline`` (module docstring).  The
     result's score is never below ``start``'s (only strictly better moves are kept).
-    ``batch``: UAVs re-routed in turn before one evaluation (default: 1, or more when
-    the first evaluation says fewer than 3·D evaluations fit before the deadline)."""
+    ``ranked``: when evaluations are dear (default: fewer than 3·D fit before the
+    deadline), each pass re-routes every UAV for the same weights and evaluates the moves
+    in the order of their gain in those weights (a pass restarts after a kept move);
+    else UAVs are tried in index order."""
     net = scorer.net
     D = arcs.shape[0]
     best_arcs = arcs.copy()
     best = scorer.score(best_arcs) if start is None else start
     rep = SearchReport(start=best, best=best)
-    if batch is None:
-        per_eval = max(best.seconds, 1e-3)
-        fits = (deadline - time.perf_counter()) / per_eval
-        batch = 1 if fits >= 3 * D else max(1, min(D, int(np.ceil(3 * D / max(fits, 1.0)))))
-    rep.batch = batch
+    if ranked is None:
+        ranked = (deadline - time.perf_counter()) / max(best.seconds, 1e-3) < 3 * D
+    rep.ranked = bool(ranked)
     stale = 0  # weight kinds in a row that changed nothing
     while time.perf_counter() < deadline and stale < len(SCHEDULE):
         kind = SCHEDULE[rep.passes % len(SCHEDULE)]
         rep.passes += 1
         improved = False
-        for d0 in range(0, D, batch):
+        if ranked:
+            moves = _ranked_moves(net, best_arcs, _weights(scorer, best, kind))
+        else:
+            moves = [(0.0, d, np.empty(0, np.int64)) for d in range(D)]
+        for _, d, path in moves:
             if time.perf_counter() + best.seconds > deadline:
                 break
-            value = _weights(scorer, best, kind)
             trial = best_arcs.copy()
-            for d in range(d0, min(D, d0 + batch)):
-                trial[d] = reroute(net, trial, d, value)
+            trial[d] = path if ranked else reroute(net, trial, d, _weights(scorer, best, kind))
             if np.array_equal(trial, best_arcs):
                 continue
-            sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()))
+            sc, ok = _try(scorer, best, trial, deadline)
             rep.tried += 1
-            ok = better(sc, best)
-            if not ok and sc.ties(best) and scorer.secondary != "none":
-                scorer.second(best)
-                scorer.second(sc)
-                ok = better(sc, best)
-            rep.history.append({"stage": "local-search", "weights": kind, "uavs": [d0, min(D, d0 + batch)],
-                                "zeros": sc.zeros, "t": sc.t, "second": sc.second, "accepted": ok,
-                                "seconds": sc.seconds})
+            rep.history.append({"stage": "local-search", "weights": kind, "uav": d, "zeros": sc.zeros, "t": sc.t,
+                                "second": sc.second, "accepted": ok, "seconds": sc.seconds})
             if ok:
                 best_arcs, best, improved = trial, sc, True
                 rep.accepted += 1
+                if ranked:  # the gains were for the old plan
+                    rep.passes -= 1  # the same weight kind again
+                    break
         stale = 0 if improved else stale + 1
     rep.best = best
     return best_arcs, rep
