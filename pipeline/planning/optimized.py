@@ -68,6 +68,9 @@ from pipeline.planning.start import start_sites
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
+#: two LPs' eq. (10) values this close (relative) are equal: the master and the allocation
+#: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
+LP_SAME = 1e-5
 
 
 @dataclass
@@ -331,7 +334,7 @@ def _integer_plan(
     rounds = 0
     if lp_value <= 1e-12:  # the restricted MILP is <= its LP = 0: only the tie-break tells plans apart
         best, best_t, how = first, 0.0, "greedy first columns (LP value 0)"
-    elif first_t >= lp_value * (1 - T_KEEP):
+    elif first_t >= lp_value * (1 - LP_SAME):
         best, best_t, how = first, first_t, "greedy first columns (= the restricted LP's value)"
     run_milp = best is None
     while run_milp and st.left() - keep_s > 5.0:
