@@ -17,6 +17,11 @@ manifest) and prints, per strategy:
 
     .venv/bin/python benchmarks/compare_strategies.py out/default
     .venv/bin/python benchmarks/compare_strategies.py out/default out/san-francisco --json
+    .venv/bin/python benchmarks/compare_strategies.py out/default --with /tmp/default-paper
+
+``--with`` adds the strategies of other builds of the *same* instance (e.g. a
+``uavcover plan ... --objective paper`` re-plan), named ``strategy@objective``, to every
+comparison (the instances must have the same servable pairs: checked).
 
 Figures only (no assertions).  A build without ``stay`` prints no ratios.
 """
@@ -54,31 +59,49 @@ def leximin_order(x: np.ndarray, y: np.ndarray, rel_tol: float = 1e-6) -> tuple[
     return (1 if x[i] > y[i] else -1), i
 
 
-def compare_build(folder: Path) -> dict:
+def _read(folder: Path):
+    """(build tables, Instance) of a published build."""
     from pipeline.dataset.read import read_build
     from pipeline.planning.instance import Instance
 
     build = read_build(folder)
-    man = build["manifest"]
-    p = man["parameters"]
+    p = build["manifest"]["parameters"]
     inst = Instance.from_tables(build["zones"], build["zone_links"], build["throughput"], build["vehicles"],
                                 drones=p["drones"], battery_steps=p["battery_steps"], window_steps=p["window_steps"],
                                 n_areas=len(build["areas"]), steps=p["steps"])
-    srv = inst.servable()
+    return build, inst
+
+
+def _strategies(build: dict, inst, srv: np.ndarray, suffix: str = "") -> tuple[dict, dict]:
+    """Per strategy of one build: its sorted μ̄ vector over ``srv`` and its row of figures."""
     sv, mt = build["service"], build["metrics"]
-    out: dict = {"build": str(folder), "objective": p.get("objective"), "servable_pairs": int(srv.sum()),
-                 "strategies": {}}
-    vectors = {}
+    vectors, rows = {}, {}
     for s in sorted(set(sv["strategy"].astype(str))):
         g = sv[sv["strategy"].astype(str) == s]
         mub = np.zeros((inst.n_areas, inst.steps))
         mub[g["area_id"].to_numpy(int), g["step"].to_numpy(int)] = g["per_vehicle_avg_mbps"].to_numpy(
             dtype=float, na_value=0.0)
         vec = np.sort(mub[srv])
-        vectors[s] = vec
         m = mt[mt["strategy"].astype(str) == s]
         vals = dict(zip(m["metric"].astype(str), m["value"].astype(float), strict=True))
-        out["strategies"][s] = {**smallest_sums(vec), **{k: vals.get(k) for k in METRICS}}
+        vectors[s + suffix] = vec
+        rows[s + suffix] = {**smallest_sums(vec), **{k: vals.get(k) for k in METRICS}}
+    return vectors, rows
+
+
+def compare_build(folder: Path, others: tuple[Path, ...] = ()) -> dict:
+    build, inst = _read(folder)
+    srv = inst.servable()
+    out: dict = {"build": str(folder), "objective": build["manifest"]["parameters"].get("objective"),
+                 "servable_pairs": int(srv.sum()), "strategies": {}}
+    vectors, out["strategies"] = _strategies(build, inst, srv)
+    for other in others:
+        ob, oi = _read(other)
+        if oi.servable().shape != srv.shape or not np.array_equal(oi.servable(), srv):
+            raise SystemExit(f"{other}: not the same instance as {folder} (its servable (a,k) pairs differ)")
+        v, r = _strategies(ob, oi, srv, suffix="@" + str(ob["manifest"]["parameters"].get("objective")))
+        vectors.update(v)
+        out["strategies"].update(r)
     if "stay" in vectors:
         ref = out["strategies"]["stay"]
         for row in out["strategies"].values():
@@ -108,9 +131,9 @@ def print_build(res: dict) -> None:
     print(f"\n== {res['build']} (objective {res['objective']}, {res['servable_pairs']} servable pairs)")
     rows = res["strategies"]
     cols = sorted({k for r in rows.values() for k in r}, key=lambda k: (not k.startswith("ratio"), k))
-    print("strategy".ljust(10) + "".join(c[:22].rjust(24) for c in cols))
+    print("strategy".ljust(16) + "".join(c[:22].rjust(24) for c in cols))
     for s, r in rows.items():
-        print(s.ljust(10) + "".join(_fmt(r.get(c)).rjust(24) for c in cols))
+        print(s.ljust(16) + "".join(_fmt(r.get(c)).rjust(24) for c in cols))
     for o in res["leximin_order"]:
         where = "" if o["rank"] is None else f" (rank {o['rank']}: {_fmt(o['values'][0])} vs {_fmt(o['values'][1])})"
         print(f"leximin: {o['a']} {o['order']} {o['b']}{where}")
@@ -120,9 +143,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("builds", nargs="+", type=Path, help="published build folders, e.g. out/default")
     ap.add_argument("--json", action="store_true", help="one JSON line per build")
+    ap.add_argument("--with", dest="others", action="append", type=Path, default=[],
+                    help="another build of the same instance whose strategies join the comparison, "
+                         "e.g. --with /tmp/default-paper")
     args = ap.parse_args(argv)
     for b in args.builds:
-        res = compare_build(b)
+        res = compare_build(b, tuple(args.others))
         print(json.dumps(res, default=float)) if args.json else print_build(res)
     return 0
 
