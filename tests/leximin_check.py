@@ -10,18 +10,18 @@ maximise S_1, S_2, ..., each in Ogryczak's LP form [1]
     S_m = max  m·u − Σ_p d_p   s.t.  d_p ≥ u − μ̄_p,  d_p ≥ 0,
 
 keeping S_j ≥ S_j* for every j < m (each with its own u_j, d_j).  Then θ_m = S_m − S_{m−1}.
-Over a convex set this equals progressive filling; over plans (not convex) it is the
+Over a convex set this equals progressive filling (:func:`leximin_vector_filling`, the
+textbook algorithm with one saturation LP per pair, exact to the LPs' tolerance, where
+the S_m chain drifts by its kept tolerance); over plans (not convex) it is the
 definition, so :func:`brute_force_leximin` enumerates every plan of a tiny instance
 (coverage patterns maximal by inclusion: more coverage never lowers any μ̄) and keeps
-the leximin-best vector.
+the leximin-best vector (by filling).
 
 [1] W. Ogryczak, T. Śliwiński, "On solving linear programs with the ordered weighted
     averaging objective", European J. Operational Research 148 (2003).
 """
 
 from __future__ import annotations
-
-import itertools
 
 import numpy as np
 import reference as ref
@@ -135,28 +135,106 @@ def uav_paths(n_zones, links, recharge, start, K, B):
     return out
 
 
-def brute_force_leximin(T, N, H, links, recharge, starts, K, B):
+def leximin_vector_filling(T, N, H, cover, servable, rtol: float = 1e-9) -> list[float]:
+    """The leximin-optimal sorted μ̄ vector on fixed coverage by progressive filling with a
+    saturation LP per pair (the textbook algorithm of Bertsekas & Gallager §6.5.2).
+
+    Level LP: max t with every free pair ≥ t and the fixed ones ≥ their values; then each
+    free pair p is tested alone: max μ̄_p with the free pairs ≥ t* (fixed ones kept); p
+    is fixed at t* when it cannot exceed t*·(1 + rtol).  Exact to the LPs' tolerance
+    (1e-10), unlike the chain of S_m LPs whose kept sums drift."""
+    M, pairs, var = mubar_rows(T, N, H, cover, servable)
+    n, nv = M.shape
+    if n == 0:
+        return []
+    if nv == 0:
+        return [0.0] * n
+    G, g = capacity_rows(var, *cover.shape)
+    opts = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+    value = np.full(n, np.nan)
+    while np.isnan(value).any():
+        free = np.isnan(value)
+        fixed = ~free
+        # columns: s (nv), t; rows: G s ≤ g; t − M_p s ≤ 0 (free); −M_p s ≤ −v_p (fixed)
+        A = np.vstack([np.c_[G, np.zeros(len(g))], np.c_[-M[free], np.ones(free.sum())],
+                       np.c_[-M[fixed], np.zeros(fixed.sum())]])
+        b = np.r_[g, np.zeros(free.sum()), -value[fixed] * (1 - rtol)]
+        c = np.r_[np.zeros(nv), -1.0]
+        res = linprog(c, A_ub=A, b_ub=b, bounds=[(0, 1)] * nv + [(0, None)], method="highs-ds", options=opts)
+        assert res.status == 0, res.message
+        t_star = float(res.x[-1])
+        A2 = np.vstack([G, -M[free], -M[fixed]])
+        b2 = np.r_[g, np.full(free.sum(), -t_star * (1 - rtol)), -value[fixed] * (1 - rtol)]
+        blocked = []
+        for p in np.flatnonzero(free):
+            r2 = linprog(-M[p], A_ub=A2, b_ub=b2, bounds=[(0, 1)] * nv, method="highs-ds", options=opts)
+            assert r2.status == 0, r2.message
+            if -r2.fun <= t_star * (1 + 1e3 * rtol) + 1e-12:
+                blocked.append(p)
+        assert blocked, "no pair blocked at a level (impossible on a convex set)"
+        value[blocked] = t_star
+    return sorted(value.tolist())
+
+
+def _cover_masks(n_zones, links, recharge, start, K, B):
+    """The coverage sets of one UAV's flights as bit masks (bit k·Z + z), maximal ones only."""
+    masks = set()
+    for path in uav_paths(n_zones, links, recharge, start, K, B):
+        m = 0
+        for k, (act, z, _) in enumerate(path):
+            if act == "cover":
+                m |= 1 << (k * n_zones + z)
+        masks.add(m)
+    return _maximal(masks)
+
+
+def _maximal(masks):
+    """The masks not strictly contained in another (more coverage never lowers a μ̄)."""
+    arr = np.array(sorted(masks), dtype=np.uint64)
+    return [int(p) for p in arr if not np.any(((arr & p) == p) & (arr != p))]
+
+
+def _max_min(T, N, H, cover, srv):
+    """Eq. (10) on fixed coverage: one LP (max t, every pair ≥ t)."""
+    M, _, var = mubar_rows(T, N, H, cover, srv)
+    if M.shape[0] == 0 or M.shape[1] == 0:
+        return 0.0
+    G, g = capacity_rows(var, *cover.shape)
+    A = np.vstack([np.c_[G, np.zeros(len(g))], np.c_[-M, np.ones(M.shape[0])]])
+    res = linprog(np.r_[np.zeros(M.shape[1]), -1.0], A_ub=A, b_ub=np.r_[g, np.zeros(M.shape[0])],
+                  bounds=[(0, 1)] * M.shape[1] + [(0, None)], method="highs-ds")
+    assert res.status == 0, res.message
+    return float(res.x[-1])
+
+
+def brute_force_leximin(T, N, H, links, recharge, starts, K, B, rtol: float = 1e-6):
     """The leximin-best sorted μ̄ vector over every plan of the fleet starting at ``starts``.
 
-    Returns (vector, best coverage (K, Z))."""
+    Every fleet coverage pattern (the union of one flight per UAV, maximal by inclusion),
+    screened by eq. (10) (one LP each: the best vector's first entry is the best max-min),
+    then the survivors' vectors by :func:`leximin_vector_filling`, compared with
+    tests/reference.py's leximin order.  Returns (vector, best coverage (K, Z), patterns)."""
     Z = T.shape[1]
     srv = ref.servable(T, N, [tuple(x) for x in links], list(recharge), B, H)
-    per_uav = []
+    union = {0}
     for s in starts:
-        covers = set()
-        for path in uav_paths(Z, links, recharge, s, K, B):
-            covers.add(frozenset((k, z) for k, (act, z, _) in enumerate(path) if act == "cover"))
-        per_uav.append(covers)
-    patterns = set()
-    for combo in itertools.product(*per_uav):
-        patterns.add(frozenset().union(*combo))
-    maximal = [p for p in patterns if not any(p < q for q in patterns)]
+        own = _cover_masks(Z, links, recharge, s, K, B)
+        union = {u | m for u in union for m in own}
+    patterns = _maximal(union)
+
+    def cover_of(mask):
+        cov = np.zeros((K, Z))
+        for bit in range(K * Z):
+            if mask >> bit & 1:
+                cov[bit // Z, bit % Z] = 1.0
+        return cov
+
+    first = np.array([_max_min(T, N, H, cover_of(p), srv) for p in patterns])
+    top = first.max()
     best, best_cov = None, None
-    for p in sorted(maximal, key=sorted):
-        cover = np.zeros((K, Z))
-        for k, z in p:
-            cover[k, z] = 1.0
-        vec = leximin_vector_lp(T, N, H, cover, srv)
-        if best is None or ref.leximin_compare(vec, best) > 0:
-            best, best_cov = vec, cover
-    return best, best_cov
+    for i in np.flatnonzero(first >= top * (1 - rtol) - 1e-12):
+        cov = cover_of(patterns[i])
+        vec = leximin_vector_filling(T, N, H, cov, srv)
+        if best is None or ref.leximin_compare(vec, best, rel_tol=1e-9) > 0:
+            best, best_cov = vec, cov
+    return best, best_cov, len(patterns)

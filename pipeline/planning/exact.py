@@ -12,7 +12,10 @@ Two formulations of the same problem:
   (:func:`paper_literal_model`).  Meant for tiny instances, to show both agree.
 
 Either way the flights are then fixed and the spectrum re-allocated by
-:func:`~pipeline.planning.allocation.allocate_spectrum` (max-min, then total).
+:func:`~pipeline.planning.allocation.allocate_spectrum` (max-min, then total), or by the
+build's objective.  With the ``leximin`` objective and the flow formulation the MILP is
+not eq. (10) alone: the leximin vector over flights and shares is maximised exactly,
+level by level (:mod:`pipeline.planning.leximin_milp`; small instances).
 """
 
 from __future__ import annotations
@@ -64,6 +67,8 @@ def plan_exact(
     if formulation not in ("flow", "paper"):
         raise InstanceError(f"formulation={formulation!r}; expected 'flow' or 'paper'", field="formulation")
     t0 = time.perf_counter()
+    if formulation == "flow" and getattr(objective, "name", None) == "leximin":
+        return _plan_exact_leximin(instance, objective, time_limit_s=time_limit_s, mip_gap=mip_gap, t0=t0)
     if formulation == "paper":
         plan, status, ub, secs, size = _solve_paper(
             instance, time_limit_s=time_limit_s, mip_gap=mip_gap, verbose=verbose
@@ -105,6 +110,36 @@ def plan_exact(
         proven_optimal=(status == "Optimal" and gap <= max(mip_gap, 1e-6) * 10),
         total_throughput_mbps=alloc.total_throughput_mbps,
         report=report,
+    )
+
+
+def _plan_exact_leximin(instance: Instance, objective: Any, *, time_limit_s: float, mip_gap: float,
+                        t0: float) -> PlanResult:
+    """The leximin-optimal plan over flights and shares, by ordered-sum MILPs per level
+    (:func:`~pipeline.planning.leximin_milp.ordered_leximin`, ``mip_gap`` at most 1e-9:
+    levels closer than that are one level); its flights then get the leximin allocation.
+
+    ``levels`` are the MILP levels (value, dual bound given the earlier levels, pairs);
+    ``upper_bound`` is level 1's dual bound, a bound on eq. (10) over all plans."""
+    from pipeline.planning.leximin_milp import ordered_leximin
+
+    run = ordered_leximin(instance, time_limit_s=time_limit_s, mip_gap=min(mip_gap, 1e-9))
+    if run.x is None:
+        raise SolverError(f"leximin MILP ended without a feasible plan: {run.status}", field="exact")
+    assert run.model.network is not None
+    plan = decompose_flow(run.model.network, run.model.block(run.x, "arc"), instance.drones)
+    alloc = final_allocation(instance, plan, objective)
+    value = alloc.objective
+    ub = max(float(run.levels[0]["bound"]), value) if run.levels else float("inf")
+    gap = relative_gap(value, ub)
+    status = "Optimal" if run.complete else f"levels: {run.status}"
+    return PlanResult(
+        plan=plan, allocation=alloc.allocation, objective=value, upper_bound=ub, gap=gap,
+        solve_seconds=time.perf_counter() - t0, status=status,
+        proven_optimal=run.complete and gap <= 1e-6, total_throughput_mbps=alloc.total_throughput_mbps,
+        report={"method": "exact-leximin-ordered-milp", "size": run.model.size, "milps": run.milps,
+                "milp_seconds": run.seconds},
+        levels=run.levels, objective_name="leximin", objective_value=value,
     )
 
 
