@@ -45,7 +45,9 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("build", type=Path)
-    ap.add_argument("--flights", choices=["stay", "baseline"], default="stay")
+    ap.add_argument("--flights", choices=["stay", "baseline", "optimized"], default="stay",
+                    help="optimized: the published plan of the build's plans.parquet")
+    ap.add_argument("--leximin-method", choices=["warm", "interior"], default="warm")
     ap.add_argument("--objectives", default="leximin,paper,alpha-fair")
     ap.add_argument("--alpha", type=float, default=1.0)
     ap.add_argument("--time-limit", type=float, default=300.0)
@@ -58,22 +60,29 @@ def main(argv: list[str] | None = None) -> int:
         from pipeline.planning.stay import stay_plan
 
         plan = stay_plan(inst)
-    else:
+    elif args.flights == "baseline":
         from pipeline.planning.baseline import baseline_flights
 
         plan = baseline_flights(inst).plan
+    else:
+        from pipeline.planning.instance import Plan
+
+        plans = pd.read_parquet(args.build / "plans.parquet")
+        plan = Plan.from_frame(plans[plans["strategy"] == args.flights])
     srv = inst.servable()
     print(json.dumps({"build": str(args.build), "flights": args.flights, "areas": inst.n_areas,
                       "steps": inst.steps, "servable_pairs": int(srv.sum())}))
     for name in args.objectives.split(","):
         t0 = time.perf_counter()
-        res = allocate(inst, plan, Objective(name, args.alpha), time_limit_s=args.time_limit)
+        res = allocate(inst, plan, Objective(name, args.alpha), time_limit_s=args.time_limit,
+                       leximin_method=args.leximin_method)
         secs = time.perf_counter() - t0
         mub = inst.mubar_mbps(res.allocation.throughput_mbps(inst))
         vec = np.sort(mub[srv])
         n = len(vec)
         row = {
-            "objective": name, "seconds": round(secs, 1), "status": res.status, "lp": res.size,
+            "objective": name, "leximin_method": args.leximin_method, "seconds": round(secs, 1),
+            "status": res.status, "lp": res.size,
             "eq10_mbps": res.objective, "levels": len(res.levels),
             "levels_per_min": round(60 * len(res.levels) / secs, 1) if res.levels else 0,
             "pairs_fixed": int(sum(lv.get("pairs") or 0 for lv in res.levels)),

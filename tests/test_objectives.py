@@ -14,7 +14,7 @@ import leximin_check as lc
 import numpy as np
 import pytest
 import reference as ref
-from instances import contract_violations, small
+from instances import RADIOS, contract_violations, small
 
 from pipeline.errors import ConfigError, InstanceError
 from pipeline.planning.instance import COVER, RECHARGE, Instance, Plan
@@ -204,3 +204,44 @@ def test_an_unknown_strategy_is_one_line_naming_the_new_ones() -> None:
     with pytest.raises(InstanceError) as err:
         run_strategies(small(0), ["dual"])
     assert "'dual'" in str(err.value) and "'stay'" in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3])
+@pytest.mark.parametrize("radio", ["decay", "paper-literal"])
+def test_warm_started_levels_equal_the_interior_levels_and_the_filling(seed: int, radio: str) -> None:
+    """The warm-started dual-simplex levels (the default) give the leximin vector of
+    tests/leximin_check.py's textbook filling, and where the interior-point levels finish
+    (they stop when a saturation test fails), the same level values to 1e-6."""
+    from pipeline.planning.allocation_lp import build_allocation_lp, plan_capacity
+    from pipeline.planning.leximin import leximin_shares, leximin_shares_warm
+
+    inst = small(seed, radio=RADIOS[radio])
+    plan = stay_plan(inst)
+    model = build_allocation_lp(inst, plan_capacity(inst, plan))
+    warm = leximin_shares_warm(model)
+    assert warm.complete and warm.status == "Optimal"
+    srv = ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
+                       inst.battery_steps, inst.window_steps)
+    cover = np.minimum(1, plan.coverage_count(inst.n_zones)).astype(float)
+    want = lc.leximin_vector_filling(inst.T_mbps, inst.N, inst.window_steps, cover, srv)
+    res = allocate(inst, plan, Objective("leximin"))
+    assert res.info["algorithm"] == "warm-levels"
+    # measured: at most 3.4e-6 relative (seed 2 decay, a near-tie), 2e-7 elsewhere
+    assert np.allclose(sorted_mubar(inst, res.allocation), want, rtol=1e-5, atol=1e-9)
+    assert np.allclose(np.sort(warm.fixed_value), want, rtol=1e-5, atol=1e-9)
+    cold = leximin_shares(model)
+    if cold.complete:
+        assert np.allclose(np.sort(cold.fixed_value), np.sort(warm.fixed_value), rtol=1e-6, atol=1e-9)
+        # the level values, merged where they agree to 1e-6 (the interior levels repeat a
+        # value when a saturation test fixed only part of its pairs)
+        assert np.allclose(distinct([lv["value"] for lv in cold.levels]),
+                           distinct([lv["value"] for lv in warm.levels]), rtol=1e-6)
+
+
+def distinct(values: list[float], rtol: float = 1e-6) -> list[float]:
+    """The sorted values with those within ``rtol`` of the previous kept one dropped."""
+    out: list[float] = []
+    for v in sorted(values):
+        if not out or v > out[-1] * (1 + rtol) + 1e-12:
+            out.append(v)
+    return out

@@ -78,6 +78,10 @@ WITNESS_RTOL = 1e-6
 TEST_RTOL = 1e-9
 #: a positive dual above this marks a blocked pair in the simplex fallback (Σ duals = 1)
 DUAL_TOL = 1e-9
+#: warm levels: a vertex meets its tight rows to ~1e-12, so a row is tight below this
+WARM_TIGHT_RTOL = 1e-7
+#: the tie-break keeps the free pairs ≥ the last level·(1 − WARM_FIX_RTOL)
+WARM_FIX_RTOL = 1e-9
 
 
 @dataclass
@@ -353,5 +357,171 @@ def leximin_shares(
     run.x = x_last
     run.status, run.lps, run.floor = status, lv.lps, floor
     run.fixed_value = lv.value.copy()
+    run.seconds = time.perf_counter() - t0
+    return run
+
+
+# ---------------------------------------------------------------------------------------
+# warm-started levels: one HiGHS model kept, the dual simplex from the last basis
+# ---------------------------------------------------------------------------------------
+class _WarmModel:
+    """The allocation LP loaded once into HiGHS (max-min rows scaled by ``unit``), changed
+    in place as pairs are fixed: a fixed pair's row loses its t coefficient and keeps
+    μ̄_p ≥ v_p·(1 − :data:`FIX_RTOL`).  Every solve is the dual simplex from the last
+    basis (the previous optimum stays dual feasible: only bounds and t's column change)."""
+
+    def __init__(self, model: AllocationLp, unit: float) -> None:
+        self.model, self.unit = model, unit
+        r0, r1 = model.rows[ROW_MAXMIN]
+        self.rows = np.arange(r0, r1, dtype=np.int64)
+        n_rows, n_cols = model.A.shape
+        dr = np.ones(n_rows)
+        dr[r0:r1] = 1.0 / unit
+        dc = np.ones(n_cols)
+        dc[model.t_col] = unit
+        self.dc = dc
+        As = (sp.diags(dr) @ sp.csc_matrix(model.A) @ sp.diags(dc)).tocsc()
+        self.row_lo, self.row_hi = model.row_lo * dr, model.row_hi * dr
+        lp = highs.highs_lp(model.c * dc, As, self.row_lo, self.row_hi, model.col_lo / dc, model.col_hi / dc)
+        self.h = highs.new_highs()
+        self.h.setOptionValue("output_flag", False)
+        self.h.setOptionValue("solver", "simplex")
+        self.h.setOptionValue("simplex_strategy", 1)  # dual simplex
+        self.h.passModel(lp)
+        self.fixed = np.zeros(model.n_pairs, dtype=bool)
+        self.value = np.full(model.n_pairs, np.nan)
+        self.lps = 0
+
+    def fix(self, pairs: np.ndarray, value: float) -> None:
+        """Pair p is fixed at ``value``: t leaves its row (its bounds are set by :meth:`pin`)."""
+        for p in pairs.tolist():
+            self.h.changeCoeff(int(self.rows[p]), self.model.t_col, 0.0)
+        self.fixed[pairs] = True
+        self.value[pairs] = value
+
+    def pin(self, x: np.ndarray, pairs: np.ndarray) -> float:
+        """The rows of ``pairs`` (just fixed) become μ̄_p = its value at the exact point of
+        ``x`` (equalities leave the fixed pairs no room to give way together and lift a
+        free one; the older pins are met by ``x`` to the solver's tolerance, and are left
+        alone so that the basis stays nearly primal feasible); returns the smallest free
+        μ̄ at the exact point (a feasible t)."""
+        m = self.model
+        mub = m.pair_mubar(m.exact_point(m.feasible_shares(x)))
+        b = np.maximum(mub[pairs], 0.0) / self.unit
+        if len(pairs):
+            self.h.changeRowsBounds(len(pairs), self.rows[pairs].astype(np.int32), b, b)  # type: ignore[attr-defined]
+        free = ~self.fixed
+        return float(mub[free].min()) if free.any() else 0.0
+
+    def solve(self, time_limit_s: float | None) -> highs.HighsResult:
+        """Run from the current basis; x in Mbit/s units (t unscaled)."""
+        self.lps += 1
+        # HiGHS' time limit counts the object's run time over every solve so far
+        limit = highs._INF if time_limit_s is None else self.h.getRunTime() + max(time_limit_s, 0.01)
+        self.h.setOptionValue("time_limit", float(limit))
+        r = highs.run(self.h, is_mip=False)
+        self.h.setOptionValue("presolve", "off")  # later solves start from this basis
+        if r.x is not None:
+            r.x = r.x * self.dc
+        return r
+
+    def slack(self, r: highs.HighsResult) -> np.ndarray:
+        """μ̄_p − t* of every pair at the result (Mbit/s per vehicle)."""
+        assert r.x is not None
+        return self.model.pair_mubar(r.x) - float(r.x[self.model.t_col])
+
+
+def _warm_blocked(wm: _WarmModel, r: highs.HighsResult, t_star: float) -> np.ndarray:
+    """The free pairs a dual-simplex optimum proves blocked: a positive dual on a tight
+    row (complementary slackness: the row is tight in every optimum [3]); when noise hides
+    them all, the pair of the largest dual (Σ duals = 1 over the free rows)."""
+    free = np.flatnonzero(~wm.fixed)
+    assert r.row_dual is not None
+    dual = np.abs(r.row_dual[wm.rows[free]])
+    tight = wm.slack(r)[free] <= WARM_TIGHT_RTOL * max(t_star, 1e-300)
+    blocked = free[(dual > DUAL_TOL) & tight]
+    if not len(blocked):
+        blocked = free[[int(np.argmax(np.where(tight, dual, -1.0)))]]
+    return blocked
+
+
+def _warm_tie_break(wm: _WarmModel, floor: float, time_limit_s: float | None) -> highs.HighsResult | None:
+    """Max Σ T·s with the fixed pairs pinned and every free one ≥ ``floor`` (t fixed
+    there; ``floor`` is met by the last exact point), warm."""
+    m = wm.model
+    lo, hi = m.cols["s"]
+    h = wm.h
+    h.changeColCost(m.t_col, 0.0)
+    for j in range(lo, hi):
+        h.changeColCost(j, float(m.s_T[j - lo]))
+    t_lo = max(floor * (1.0 - WARM_FIX_RTOL), 0.0) / wm.unit if not wm.fixed.all() else 0.0
+    h.changeColBounds(m.t_col, t_lo, t_lo)
+    r = wm.solve(time_limit_s)
+    return r if r.x is not None and r.status == "Optimal" else None
+
+
+def leximin_shares_warm(
+    model: AllocationLp, *, time_limit_s: float | None = None, max_levels: int | None = None,
+) -> LeximinRun:
+    """Progressive filling by warm-started dual simplex: each LP fixes the pairs its duals
+    prove blocked (:func:`_warm_blocked`), the next LP starts from its basis; LPs at the
+    same value make one level.  Same result as :func:`leximin_shares` (to the tolerances);
+    the level values are exact on these flights (each LP is solved to optimality: value =
+    bound).  Returns a :class:`LeximinRun` (``rule`` ``"dual-warm"``)."""
+    t0 = time.perf_counter()
+
+    def left() -> float | None:
+        return None if time_limit_s is None else time_limit_s - (time.perf_counter() - t0)
+
+    run = LeximinRun(x=None)
+    wm = _WarmModel(model, first_unit(model))
+    zero = model.structural_zeros()
+    if zero.any():
+        wm.fix(np.flatnonzero(zero), 0.0)
+        run.levels.append({"level": 1, "value": 0.0, "bound": 0.0, "pairs": int(zero.sum()),
+                           "rule": "no share in the window", "seconds": 0.0})
+    x_last, floor, status, reserve = None, 0.0, "not run", 0.0
+    t_level = time.perf_counter()
+    while not wm.fixed.all():
+        budget = left()
+        if budget is not None and x_last is not None and budget - reserve < 0.05 * reserve:
+            status = "time limit: levels left"
+            break
+        r = wm.solve(None if budget is None or x_last is None else budget - reserve)
+        if r.x is None or r.status != "Optimal" or r.row_dual is None:
+            status = "time limit: levels left" if x_last is not None else f"first level LP: {r.status}"
+            break
+        if x_last is None:  # the tie-break's time, kept back: the first (cold) LP's
+            reserve = r.solve_seconds
+        x_last, status = r.x, r.status
+        t_star = max(float(r.x[model.t_col]), 0.0)
+        if run.level1_duals is None:
+            run.level1_duals = np.abs(r.row_dual[wm.rows]) * np.where(wm.fixed, 0.0, 1.0)
+        blocked = _warm_blocked(wm, r, t_star)
+        wm.fix(blocked, t_star)
+        free_min = wm.pin(r.x, blocked)
+        lv = run.levels[-1] if run.levels else None
+        if lv is not None and lv["rule"] == "dual-warm" and abs(t_star - lv["value"]) <= 1e-9 * max(t_star, 1e-300):
+            lv["pairs"] += int(len(blocked))
+            lv["lps"] += 1
+            lv["seconds"] = time.perf_counter() - t_level
+        else:
+            if max_levels is not None and len(run.levels) >= max_levels:
+                status = "max levels"
+                break
+            t_level = time.perf_counter()
+            run.levels.append({"level": len(run.levels) + 1, "value": t_star, "bound": t_star,
+                               "pairs": int(len(blocked)), "rule": "dual-warm", "lps": 1, "seconds": 0.0})
+        floor = min(t_star, free_min)
+    run.complete = bool(wm.fixed.all())
+    if x_last is not None:
+        tb = _warm_tie_break(wm, floor, left())
+        if tb is not None:
+            x_last = tb.x
+        else:
+            status = "tie-break not solved; last level's shares kept"
+    run.x = x_last
+    run.status, run.lps, run.floor = status, wm.lps, floor
+    run.fixed_value = wm.value.copy()
     run.seconds = time.perf_counter() - t0
     return run

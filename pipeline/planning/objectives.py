@@ -37,7 +37,7 @@ from pipeline.planning.allocation import AllocationResult, allocate_spectrum, mi
 from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, plan_capacity
 from pipeline.planning.alpha_fair import allocate_alpha_fair, alpha_utility
 from pipeline.planning.instance import Allocation, Instance, Plan
-from pipeline.planning.leximin import leximin_shares
+from pipeline.planning.leximin import leximin_shares, leximin_shares_warm
 
 #: the objective names (contract 2: ``parameters.objective``), the default first
 OBJECTIVES = ("leximin", "paper", "alpha-fair")
@@ -74,19 +74,21 @@ def allocate(
     objective: Objective | None = None,
     *,
     time_limit_s: float | None = None,
+    leximin_method: str = "warm",
 ) -> AllocationResult:
     """Share the spectrum of ``plan``'s flights for ``objective`` (default leximin).
 
     Returns an :class:`~pipeline.planning.allocation.AllocationResult` whose
     ``objective`` is eq. (10)'s value, ``objective_value`` the chosen objective's own
     scalar, ``levels`` the leximin levels reached (as many as ``time_limit_s`` allows;
-    ``paper``: its one level).  Never raises for lack of time: when not even the first
+    ``paper``: its one level; ``leximin_method``: ``"warm"`` or ``"interior"``, see
+    :func:`_allocate_leximin`).  Never raises for lack of time: when not even the first
     LP finishes, the capacity is split equally (``status`` says so)."""
     objective = Objective() if objective is None else objective
     if objective.name == "paper":
         res = _allocate_paper(instance, plan, time_limit_s)
     elif objective.name == "leximin":
-        res = _allocate_leximin(instance, plan, time_limit_s)
+        res = _allocate_leximin(instance, plan, time_limit_s, leximin_method)
     else:
         res = allocate_alpha_fair(instance, plan, objective.alpha, time_limit_s=time_limit_s)
     res.allocation.info = {
@@ -111,12 +113,15 @@ def _allocate_paper(instance: Instance, plan: Plan, time_limit_s: float | None) 
     return res
 
 
-def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None) -> AllocationResult:
-    """Progressive filling (:func:`~pipeline.planning.leximin.leximin_shares`)."""
+def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None,
+                      method: str = "warm") -> AllocationResult:
+    """Progressive filling: ``method`` ``"warm"`` (default) the warm-started dual simplex
+    (:func:`~pipeline.planning.leximin.leximin_shares_warm`), ``"interior"`` one
+    interior-point LP per level (:func:`~pipeline.planning.leximin.leximin_shares`)."""
     t0 = time.perf_counter()
     model = build_allocation_lp(instance, plan_capacity(instance, plan))
     left = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - t0), 0.01)
-    run = leximin_shares(model, time_limit_s=left)
+    run = (leximin_shares_warm if method == "warm" else leximin_shares)(model, time_limit_s=left)
     if run.x is None:
         res = _result(instance, model.equal_split(), model, "leximin", t0, "time limit: equal split")
         res.levels = run.levels
@@ -128,7 +133,7 @@ def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None
         w[model.pair_a, model.pair_k] = run.level1_duals
     res.levels = run.levels
     res.stage1_objective = float(run.levels[0]["value"]) if run.levels else res.objective
-    res.info.update({"algorithm": "simplex-levels", "lps": run.lps, "complete": run.complete,
+    res.info.update({"algorithm": f"{method}-levels", "lps": run.lps, "complete": run.complete,
                      "floor": run.floor, "window_duals": w})
     return res
 
