@@ -39,6 +39,22 @@ simplex re-solves at one level value), hence the interior point.
 
 Tolerances: a pair fixed at v keeps μ̄ ≥ v·(1 − :data:`FIX_RTOL`) − :data:`FIX_ATOL`.
 
+**Warm-started levels** (:func:`leximin_shares_warm`, the allocation stage's default):
+the LP is loaded into HiGHS once and changed in place; every solve is the dual simplex
+from the last basis, and the pairs it fixes are those with a positive dual on a tight row
+(the rule of [3], exact by complementary slackness); LPs at the same value make one
+level.  No saturation test is needed, so a level is never left with its pairs unknown.
+
+**What a level's value bounds.**  On the flights given, each level LP is solved to
+optimality, so its value *is* the leximin level of these flights (``bound`` = ``value``):
+no allocation of these flights has its (M+1)-th smallest μ̄ above it, M the pairs fixed
+before.  Over *all* plans (flights not fixed) the values are achieved, not bounds: level
+1 is a lower bound on eq. (10)'s optimum (a planner's ``upper_bound`` bounds it from
+above), and the later levels bound nothing over plans, as the leximin order compares
+plans entry by entry (another plan with a lower first level may have higher later ones).
+The exact levels over plans are :mod:`pipeline.planning.leximin_milp`'s, with MILP dual
+bounds.
+
 References
 ----------
 [1] D. Bertsekas, R. Gallager, *Data Networks*, 2nd ed., Prentice Hall 1992, §6.5.2
@@ -82,6 +98,9 @@ DUAL_TOL = 1e-9
 WARM_TIGHT_RTOL = 1e-7
 #: the tie-break keeps the free pairs ≥ the last level·(1 − WARM_FIX_RTOL)
 WARM_FIX_RTOL = 1e-9
+#: HiGHS tolerances of the warm levels: at the defaults (1e-7) the dual simplex stopped
+#: 1.7e-5 (relative) below level 1 on the default city's stay flights
+WARM_TOLERANCES = {"dual_feasibility_tolerance": 1e-10, "primal_feasibility_tolerance": 1e-9}
 
 
 @dataclass
@@ -387,10 +406,13 @@ class _WarmModel:
         self.h.setOptionValue("output_flag", False)
         self.h.setOptionValue("solver", "simplex")
         self.h.setOptionValue("simplex_strategy", 1)  # dual simplex
+        for name, value in WARM_TOLERANCES.items():
+            self.h.setOptionValue(name, value)
         self.h.passModel(lp)
         self.fixed = np.zeros(model.n_pairs, dtype=bool)
         self.value = np.full(model.n_pairs, np.nan)
         self.lps = 0
+        self.loosened = False
 
     def fix(self, pairs: np.ndarray, value: float) -> None:
         """Pair p is fixed at ``value``: t leaves its row (its bounds are set by :meth:`pin`)."""
@@ -420,6 +442,13 @@ class _WarmModel:
         limit = highs._INF if time_limit_s is None else self.h.getRunTime() + max(time_limit_s, 0.01)
         self.h.setOptionValue("time_limit", float(limit))
         r = highs.run(self.h, is_mip=False)
+        if r.status not in ("Optimal", "Time limit reached") and not self.loosened:
+            # numerical trouble at WARM_TOLERANCES (measured: "Unknown" after a few levels):
+            # HiGHS' defaults from here on, from the same basis
+            self.loosened = True
+            for name in WARM_TOLERANCES:
+                self.h.setOptionValue(name, 1e-7)
+            r = highs.run(self.h, is_mip=False)
         self.h.setOptionValue("presolve", "off")  # later solves start from this basis
         if r.x is not None:
             r.x = r.x * self.dc
@@ -516,10 +545,16 @@ def leximin_shares_warm(
     run.complete = bool(wm.fixed.all())
     if x_last is not None:
         tb = _warm_tie_break(wm, floor, left())
-        if tb is not None:
+        if tb is None and (left() or 1.0) > 0:  # a cold interior-point tie-break, as leximin_shares'
+            cold = _Levels(model)
+            cold.fix(np.flatnonzero(wm.fixed), 0.0)
+            cold.value[:] = wm.value
+            cold.pin(x_last)
+            tb = _tie_break(cold, floor, left, max(floor, first_unit(model)))
+        if tb is not None and tb.x is not None:
             x_last = tb.x
         else:
-            status = "tie-break not solved; last level's shares kept"
+            status = f"{status}; tie-break not solved, last level's shares kept"
     run.x = x_last
     run.status, run.lps, run.floor = status, wm.lps, floor
     run.fixed_value = wm.value.copy()
