@@ -1,4 +1,4 @@
-"""Exact leximin over flights *and* allocation: Ogryczak's ordered sums, one MILP per step.
+"""Exact leximin over flights *and* allocation: ordered-sum MILPs, a few per level.
 
 Over plans the feasible μ̄ vectors form a non-convex set (the flights are integral), so
 the progressive filling of :mod:`pipeline.planning.leximin` (fix the pairs that cannot
@@ -14,35 +14,38 @@ which is exact for any fixed vector μ̄, hence inside the MILP of eqs. (1)-(10)
 (:func:`pipeline.planning.flow_model.build_model`, integral arcs; t is not used).
 
 **Levels.**  Let θ* be the leximin-optimal vector, v_1 < v_2 < ... its distinct values
-and c_ℓ their multiplicities, M_ℓ = c_1 + ... + c_ℓ, S*_M = θ*_1 + ... + θ*_M.
+and c_ℓ their multiplicities, M_ℓ = c_1 + ... + c_ℓ.
 
-* C_ℓ, the constraint of level ℓ: S_{M_{ℓ−1}+1}(μ̄) ≥ S*_{M_{ℓ−1}} + v_ℓ, one copy of
-  (O) each.  Plans meeting C_1..C_ℓ have θ_j = θ*_j for j ≤ M_{ℓ−1} (by induction: C_ℓ
-  with the earlier entries equal gives θ_j ≥ v_ℓ for every j > M_{ℓ−1}, and a plan
-  pointwise above θ* on a prefix equals it there, θ* being leximin-optimal), and θ_j ≥
-  v_ℓ for the rest: one constraint per level, not per index.
-* The value: v_ℓ = max S_{M+1} − S*_M subject to C_1..C_{ℓ−1} (M = M_{ℓ−1}; for ℓ = 1
-  this is eq. (10): max min μ̄).
-* The multiplicity: with h(c) = max S_{M+c+1} − S*_M − c·v_ℓ subject to C_1..C_ℓ,
-  h(c) = v_ℓ for c < c_ℓ (every such plan has θ_{M+1..M+c+1} = v_ℓ) and h(c) > v_ℓ for
-  c ≥ c_ℓ (the plan with θ_{M+c_ℓ+1} > v_ℓ is a witness), so c_ℓ is found by bisection;
-  any solution met on the way has at most its own count of entries at v_ℓ, an upper end
-  for the bisection.  Then v_{ℓ+1} = h(c_ℓ) (it *is* max θ_{M_ℓ+1}).
+* C_ℓ, the constraint of level ℓ: θ_{M_{ℓ−1}+1}(μ̄) ≥ v_ℓ, i.e. *at least n − M_{ℓ−1}
+  pairs have μ̄ ≥ v_ℓ* (binaries z_{ℓ,p}: μ̄_p ≥ v_ℓ·z_{ℓ,p}, Σ_p z_{ℓ,p} ≥ n − M_{ℓ−1};
+  for ℓ = 1 simply μ̄_p ≥ v_1).  Plans meeting C_1..C_ℓ are pointwise ≥ θ* on its first
+  M_ℓ entries, hence equal there (θ* is leximin-optimal).  A pointwise constraint and
+  not Ogryczak's S_{M+1} ≥ S*_{M+1}: the sum form lets the earlier entries give way by
+  its tolerance together and lift the next one (measured: spurious levels 2e-6 apart,
+  then infeasible MILPs).
+* The value: v_ℓ = max θ_{M+1} subject to C_1..C_{ℓ−1} (M = M_{ℓ−1}), solved as max
+  S_{M+1} (the first M entries are fixed, so both have the same maximisers) and read as
+  the optimal plan's own θ_{M+1}; for ℓ = 1 this is eq. (10): max min μ̄.
+* The multiplicity: with h(c) = max θ_{M+c+1} subject to C_1..C_ℓ (solved as max
+  S_{M+c+1}), h(c) = v_ℓ for c < c_ℓ (every such plan has θ_{M+1..M+c+1} = v_ℓ) and
+  h(c) > v_ℓ for c ≥ c_ℓ (the plan with θ_{M+c_ℓ+1} > v_ℓ is a witness), so c_ℓ is found
+  by bisection; any solution met on the way has at most its own count of entries at v_ℓ,
+  an upper end for the bisection.  Then v_{ℓ+1} = h(c_ℓ).
 
 Each level costs 1 + ⌈log₂ c⌉ MILPs at most (the value of the next level comes with the
 bisection).  Each MILP is solved to ``mip_gap``; a level's ``bound`` is the MILP's dual
 bound on θ_{M+1} *given* the earlier levels (on level 1: a bound on eq. (10) over all
 plans).  A level is decided when its MILPs are optimal; when the time is up the plan of
-the last MILP is kept (its first M levels are the leximin-optimal ones).
+the last MILP is kept (its first M entries are the leximin-optimal ones).
 
 μ̄ is scaled by ``unit`` (level 1's value once known; before, :func:`_unit`) so that
-the solver's absolute tolerances are relative to the levels; HiGHS' MIP gaps and
-feasibility tolerances are tightened (:data:`MILP_OPTIONS`) and each MILP's plan is
-re-solved as an LP with its flights fixed (the plan's own μ̄ to ~1e-10).  Decisions use
-:data:`LEVEL_RTOL`: h(c) > v·(1 + LEVEL_RTOL) + LEVEL_ATOL·unit.
+the solver's absolute tolerances are relative to the levels; HiGHS' absolute MIP gap is
+tightened (:data:`MILP_OPTIONS`) and each MILP's plan is re-solved as an LP with its
+flights fixed (the plan's own μ̄ to ~1e-10).  Decisions use :data:`LEVEL_RTOL`: h(c) >
+v·(1 + LEVEL_RTOL) + LEVEL_ATOL·unit; values closer than that are one level.
 
-For small instances only (tests and studies): the MILPs grow by one copy of (O) per
-level and the flow MILP itself is the size of the exact strategy's.
+For small instances only (tests and studies): the MILPs grow by n binaries per level
+and the flow MILP itself is the size of the exact strategy's.
 
 References
 ----------
@@ -69,7 +72,7 @@ from pipeline.planning.instance import Instance
 LEVEL_RTOL = 1e-7
 #: ... or closer than this times the scale ``unit``
 LEVEL_ATOL = 1e-9
-#: a level's constraint S_{M+1} ≥ (S*_M + v)·(1 − RHS_RTOL) (the solver's room)
+#: a level's constraint counts the pairs with μ̄ ≥ v·(1 − RHS_RTOL) (the solver's room)
 RHS_RTOL = 1e-9
 
 
@@ -94,7 +97,7 @@ class OrderedRun:
 
 
 class _Ordered:
-    """The flow MILP with copies of (O): the level constraints and the objective's."""
+    """The flow MILP with the objective's copy of (O) and the levels' count constraints."""
 
     def __init__(self, model: FlowModel, unit: float) -> None:
         self.model = model
