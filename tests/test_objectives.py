@@ -14,7 +14,7 @@ import leximin_check as lc
 import numpy as np
 import pytest
 import reference as ref
-from instances import RADIOS, contract_violations, small
+from instances import RADIOS, contract_violations, reference_objective, small
 
 from pipeline.errors import ConfigError, InstanceError
 from pipeline.planning.instance import COVER, RECHARGE, Instance, Plan
@@ -245,3 +245,26 @@ def distinct(values: list[float], rtol: float = 1e-6) -> list[float]:
         if not out or v > out[-1] * (1 + rtol) + 1e-12:
             out.append(v)
     return out
+
+
+def test_final_allocation_without_objective_splits_equally_when_the_lp_runs_out_of_time(monkeypatch) -> None:
+    """A benchmark or planner calling the allocation stage with no objective and a time
+    limit gets a feasible allocation, never a SolverError after minutes of planning
+    (seen: ``allocation LP: Time limit reached`` at the end of a 60-step city run)."""
+    from pipeline.errors import SolverError
+    from pipeline.planning import objectives
+    from pipeline.planning.exact import final_allocation
+
+    inst = small(3)
+    plan = stay_plan(inst)
+
+    def out_of_time(*args, **kwargs):
+        raise SolverError("allocation LP: Time limit reached", field="allocation")
+
+    monkeypatch.setattr(objectives, "allocate_spectrum", out_of_time)
+    res = final_allocation(inst, plan, None, time_limit_s=5.0)
+    assert res.status.endswith("equal split")
+    assert contract_violations(inst, plan, res.allocation) == []
+    # every covered (k,z) hands out its whole capacity, equally, to the areas it can serve
+    assert res.objective == pytest.approx(reference_objective(inst, res.allocation), rel=1e-9)
+    assert res.objective > 0

@@ -45,12 +45,18 @@ def final_allocation(
     :func:`~pipeline.planning.objectives.allocate` runs for it; ``objective=None`` keeps
     the paper's lexicographic allocation
     :func:`~pipeline.planning.allocation.allocate_spectrum` (eq. 10, then fair totals,
-    then total throughput)."""
+    then total throughput).  Never raises for lack of time: with a ``time_limit_s`` that
+    the paper's LP does not meet, the capacity is split equally (as ``objectives.allocate``
+    does for every objective), so minutes of planning are never lost to the last LP."""
     if objective is not None:
         from pipeline.planning import objectives
 
         return objectives.allocate(instance, plan, objective, time_limit_s=time_limit_s)
-    return allocate_spectrum(instance, plan, time_limit_s=time_limit_s)
+    if time_limit_s is None:
+        return allocate_spectrum(instance, plan)
+    from pipeline.planning import objectives
+
+    return objectives.allocate(instance, plan, objectives.Objective("paper"), time_limit_s=time_limit_s)
 
 
 def plan_exact(
