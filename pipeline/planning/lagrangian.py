@@ -170,11 +170,13 @@ def path_cover(
 
 
 def dual_value(
-    instance: Instance, net: FlightNetwork, alpha_kz: np.ndarray, m_kz: np.ndarray
+    instance: Instance, net: FlightNetwork, alpha_kz: np.ndarray, m_kz: np.ndarray,
+    paths: list[tuple[int, np.ndarray]] | None = None,
 ) -> tuple[float, np.ndarray, float]:
     """U(α, w) for given α and m_w; also the fleet's cover counts on the best paths
     (float (K, Z): Σ over start sites of the UAVs there × the site's best path, the
-    subgradient's fleet term) and the fleet term Σ_d P_d(α)."""
+    subgradient's fleet term) and the fleet term Σ_d P_d(α).  With ``paths``, each
+    site's best path is appended to it as (start zone, arcs) (columns for a master)."""
     cover = net.arc_kind == COVER
     weight = np.where(cover, alpha_kz[net.arc_k, net.arc_z], 0.0)
     _, V = longest_path(net, weight)
@@ -185,6 +187,8 @@ def dual_value(
         sites, n_uav = sites[:1], np.array([len(net.start_zone)])
     for z0, n in zip(sites, n_uav):
         _, arcs = path_cover(net, weight, start_zone=None if net.free_start else int(z0), V=V)
+        if paths is not None:
+            paths.append((int(z0), arcs))
         ca = arcs[cover[arcs]]
         np.add.at(counts, (net.arc_k[ca], net.arc_z[ca]), float(n))
     U = fleet + float(np.sum(np.maximum(m_kz - alpha_kz, 0.0)))
@@ -248,13 +252,15 @@ def minimize_dual(
     update_w: bool = True,
     step_scale: float = 1.0,
     tol: float = 1e-4,
+    paths: list[tuple[int, np.ndarray]] | None = None,
 ) -> DualResult:
     """Lower U(α, w) by projected subgradient steps (Polyak step towards ``target``).
 
     Every U evaluated is a valid bound (weak duality); the smallest is returned.  α starts
     at θ·m_w with θ the best of a few trial values; the step scale halves after 10 steps
     without improvement.  Stops after ``iterations`` evaluations, ``time_limit_s``, or
-    once U ≤ target·(1 + tol) (nothing better can be certified)."""
+    once U ≤ target·(1 + tol) (nothing better can be certified).  With ``paths``, every
+    site's best path at every step is appended to it (:func:`dual_value`)."""
     t0 = time.perf_counter()
     srv = instance.servable()
     cov_ok = net.coverable()
@@ -275,7 +281,7 @@ def minimize_dual(
     best = (np.inf, alpha.copy(), w.copy())
     scale, stall = step_scale, 0
     while evals < iterations and time.perf_counter() - t0 < time_limit_s:
-        U, fleet_cover, _ = dual_value(instance, net, alpha, m)
+        U, fleet_cover, _ = dual_value(instance, net, alpha, m, paths)
         evals += 1
         hist.append(U)
         if U < best[0] - 1e-12 * max(1.0, abs(U)):

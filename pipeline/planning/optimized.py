@@ -42,6 +42,7 @@ import numpy as np
 
 from pipeline.planning import highs
 from pipeline.planning.allocation import allocate_spectrum
+from pipeline.planning.dual_search import Stabilizer
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
@@ -50,11 +51,11 @@ from pipeline.planning.relaxation import (
     MasterDuals,
     PathMaster,
     _initial_paths,
-    _solve_master,
     _stage2_objective,
     cut_horizon,
     price,
 )
+from pipeline.planning.relaxation import _column_generation as relaxation_cg
 from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
 from pipeline.planning.start import start_sites
 
@@ -117,42 +118,18 @@ def _fleet_columns(master: PathMaster, d: MasterDuals) -> list[tuple[int, np.nda
 
 def _column_generation(
     master: PathMaster, st: _State, *, stage: int, deadline: float, rc_tol: float, best_bound: float,
-    gap_tol: float = 1e-7,
+    gap_tol: float = 1e-7, stabilization: str = "auto",
 ) -> tuple[highs.HighsResult | None, float, bool]:
-    """Re-solve and price (relaxation's loop, plus :func:`_fleet_columns` each round)
-    until no path has a positive reduced cost, the certified gap ≤ ``gap_tol`` (stage
-    1) or the deadline.  Returns (the last master solved to optimality or None, best
-    bound, converged)."""
-    t0 = time.perf_counter()
-    cold_s: float | None = None
-    last_ok: highs.HighsResult | None = None
-    while True:
-        r = _solve_master(master, deadline, cold_s)
-        if not r.optimal or r.x is None or r.row_dual is None:
-            st.history.append({"stage": stage, "master_status": r.status, "master_seconds": r.solve_seconds,
-                               "columns": len(master.path_arcs), "seconds": time.perf_counter() - t0})
-            return last_ok, best_bound, False
-        last_ok = r
-        if r.iterations.get("cold"):
-            cold_s = r.solve_seconds
-        d = master.duals(r.row_dual)
-        pr = price(master, d)
-        if stage == 1:
-            best_bound = min(best_bound, pr.bound)
-        obj = float(r.objective)
-        improving = [p for p, rc in zip(pr.paths, pr.reduced_cost, strict=True) if rc > rc_tol * max(abs(obj), 1e-12)]
-        gap = 1.0 - obj / best_bound if stage == 1 and np.isfinite(best_bound) and best_bound > 1e-15 else float("nan")
-        st.history.append({
-            "stage": stage, "objective": obj, "bound": best_bound if stage == 1 else float("nan"),
-            "columns": len(master.path_arcs), "max_reduced_cost": float(pr.reduced_cost.max(initial=0.0)),
-            "master_seconds": r.solve_seconds, "seconds": time.perf_counter() - t0,
-        })
-        if not improving or (stage == 1 and gap <= gap_tol):
-            return r, best_bound, True
-        if time.perf_counter() >= deadline:
-            return r, best_bound, False
-        if master.add_paths(improving + _fleet_columns(master, d)) == 0:
-            return r, best_bound, True
+    """Relaxation's column generation (:func:`~pipeline.planning.relaxation._column_generation`:
+    stage 1 stabilised by :mod:`pipeline.planning.dual_search`), plus
+    :func:`_fleet_columns` each round, until no path has a positive reduced cost, the
+    certified gap ≤ ``gap_tol`` (stage 1) or the deadline.  Returns (the last master
+    solved to optimality or None, best bound, converged)."""
+    return relaxation_cg(
+        master, stage=stage, deadline=deadline, gap_tol=gap_tol, rc_tol=rc_tol, history=st.history,
+        best_bound=best_bound, stabilizer=Stabilizer(stabilization) if stage == 1 else None,
+        extra_columns=_fleet_columns,
+    )
 
 
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str) -> tuple[Any, float, bool]:

@@ -51,6 +51,7 @@ the relaxed variables of an optimal solution of eq. (10)'s LP, rounded by its ru
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,10 +60,11 @@ import scipy.sparse as sp
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
+from pipeline.planning.dual_search import STABILIZATIONS, Stabilizer, evaluate
 from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES, FlowModel, build_model
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights, prefix_instance
-from pipeline.planning.network import FlightNetwork, build_network, fleet_value, longest_path, plan_arcs
+from pipeline.planning.network import FlightNetwork, build_network, plan_arcs
 from pipeline.planning.start import start_sites
 
 ROW_PATH_CAPACITY = "capacity_eq6"
@@ -173,6 +175,10 @@ class PathMaster:
             )
         return added
 
+    def has_path(self, arcs: np.ndarray) -> bool:
+        """Whether the path ``arcs`` is a column already."""
+        return arcs.tobytes() in self._seen
+
     # solving ------------------------------------------------------------------------
     def solve(self, time_limit_s: float | None = None, *, cold: bool = False) -> highs.HighsResult:
         """Re-solve from the last basis (``cold``: from scratch, with presolve: measured
@@ -219,20 +225,6 @@ class PathMaster:
 # ---------------------------------------------------------------------------------------
 # pricing and the bound
 # ---------------------------------------------------------------------------------------
-def _trace(net: FlightNetwork, weight: np.ndarray, V: np.ndarray, s: int) -> np.ndarray:
-    """The arcs of a best path from state s for ``weight`` given its value to go V."""
-    first = np.searchsorted(net.arc_from, np.arange(net.n_states), side="left")
-    stop = np.searchsorted(net.arc_from, np.arange(net.n_states), side="right")
-    arcs = np.empty(net.steps, dtype=np.int64)
-    gain = weight + V[net.arc_to]
-    for k in range(net.steps):
-        lo, hi = first[s], stop[s]
-        a = lo + int(np.argmax(gain[lo:hi]))
-        arcs[k] = a
-        s = int(net.arc_to[a])
-    return arcs
-
-
 @dataclass
 class Pricing:
     """One pricing round: per site its best path and reduced cost; the bound U(α, w)."""
@@ -244,21 +236,10 @@ class Pricing:
 
 def price(master: PathMaster, d: MasterDuals) -> Pricing:
     """Best path of every start site for the duals, and U(α, w) at them (valid for any
-    α ≥ 0, w ≥ 0: :func:`~pipeline.planning.lagrangian.lagrangian_bound`'s formula)."""
-    net, inst = master.net, master.instance
-    weight = np.where(net.arc_kind == COVER, d.alpha[net.arc_k, net.arc_z], 0.0)
-    _, V = longest_path(net, weight)
-    paths, rc = [], np.zeros(len(master.sites))
-    for i, z0 in enumerate(master.sites):
-        s = int(net.state_id[0, int(z0), net.battery_steps])
-        rc[i] = V[s] - d.pi[i]
-        paths.append((i, _trace(net, weight, V, s)))
-    bound = float("inf")
-    srv = inst.servable()
-    if d.w[srv].sum() > 0:
-        m, _ = capacity_value(inst, normalise_weights(inst, d.w, srv), net.coverable())
-        bound = fleet_value(net, V) + float(np.sum(np.maximum(m - d.alpha, 0.0)))
-    return Pricing(paths=paths, reduced_cost=rc, bound=bound)
+    α ≥ 0, w ≥ 0: :func:`~pipeline.planning.lagrangian.lagrangian_bound`'s formula;
+    :func:`~pipeline.planning.dual_search.evaluate`)."""
+    ev = evaluate(master, d.alpha, d.w)
+    return Pricing(paths=ev.paths, reduced_cost=ev.path_value - d.pi, bound=ev.bound)
 
 
 # ---------------------------------------------------------------------------------------
@@ -319,13 +300,41 @@ def _solve_master(master: PathMaster, deadline: float, cold_s: float | None) -> 
     return r
 
 
+#: extra columns per round, from the master and its duals (``optimized``: whole greedy fleets)
+ExtraColumns = Callable[[PathMaster, MasterDuals], list[tuple[int, np.ndarray]]]
+
+
+def _price_round(
+    master: PathMaster, r: highs.HighsResult, stage: int, stabilizer: Stabilizer | None, deadline: float,
+) -> tuple[MasterDuals, list[tuple[int, np.ndarray]], np.ndarray, float, dict[str, Any]]:
+    """Pricing after one master solve: stage 1 by the ``stabilizer``
+    (:meth:`~pipeline.planning.dual_search.Stabilizer.price_round`), stage 2 at the
+    master's duals only.  Returns (duals, paths priced, reduced costs at the master's
+    duals, the round's bound, history fields)."""
+    assert r.row_dual is not None
+    d = master.duals(r.row_dual)
+    if stage == 1 and stabilizer is not None:
+        rr = stabilizer.price_round(master, d.alpha, d.pi, d.w, master_value=float(r.objective),
+                                    master_seconds=r.solve_seconds, deadline=deadline)
+        info = {"dual_evaluations": rr.evaluations, "dual_seconds": rr.seconds, "beta": rr.beta}
+        return d, rr.paths, rr.reduced_cost, rr.bound, info
+    pr = price(master, d)
+    return d, pr.paths, pr.reduced_cost, pr.bound, {}
+
+
 def _column_generation(
     master: PathMaster, *, stage: int, deadline: float, gap_tol: float, rc_tol: float,
-    history: list[dict[str, Any]], best_bound: float,
+    history: list[dict[str, Any]], best_bound: float, stabilizer: Stabilizer | None = None,
+    extra_columns: ExtraColumns | None = None,
 ) -> tuple[highs.HighsResult | None, float, bool]:
-    """Re-solve and price until no path improves (stage 2: reduced costs ≤ rc_tol·|obj|),
-    the certified gap ≤ gap_tol (stage 1), or the deadline.  Returns (the last master
-    solved to optimality, or None if none was; best bound; converged)."""
+    """Re-solve and price until no path improves at the master's duals (stage 2: reduced
+    costs ≤ rc_tol·|obj|), the certified gap ≤ gap_tol (stage 1), or the deadline.
+
+    Stage 1 prices with ``stabilizer`` (:mod:`pipeline.planning.dual_search`: Wentges
+    smoothing and dual steps; every path it priced becomes a column);
+    ``extra_columns`` adds more per round.  Returns (the last master solved to
+    optimality, or None if none was; best bound; converged).  Shared by ``relaxed``
+    and ``optimized``."""
     t0 = time.perf_counter()
     cold_s = None  # seconds of the last solve from scratch
     last_ok: highs.HighsResult | None = None
@@ -339,24 +348,26 @@ def _column_generation(
         last_ok = r
         if r.iterations.get("cold"):
             cold_s = r.solve_seconds
-        pr = price(master, master.duals(r.row_dual))
+        d, paths, rc, bound, info = _price_round(master, r, stage, stabilizer, deadline)
         if stage == 1:
-            best_bound = min(best_bound, pr.bound)
+            best_bound = min(best_bound, bound)
         obj = float(r.objective)
-        improving = [p for p, rc in zip(pr.paths, pr.reduced_cost, strict=True) if rc > rc_tol * max(abs(obj), 1e-12)]
+        improving = [p for p, c in zip(paths, rc, strict=False) if c > rc_tol * max(abs(obj), 1e-12)]
         gap = 1.0 - obj / best_bound if stage == 1 and np.isfinite(best_bound) and best_bound > 1e-15 else float("nan")
         history.append({
             "stage": stage, "objective": obj, "bound": best_bound if stage == 1 else float("nan"),
-            "columns": len(master.path_arcs), "max_reduced_cost": float(pr.reduced_cost.max(initial=0.0)),
+            "columns": len(master.path_arcs), "max_reduced_cost": float(rc.max(initial=0.0)),
             "master_seconds": r.solve_seconds, "master_status": r.status,
-            "master_iterations": r.iterations["simplex"], "seconds": time.perf_counter() - t0,
+            "master_iterations": r.iterations["simplex"], "seconds": time.perf_counter() - t0, **info,
         })
         if not improving or (stage == 1 and gap <= gap_tol):
             return r, best_bound, True
-        if master.add_paths(improving) == 0:  # only paths already in the master price out:
-            return r, best_bound, True  # optimal within the master's dual tolerance
+        if not any(not master.has_path(a) for _, a in improving):
+            return r, best_bound, True  # only paths already in the master price out:
+            # optimal within the master's dual tolerance
         if time.perf_counter() >= deadline:
             return r, best_bound, False
+        master.add_paths(paths + (extra_columns(master, d) if extra_columns is not None else []))
 
 
 def _add_worst_share_rows(master: PathMaster, worst_share: float) -> np.ndarray:
@@ -440,15 +451,23 @@ def solve_relaxation(
     worst_share: float = 0.1,
     gap_tol: float = 1e-6,
     stage1_share: float = 0.7,
+    stabilization: str = "auto",
     verbose: bool = False,
 ) -> Relaxation:
     """The LP relaxation by column generation (module docstring).
+
+    ``stabilization`` (stage 1): ``"none"`` prices at the master's duals only,
+    ``"wentges"`` also at the smoothed duals, ``"steps"`` also along dual steps between
+    master solves, ``"auto"`` both (:mod:`pipeline.planning.dual_search`).
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial
     paths, no LP value and no bound (``bound = inf``, ``converged`` False)."""
     if tie_break not in TIE_BREAKS:
         raise InstanceError(f"tie_break={tie_break!r}; expected one of {TIE_BREAKS}", field="tie_break")
+    if stabilization not in STABILIZATIONS:
+        raise InstanceError(f"stabilization={stabilization!r}; expected one of {STABILIZATIONS}",
+                            field="stabilization")
     t0 = time.perf_counter()
     budget = float("inf") if time_limit_s is None else float(time_limit_s)
     cut, K_cut = cut_horizon(instance)
@@ -460,7 +479,7 @@ def solve_relaxation(
     history: list[dict[str, Any]] = []
     r, bound, converged = _column_generation(
         master, stage=1, deadline=t0 + stage1_share * budget, gap_tol=gap_tol, rc_tol=1e-9,
-        history=history, best_bound=float("inf"),
+        history=history, best_bound=float("inf"), stabilizer=Stabilizer(stabilization),
     )
     if r is None or r.x is None:
         # not one master solved within the time: no LP value and no bound, but a plan is
