@@ -182,3 +182,23 @@ def test_a_bound_that_cannot_be_computed_is_nan_with_a_reason(monkeypatch):
 def test_an_unknown_stabilisation_is_an_instance_error():
     with pytest.raises(InstanceError, match="stabilization"):
         solve_relaxation(small(0), stabilization="bundle")
+
+
+def test_a_re_solved_master_gets_its_own_time_limit():
+    """HiGHS counts ``time_limit`` against the run time of all earlier ``run()`` calls
+    of the object: a limit below that stops the next solve at once.  highs.set_time_limit
+    gives the next solve its own limit (before it, every master re-solve after the first
+    minutes of column generation stopped at once, and the loop ended early)."""
+    master = _master(small(1, **MID))
+    h = master.h
+    assert highs.run(h, is_mip=False).optimal
+    spent = float(h.getRunTime())
+    assert spent > 0
+    h.setOptionValue("time_limit", spent / 2)  # what a limit of spent/2 s used to mean
+    h.clearSolver()
+    assert highs.run(h, is_mip=False).status == "Time limit reached"
+    highs.set_time_limit(h, spent / 2 + 60.0)
+    h.clearSolver()
+    assert highs.run(h, is_mip=False).optimal
+    r = master.solve(spent / 2 + 60.0, cold=True)  # PathMaster.solve uses it
+    assert r.optimal

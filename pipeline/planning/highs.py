@@ -231,6 +231,17 @@ def _set_options(h: highspy.Highs, *, verbose: bool, presolve: bool, **options: 
         h.setOptionValue("presolve", "off")
 
 
+def set_time_limit(h: highspy.Highs, seconds: float | None) -> None:
+    """Limit the NEXT ``run()`` of ``h`` to ``seconds`` (None: no limit).
+
+    HiGHS 1.x compares its ``time_limit`` option with the run time accumulated over all
+    ``run()`` calls of the object (HiGHS issues #1331, #1477; measured with highspy 1.16:
+    a second ``run()`` with the same 0.6 s limit stops after 0.01 s), so a re-solved
+    master must be given the clock so far plus its own limit."""
+    limit = _INF if seconds is None else float(h.getRunTime()) + max(float(seconds), 0.0)
+    h.setOptionValue("time_limit", float(limit))
+
+
 def run(h: highspy.Highs, *, is_mip: bool, size: tuple[int, int, int] = (0, 0, 0)) -> HighsResult:
     """Run a loaded ``highspy.Highs`` and read its status, solution, duals and bound
     (``size``: rows, columns, nonzeros, reported as they are)."""

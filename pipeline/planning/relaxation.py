@@ -184,8 +184,7 @@ class PathMaster:
         """Re-solve from the last basis (``cold``: from scratch, with presolve: measured
         faster right after a master whose t was 0, where the new paths change the whole
         optimal face: 24 s cold against 151 s warm on a 150-area random instance)."""
-        if time_limit_s is not None:
-            self.h.setOptionValue("time_limit", float(max(time_limit_s, 1.0)))
+        highs.set_time_limit(self.h, None if time_limit_s is None else max(time_limit_s, 1.0))
         if cold:
             self.h.clearSolver()
         n = self.h.getNumCol()
