@@ -53,7 +53,7 @@ def run_one(case: str, method: str, time_limit: float, city: str, sf: str) -> di
     highs.new_highs = one_thread
     inst = load(case, city, sf)
     t0 = time.perf_counter()
-    kw = {} if method == "main" else {"stabilization": method}
+    kw = {} if method == "main" else dict(zip(("stabilization", "master_solver"), method.split("+")))
     rel = solve_relaxation(inst, time_limit_s=time_limit, tie_break="none", stage1_share=1.0, **kw)
     rounds = [{k: (round(v, 6) if isinstance(v, float) else v) for k, v in h.items()
                if k in ("seconds", "objective", "bound", "columns", "master_seconds", "dual_steps", "dual_seconds",

@@ -90,11 +90,14 @@ def test_every_bound_evaluated_is_above_the_exact_optimum_and_the_lp_optimum_is_
     assert min(finite) >= exact.objective - tol
 
 
-@pytest.mark.parametrize("method", STABILIZATIONS)
+@pytest.mark.parametrize("method", [*STABILIZATIONS, "auto+ipm", "none+ipm"])
 @pytest.mark.parametrize("seed", [1, 4])
 def test_every_stabilisation_ends_at_the_direct_flow_lp(method, seed):
+    """Each stabilisation, and the interior-point master (used at full size), ends at
+    the LP optimum with a bound equal to it."""
     inst = small(seed, **MID)
-    rel = solve_relaxation(inst, tie_break="none", stabilization=method)
+    stab, _, solver = method.partition("+")
+    rel = solve_relaxation(inst, tie_break="none", stabilization=stab, master_solver=solver or "auto")
     lp = flow_lp_value(inst)
     assert rel.converged
     assert rel.lp_value == pytest.approx(lp, rel=1e-6, abs=1e-9)
@@ -179,9 +182,11 @@ def test_a_bound_that_cannot_be_computed_is_nan_with_a_reason(monkeypatch):
     assert np.isfinite(res.objective)
 
 
-def test_an_unknown_stabilisation_is_an_instance_error():
+def test_an_unknown_stabilisation_or_master_solver_is_an_instance_error():
     with pytest.raises(InstanceError, match="stabilization"):
         solve_relaxation(small(0), stabilization="bundle")
+    with pytest.raises(InstanceError, match="master_solver"):
+        solve_relaxation(small(0), master_solver="barrier")
 
 
 def test_a_re_solved_master_gets_its_own_time_limit():

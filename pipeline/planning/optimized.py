@@ -138,8 +138,10 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     optimal master result or None, the best certified bound, stage 1 converged)."""
     t = time.perf_counter()
     deadline = st.t0 + lp_share * st.budget
+    master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
     r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
                                              best_bound=float("inf"))
+    master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
     t = st.mark("lp_stage1", t)
     if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any():
         stage2_end = t + max(1.0, 0.5 * (deadline - t) + 0.05 * st.budget)

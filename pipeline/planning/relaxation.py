@@ -74,6 +74,10 @@ TIE_BREAKS = ("none", "throughput", "worst-share")
 #: relative tolerance kept on stage 1's value t* in stage 2
 STAGE2_T_TOL = 1e-6
 
+#: master LP algorithms (``master_solver``); "auto": interior point above this many shares
+MASTER_SOLVERS = ("auto", "simplex", "ipm")
+MASTER_IPM_MIN_SHARES = 60_000
+
 
 def cut_horizon(instance: Instance) -> tuple[Instance, int]:
     """The instance cut after its last step with a servable pair, and that step count.
@@ -137,6 +141,7 @@ class PathMaster:
         self.h = highs.new_highs(verbose)
         highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
         self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, model.col_hi))
+        self.solver = "simplex"
         self.worst: dict[str, int] = {}
         self.path_arcs: list[np.ndarray] = []
         self.path_site: list[int] = []
@@ -180,6 +185,23 @@ class PathMaster:
         return arcs.tobytes() in self._seen
 
     # solving ------------------------------------------------------------------------
+    def use_solver(self, name: str) -> None:
+        """``"simplex"`` (vertex solutions, warm re-solves from the last basis) or
+        ``"ipm"`` (HiGHS' interior point without crossover, every solve from scratch:
+        duals near the centre of the optimal dual face, the interior-point stabilisation
+        of Rousseau, Gendreau & Feillet, "Interior point stabilization for column
+        generation", Oper. Res. Lett. 35 (2007)).  ``"auto"``: ipm above
+        ``MASTER_IPM_MIN_SHARES`` share variables.  Measured on the default city (one
+        thread, machine load 3-5): the first master 117 s by simplex, 24 s by ipm; the
+        next two ipm masters 12 s and 23 s, where warm simplex re-solves took > 100 s."""
+        if name not in MASTER_SOLVERS:
+            raise InstanceError(f"master_solver={name!r}; expected one of {MASTER_SOLVERS}", field="master_solver")
+        if name == "auto":
+            name = "ipm" if len(self.model.s_a) > MASTER_IPM_MIN_SHARES else "simplex"
+        self.solver = name
+        self.h.setOptionValue("solver", name)
+        self.h.setOptionValue("run_crossover", "off" if name == "ipm" else "on")
+
     def solve(self, time_limit_s: float | None = None, *, cold: bool = False) -> highs.HighsResult:
         """Re-solve from the last basis (``cold``: from scratch, with presolve: measured
         faster right after a master whose t was 0, where the new paths change the whole
@@ -289,6 +311,8 @@ def _solve_master(master: PathMaster, deadline: float, cold_s: float | None) -> 
     re-solve after new paths took 1-3 s in most rounds but 112-151 s in some, where a
     solve from scratch took 10-36 s."""
     left = deadline - time.perf_counter()
+    if master.solver == "ipm":  # no warm start for the interior point
+        return master.solve(left)
     if cold_s is not None:
         r = master.solve(min(left, max(10.0, 2.0 * cold_s)))
         if r.optimal or time.perf_counter() >= deadline:
@@ -451,6 +475,7 @@ def solve_relaxation(
     gap_tol: float = 1e-6,
     stage1_share: float = 0.7,
     stabilization: str = "auto",
+    master_solver: str = "auto",
     verbose: bool = False,
 ) -> Relaxation:
     """The LP relaxation by column generation (module docstring).
@@ -458,6 +483,7 @@ def solve_relaxation(
     ``stabilization`` (stage 1): ``"none"`` prices at the master's duals only,
     ``"wentges"`` also at the smoothed duals, ``"steps"`` also along dual steps between
     master solves, ``"auto"`` both (:mod:`pipeline.planning.dual_search`).
+    ``master_solver`` (stage 1; stage 2 runs simplex): :meth:`PathMaster.use_solver`.
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial
@@ -472,6 +498,7 @@ def solve_relaxation(
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
     master = PathMaster(cut, net, verbose=verbose)
+    master.use_solver(master_solver)
     initial = _initial_paths(cut, net, master)
     master.add_paths(initial)
     build_s = time.perf_counter() - t0
@@ -489,6 +516,7 @@ def solve_relaxation(
     stage2_value, stage2_conv = float("nan"), False
     x = r.x
     if tie_break != "none" and cut.servable().any():
+        master.use_solver("simplex")  # a vertex of the optimal face for the rounding
         _stage2_objective(master, t_star, tie_break, worst_share)
         r2, _, stage2_conv = _column_generation(
             master, stage=2, deadline=t0 + budget, gap_tol=gap_tol, rc_tol=1e-7, history=history, best_bound=bound,
