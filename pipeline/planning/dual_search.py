@@ -24,7 +24,8 @@ second, so each round here, after the master, spends about one master's time on 
    (projected subgradient in (α, w), Polyak steps towards the master's value, which is
    ≤ the LP optimum = min U) for about one master's time.  Every U evaluated is a valid
    bound for the whole problem (weak duality, any α ≥ 0, w in the simplex); the smallest
-   moves π_c; every path priced on the way is a column for the next master.
+   moves π_c.  Of the paths priced on the way, those with a positive reduced cost at π_M
+   (best first, a few per site) join the π_M paths as columns of the next master.
 
 References
 ----------
@@ -139,7 +140,7 @@ def evaluate(master: Master, alpha: np.ndarray, w: np.ndarray) -> Evaluation:
 class RoundResult:
     """One pricing round of :meth:`Stabilizer.price_round`."""
 
-    paths: list[tuple[int, np.ndarray]]  # every distinct path priced (site index, arcs)
+    paths: list[tuple[int, np.ndarray]]  # the paths at π_M (one per site), then the best others
     reduced_cost: np.ndarray  # per site, at the master's duals π_M
     bound: float  # the smallest U so far (stability centre's)
     evaluations: int
@@ -149,15 +150,17 @@ class RoundResult:
 
 @dataclass
 class Stabilizer:
-    """The stability centre π_c = (α, w) with the smallest U so far, Wentges' β, and how
+    """The stability centre π_c = (α, w) with the smallest U so far, Wentges' β, how
     much time the dual steps get (``steps_share`` × the last master's seconds, at least
-    ``min_steps`` evaluations)."""
+    ``min_steps`` evaluations), and how many of the paths priced away from π_M become
+    columns (``max_columns`` per site, :meth:`_best_others`)."""
 
     method: str = "auto"
     beta: float = BETA0
     steps_share: float = 1.0
     min_steps: int = 3
     max_steps: int = 60
+    max_columns: int = 2
     center: Evaluation | None = None
     history: list[float] = field(default_factory=list)
 
@@ -192,8 +195,34 @@ class Stabilizer:
             n_eval += self._smoothed(master, center, ev_m, paths)
         if self.method in ("steps", "auto") and self.center is not None and np.isfinite(self.center.bound):
             n_eval += self._dual_steps(master, paths, master_value, master_seconds, t_eval, deadline)
+        n_sites = len(master.sites)
+        paths = paths[:n_sites] + self._best_others(master, paths[n_sites:], alpha_m, pi_m, master_value)
         return RoundResult(paths=paths, reduced_cost=rc, bound=self.bound, evaluations=n_eval,
                            seconds=time.perf_counter() - t0, beta=self.beta)
+
+    def _best_others(self, master: Master, paths: list[tuple[int, np.ndarray]], alpha_m: np.ndarray,
+                     pi_m: np.ndarray, master_value: float) -> list[tuple[int, np.ndarray]]:
+        """Of the paths priced away from π_M, the distinct ones with a positive reduced cost
+        at π_M (they improve the current master), best first, at most ``max_columns`` per
+        site: every path column densifies the interior point's normal equations
+        (measured on the default city: 507 columns, a master in 114 s; 20-48 columns,
+        12-24 s)."""
+        net = master.net
+        cover = net.arc_kind == COVER
+        seen: set[bytes] = set()
+        scored = []
+        tol = 1e-9 * max(abs(master_value), 1e-12)
+        for i, arcs in paths:
+            key = arcs.tobytes()
+            if key in seen:
+                continue
+            seen.add(key)
+            ca = arcs[cover[arcs]]
+            rc = float(alpha_m[net.arc_k[ca], net.arc_z[ca]].sum() - pi_m[i])
+            if rc > tol:
+                scored.append((rc, i, arcs))
+        scored.sort(key=lambda x: -x[0])
+        return [(i, arcs) for _, i, arcs in scored[: self.max_columns * len(master.sites)]]
 
     def _smoothed(self, master: Master, center: Evaluation, ev_m: Evaluation,
                   paths: list[tuple[int, np.ndarray]]) -> int:

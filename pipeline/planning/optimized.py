@@ -10,7 +10,9 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    eq. (10).  Every pricing round gives U(α, w) (the Lagrangian bound of
    :func:`~pipeline.planning.lagrangian.lagrangian_bound` at the master's duals), valid
    for the whole integer problem whatever the solver tolerances; the smallest is the
-   strategy's ``upper_bound``.  Then stage 2 (the tie-break among the LP's optima:
+   strategy's ``upper_bound``.  Stage 1 is stabilised (:mod:`pipeline.planning.dual_search`)
+   and runs the interior point at full size (``PathMaster.use_solver("auto")``).
+   Then stage 2 (the tie-break among the LP's optima:
    ``"worst-share"`` for ``leximin``, ``"throughput"`` otherwise) keeps generating
    columns that look past the bottleneck (step 0 or wherever it is).
 2. **Integer plan** (:func:`_restricted_milp`): the same master with λ integer over the

@@ -24,6 +24,12 @@ hull of its paths, so the master LP over all paths *is* the LP relaxation):
   the whole problem for *any* α ≥ 0, w ≥ 0: solver tolerances cannot make it invalid.
   It equals the LP value once no path has a positive reduced cost.  The reported
   bound is the smallest U seen.
+* **Stabilisation** (stage 1, :mod:`pipeline.planning.dual_search`): besides the
+  master's duals, each round prices at Wentges' smoothed duals and along a few dual
+  (subgradient) steps from the best U so far; every path priced is a column, every U a
+  bound.  At full size the master runs HiGHS' interior point without crossover
+  (:meth:`PathMaster.use_solver`): a master in 12-25 s where warm simplex re-solves of
+  the degenerate max-min LP took minutes, and central duals (a stabilisation too).
 
 Exact pruning before the LP: pairs with T = 0, areas and steps without vehicles and
 (k,z) no share can use get no columns or rows; the horizon is cut after the last step
@@ -112,7 +118,8 @@ class MasterDuals:
 
 class PathMaster:
     """The restricted master LP over flight paths (module docstring), kept in one
-    ``highspy.Highs`` object so that every re-solve starts from the last basis."""
+    ``highspy.Highs`` object so that every simplex re-solve starts from the last basis
+    (:meth:`use_solver`: simplex or interior point)."""
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False) -> None:
         self.instance, self.net = instance, net
