@@ -10,8 +10,8 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    eq. (10).  Every pricing round gives U(α, w) (the Lagrangian bound of
    :func:`~pipeline.planning.lagrangian.lagrangian_bound` at the master's duals), valid
    for the whole integer problem whatever the solver tolerances; the smallest is the
-   strategy's ``upper_bound``.  Stage 1 is stabilised (:mod:`pipeline.planning.dual_search`)
-   and runs the interior point at full size (``PathMaster.use_solver("auto")``).
+   strategy's ``upper_bound``.  Stage 1 runs the interior point at full size
+   (``PathMaster.use_solver("auto")``; :mod:`pipeline.planning.dual_search` optional).
    Then stage 2 (the tie-break among the LP's optima:
    ``"worst-share"`` for ``leximin``, ``"throughput"`` otherwise) keeps generating
    columns that look past the bottleneck (step 0 or wherever it is).
@@ -120,7 +120,7 @@ def _fleet_columns(master: PathMaster, d: MasterDuals) -> list[tuple[int, np.nda
 
 def _column_generation(
     master: PathMaster, st: _State, *, stage: int, deadline: float, rc_tol: float, best_bound: float,
-    gap_tol: float = 1e-7, stabilization: str = "auto",
+    gap_tol: float = 1e-7, stabilization: str = "none",
 ) -> tuple[highs.HighsResult | None, float, bool]:
     """Relaxation's column generation (:func:`~pipeline.planning.relaxation._column_generation`:
     stage 1 stabilised by :mod:`pipeline.planning.dual_search`), plus

@@ -24,11 +24,11 @@ hull of its paths, so the master LP over all paths *is* the LP relaxation):
   the whole problem for *any* α ≥ 0, w ≥ 0: solver tolerances cannot make it invalid.
   It equals the LP value once no path has a positive reduced cost.  The reported
   bound is the smallest U seen.
-* **Stabilisation** (stage 1, :mod:`pipeline.planning.dual_search`): besides the
-  master's duals, each round prices at Wentges' smoothed duals and along a few dual
-  (subgradient) steps from the best U so far; every path priced is a column, every U a
-  bound.  At full size the master runs HiGHS' interior point without crossover
-  (:meth:`PathMaster.use_solver`): a master in 12-25 s where warm simplex re-solves of
+* **Stabilisation** (stage 1, :mod:`pipeline.planning.dual_search`, optional): besides
+  the master's duals, each round prices at Wentges' smoothed duals and along a few dual
+  (subgradient) steps from the best U so far; every U is a bound.
+* **Master algorithm**: at full size HiGHS' interior point without crossover
+  (:meth:`PathMaster.use_solver`): a master in 12-98 s where warm simplex re-solves of
   the degenerate max-min LP took minutes, and central duals (a stabilisation too).
 
 Exact pruning before the LP: pairs with T = 0, areas and steps without vehicles and
@@ -481,7 +481,7 @@ def solve_relaxation(
     worst_share: float = 0.1,
     gap_tol: float = 1e-6,
     stage1_share: float = 0.7,
-    stabilization: str = "auto",
+    stabilization: str = "none",
     master_solver: str = "auto",
     verbose: bool = False,
 ) -> Relaxation:
@@ -489,7 +489,8 @@ def solve_relaxation(
 
     ``stabilization`` (stage 1): ``"none"`` prices at the master's duals only,
     ``"wentges"`` also at the smoothed duals, ``"steps"`` also along dual steps between
-    master solves, ``"auto"`` both (:mod:`pipeline.planning.dual_search`).
+    master solves, ``"auto"`` both (:mod:`pipeline.planning.dual_search`); the default
+    "none" because neither lowered the bound at full size in 300 s (docs/benchmarks.md).
     ``master_solver`` (stage 1; stage 2 runs simplex): :meth:`PathMaster.use_solver`.
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
