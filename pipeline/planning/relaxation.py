@@ -24,6 +24,12 @@ hull of its paths, so the master LP over all paths *is* the LP relaxation):
   the whole problem for *any* α ≥ 0, w ≥ 0: solver tolerances cannot make it invalid.
   It equals the LP value once no path has a positive reduced cost.  The reported
   bound is the smallest U seen.
+* **Stabilisation** (stage 1, :mod:`pipeline.planning.dual_search`, optional): besides
+  the master's duals, each round prices at Wentges' smoothed duals and along a few dual
+  (subgradient) steps from the best U so far; every U is a bound.
+* **Master algorithm**: at full size HiGHS' interior point without crossover
+  (:meth:`PathMaster.use_solver`): a master in 12-98 s where warm simplex re-solves of
+  the degenerate max-min LP took minutes, and central duals (a stabilisation too).
 
 Exact pruning before the LP: pairs with T = 0, areas and steps without vehicles and
 (k,z) no share can use get no columns or rows; the horizon is cut after the last step
@@ -51,6 +57,7 @@ the relaxed variables of an optimal solution of eq. (10)'s LP, rounded by its ru
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,10 +66,11 @@ import scipy.sparse as sp
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
+from pipeline.planning.dual_search import STABILIZATIONS, Stabilizer, evaluate
 from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES, FlowModel, build_model
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights, prefix_instance
-from pipeline.planning.network import FlightNetwork, build_network, fleet_value, longest_path, plan_arcs
+from pipeline.planning.network import FlightNetwork, build_network, plan_arcs
 from pipeline.planning.start import start_sites
 
 ROW_PATH_CAPACITY = "capacity_eq6"
@@ -71,6 +79,10 @@ TIE_BREAKS = ("none", "throughput", "worst-share")
 
 #: relative tolerance kept on stage 1's value t* in stage 2
 STAGE2_T_TOL = 1e-6
+
+#: master LP algorithms (``master_solver``); "auto": interior point above this many shares
+MASTER_SOLVERS = ("auto", "simplex", "ipm")
+MASTER_IPM_MIN_SHARES = 60_000
 
 
 def cut_horizon(instance: Instance) -> tuple[Instance, int]:
@@ -106,7 +118,8 @@ class MasterDuals:
 
 class PathMaster:
     """The restricted master LP over flight paths (module docstring), kept in one
-    ``highspy.Highs`` object so that every re-solve starts from the last basis."""
+    ``highspy.Highs`` object so that every simplex re-solve starts from the last basis
+    (:meth:`use_solver`: simplex or interior point)."""
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False) -> None:
         self.instance, self.net = instance, net
@@ -135,6 +148,7 @@ class PathMaster:
         self.h = highs.new_highs(verbose)
         highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
         self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, model.col_hi))
+        self.solver = "simplex"
         self.worst: dict[str, int] = {}
         self.path_arcs: list[np.ndarray] = []
         self.path_site: list[int] = []
@@ -173,13 +187,33 @@ class PathMaster:
             )
         return added
 
+    def has_path(self, arcs: np.ndarray) -> bool:
+        """Whether the path ``arcs`` is a column already."""
+        return arcs.tobytes() in self._seen
+
     # solving ------------------------------------------------------------------------
+    def use_solver(self, name: str) -> None:
+        """``"simplex"`` (vertex solutions, warm re-solves from the last basis) or
+        ``"ipm"`` (HiGHS' interior point without crossover, every solve from scratch:
+        duals near the centre of the optimal dual face, the interior-point stabilisation
+        of Rousseau, Gendreau & Feillet, "Interior point stabilization for column
+        generation", Oper. Res. Lett. 35 (2007)).  ``"auto"``: ipm above
+        ``MASTER_IPM_MIN_SHARES`` share variables.  Measured on the default city (one
+        thread, machine load 3-5): the first master 117 s by simplex, 24 s by ipm; the
+        next two ipm masters 12 s and 23 s, where warm simplex re-solves took > 100 s."""
+        if name not in MASTER_SOLVERS:
+            raise InstanceError(f"master_solver={name!r}; expected one of {MASTER_SOLVERS}", field="master_solver")
+        if name == "auto":
+            name = "ipm" if len(self.model.s_a) > MASTER_IPM_MIN_SHARES else "simplex"
+        self.solver = name
+        self.h.setOptionValue("solver", name)
+        self.h.setOptionValue("run_crossover", "off" if name == "ipm" else "on")
+
     def solve(self, time_limit_s: float | None = None, *, cold: bool = False) -> highs.HighsResult:
         """Re-solve from the last basis (``cold``: from scratch, with presolve: measured
         faster right after a master whose t was 0, where the new paths change the whole
         optimal face: 24 s cold against 151 s warm on a 150-area random instance)."""
-        if time_limit_s is not None:
-            self.h.setOptionValue("time_limit", float(max(time_limit_s, 1.0)))
+        highs.set_time_limit(self.h, None if time_limit_s is None else max(time_limit_s, 1.0))
         if cold:
             self.h.clearSolver()
         n = self.h.getNumCol()
@@ -219,20 +253,6 @@ class PathMaster:
 # ---------------------------------------------------------------------------------------
 # pricing and the bound
 # ---------------------------------------------------------------------------------------
-def _trace(net: FlightNetwork, weight: np.ndarray, V: np.ndarray, s: int) -> np.ndarray:
-    """The arcs of a best path from state s for ``weight`` given its value to go V."""
-    first = np.searchsorted(net.arc_from, np.arange(net.n_states), side="left")
-    stop = np.searchsorted(net.arc_from, np.arange(net.n_states), side="right")
-    arcs = np.empty(net.steps, dtype=np.int64)
-    gain = weight + V[net.arc_to]
-    for k in range(net.steps):
-        lo, hi = first[s], stop[s]
-        a = lo + int(np.argmax(gain[lo:hi]))
-        arcs[k] = a
-        s = int(net.arc_to[a])
-    return arcs
-
-
 @dataclass
 class Pricing:
     """One pricing round: per site its best path and reduced cost; the bound U(α, w)."""
@@ -244,21 +264,10 @@ class Pricing:
 
 def price(master: PathMaster, d: MasterDuals) -> Pricing:
     """Best path of every start site for the duals, and U(α, w) at them (valid for any
-    α ≥ 0, w ≥ 0: :func:`~pipeline.planning.lagrangian.lagrangian_bound`'s formula)."""
-    net, inst = master.net, master.instance
-    weight = np.where(net.arc_kind == COVER, d.alpha[net.arc_k, net.arc_z], 0.0)
-    _, V = longest_path(net, weight)
-    paths, rc = [], np.zeros(len(master.sites))
-    for i, z0 in enumerate(master.sites):
-        s = int(net.state_id[0, int(z0), net.battery_steps])
-        rc[i] = V[s] - d.pi[i]
-        paths.append((i, _trace(net, weight, V, s)))
-    bound = float("inf")
-    srv = inst.servable()
-    if d.w[srv].sum() > 0:
-        m, _ = capacity_value(inst, normalise_weights(inst, d.w, srv), net.coverable())
-        bound = fleet_value(net, V) + float(np.sum(np.maximum(m - d.alpha, 0.0)))
-    return Pricing(paths=paths, reduced_cost=rc, bound=bound)
+    α ≥ 0, w ≥ 0: :func:`~pipeline.planning.lagrangian.lagrangian_bound`'s formula;
+    :func:`~pipeline.planning.dual_search.evaluate`)."""
+    ev = evaluate(master, d.alpha, d.w)
+    return Pricing(paths=ev.paths, reduced_cost=ev.path_value - d.pi, bound=ev.bound)
 
 
 # ---------------------------------------------------------------------------------------
@@ -309,6 +318,8 @@ def _solve_master(master: PathMaster, deadline: float, cold_s: float | None) -> 
     re-solve after new paths took 1-3 s in most rounds but 112-151 s in some, where a
     solve from scratch took 10-36 s."""
     left = deadline - time.perf_counter()
+    if master.solver == "ipm":  # no warm start for the interior point
+        return master.solve(left)
     if cold_s is not None:
         r = master.solve(min(left, max(10.0, 2.0 * cold_s)))
         if r.optimal or time.perf_counter() >= deadline:
@@ -319,13 +330,41 @@ def _solve_master(master: PathMaster, deadline: float, cold_s: float | None) -> 
     return r
 
 
+#: extra columns per round, from the master and its duals (``optimized``: whole greedy fleets)
+ExtraColumns = Callable[[PathMaster, MasterDuals], list[tuple[int, np.ndarray]]]
+
+
+def _price_round(
+    master: PathMaster, r: highs.HighsResult, stage: int, stabilizer: Stabilizer | None, deadline: float,
+) -> tuple[MasterDuals, list[tuple[int, np.ndarray]], np.ndarray, float, dict[str, Any]]:
+    """Pricing after one master solve: stage 1 by the ``stabilizer``
+    (:meth:`~pipeline.planning.dual_search.Stabilizer.price_round`), stage 2 at the
+    master's duals only.  Returns (duals, paths priced, reduced costs at the master's
+    duals, the round's bound, history fields)."""
+    assert r.row_dual is not None
+    d = master.duals(r.row_dual)
+    if stage == 1 and stabilizer is not None:
+        rr = stabilizer.price_round(master, d.alpha, d.pi, d.w, master_value=float(r.objective),
+                                    master_seconds=r.solve_seconds, deadline=deadline)
+        info = {"dual_evaluations": rr.evaluations, "dual_seconds": rr.seconds, "beta": rr.beta}
+        return d, rr.paths, rr.reduced_cost, rr.bound, info
+    pr = price(master, d)
+    return d, pr.paths, pr.reduced_cost, pr.bound, {}
+
+
 def _column_generation(
     master: PathMaster, *, stage: int, deadline: float, gap_tol: float, rc_tol: float,
-    history: list[dict[str, Any]], best_bound: float,
+    history: list[dict[str, Any]], best_bound: float, stabilizer: Stabilizer | None = None,
+    extra_columns: ExtraColumns | None = None,
 ) -> tuple[highs.HighsResult | None, float, bool]:
-    """Re-solve and price until no path improves (stage 2: reduced costs ≤ rc_tol·|obj|),
-    the certified gap ≤ gap_tol (stage 1), or the deadline.  Returns (the last master
-    solved to optimality, or None if none was; best bound; converged)."""
+    """Re-solve and price until no path improves at the master's duals (stage 2: reduced
+    costs ≤ rc_tol·|obj|), the certified gap ≤ gap_tol (stage 1), or the deadline.
+
+    Stage 1 prices with ``stabilizer`` (:mod:`pipeline.planning.dual_search`: Wentges
+    smoothing and dual steps; every path it priced becomes a column);
+    ``extra_columns`` adds more per round.  Returns (the last master solved to
+    optimality, or None if none was; best bound; converged).  Shared by ``relaxed``
+    and ``optimized``."""
     t0 = time.perf_counter()
     cold_s = None  # seconds of the last solve from scratch
     last_ok: highs.HighsResult | None = None
@@ -339,24 +378,26 @@ def _column_generation(
         last_ok = r
         if r.iterations.get("cold"):
             cold_s = r.solve_seconds
-        pr = price(master, master.duals(r.row_dual))
+        d, paths, rc, bound, info = _price_round(master, r, stage, stabilizer, deadline)
         if stage == 1:
-            best_bound = min(best_bound, pr.bound)
+            best_bound = min(best_bound, bound)
         obj = float(r.objective)
-        improving = [p for p, rc in zip(pr.paths, pr.reduced_cost, strict=True) if rc > rc_tol * max(abs(obj), 1e-12)]
+        improving = [p for p, c in zip(paths, rc, strict=False) if c > rc_tol * max(abs(obj), 1e-12)]
         gap = 1.0 - obj / best_bound if stage == 1 and np.isfinite(best_bound) and best_bound > 1e-15 else float("nan")
         history.append({
             "stage": stage, "objective": obj, "bound": best_bound if stage == 1 else float("nan"),
-            "columns": len(master.path_arcs), "max_reduced_cost": float(pr.reduced_cost.max(initial=0.0)),
+            "columns": len(master.path_arcs), "max_reduced_cost": float(rc.max(initial=0.0)),
             "master_seconds": r.solve_seconds, "master_status": r.status,
-            "master_iterations": r.iterations["simplex"], "seconds": time.perf_counter() - t0,
+            "master_iterations": r.iterations["simplex"], "seconds": time.perf_counter() - t0, **info,
         })
         if not improving or (stage == 1 and gap <= gap_tol):
             return r, best_bound, True
-        if master.add_paths(improving) == 0:  # only paths already in the master price out:
-            return r, best_bound, True  # optimal within the master's dual tolerance
+        if not any(not master.has_path(a) for _, a in improving):
+            return r, best_bound, True  # only paths already in the master price out:
+            # optimal within the master's dual tolerance
         if time.perf_counter() >= deadline:
             return r, best_bound, False
+        master.add_paths(paths + (extra_columns(master, d) if extra_columns is not None else []))
 
 
 def _add_worst_share_rows(master: PathMaster, worst_share: float) -> np.ndarray:
@@ -440,27 +481,39 @@ def solve_relaxation(
     worst_share: float = 0.1,
     gap_tol: float = 1e-6,
     stage1_share: float = 0.7,
+    stabilization: str = "none",
+    master_solver: str = "auto",
     verbose: bool = False,
 ) -> Relaxation:
     """The LP relaxation by column generation (module docstring).
+
+    ``stabilization`` (stage 1): ``"none"`` prices at the master's duals only,
+    ``"wentges"`` also at the smoothed duals, ``"steps"`` also along dual steps between
+    master solves, ``"auto"`` both (:mod:`pipeline.planning.dual_search`); the default
+    "none" because neither lowered the bound at full size in 300 s (docs/benchmarks.md).
+    ``master_solver`` (stage 1; stage 2 runs simplex): :meth:`PathMaster.use_solver`.
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial
     paths, no LP value and no bound (``bound = inf``, ``converged`` False)."""
     if tie_break not in TIE_BREAKS:
         raise InstanceError(f"tie_break={tie_break!r}; expected one of {TIE_BREAKS}", field="tie_break")
+    if stabilization not in STABILIZATIONS:
+        raise InstanceError(f"stabilization={stabilization!r}; expected one of {STABILIZATIONS}",
+                            field="stabilization")
     t0 = time.perf_counter()
     budget = float("inf") if time_limit_s is None else float(time_limit_s)
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
     master = PathMaster(cut, net, verbose=verbose)
+    master.use_solver(master_solver)
     initial = _initial_paths(cut, net, master)
     master.add_paths(initial)
     build_s = time.perf_counter() - t0
     history: list[dict[str, Any]] = []
     r, bound, converged = _column_generation(
         master, stage=1, deadline=t0 + stage1_share * budget, gap_tol=gap_tol, rc_tol=1e-9,
-        history=history, best_bound=float("inf"),
+        history=history, best_bound=float("inf"), stabilizer=Stabilizer(stabilization),
     )
     if r is None or r.x is None:
         # not one master solved within the time: no LP value and no bound, but a plan is
@@ -471,6 +524,7 @@ def solve_relaxation(
     stage2_value, stage2_conv = float("nan"), False
     x = r.x
     if tie_break != "none" and cut.servable().any():
+        master.use_solver("simplex")  # a vertex of the optimal face for the rounding
         _stage2_objective(master, t_star, tie_break, worst_share)
         r2, _, stage2_conv = _column_generation(
             master, stage=2, deadline=t0 + budget, gap_tol=gap_tol, rc_tol=1e-7, history=history, best_bound=bound,
