@@ -207,7 +207,7 @@ class RestrictedMILP:
         """Max t (``tie_break_cost`` None) or the tie-break with t ≥ ``t_min``, from the
         integer ``start`` (λ per path column) when given."""
         self._load(tie_break_cost, t_min)
-        self.h.setOptionValue("time_limit", float(max(time_limit_s, 1.0)))
+        highs.set_time_limit(self.h, max(time_limit_s, 1.0))  # the object may have run before
         if start is not None:  # only λ is given: HiGHS completes the continuous part by an LP
             idx = np.asarray(self.master.path_cols, dtype=np.int32)[: len(start)]
             self.h.setSolution(len(idx), idx, np.asarray(start, dtype=np.float64))
@@ -279,7 +279,7 @@ def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int
         h.changeColsBounds(len(cols), cols.astype(np.int32), lower, np.full(len(cols), highs._INF))
         h.changeColBounds(model.t_col, 0.0, highs._INF)
         h.changeColsCost(n, np.arange(n, dtype=np.int32), c1)
-        h.setOptionValue("time_limit", float(max(time_limit_s, 1.0)))
+        highs.set_time_limit(h, max(time_limit_s, 1.0))  # the master's object has run for minutes
         r = highs.run(h, is_mip=False)
         if not r.optimal or r.row_dual is None:
             return 0
