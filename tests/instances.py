@@ -31,6 +31,14 @@ def small(seed: int, **kw) -> Instance:
     return random_instance(**args)
 
 
+def late(inst: Instance, first_step: int) -> Instance:
+    """``inst`` with no vehicle before ``first_step`` (a bottleneck away from the start)."""
+    N = inst.N.copy()
+    N[:, :first_step] = 0.0
+    return Instance(T_mbps=inst.T_mbps, N=N, is_recharge=inst.is_recharge, links=inst.links,
+                    drones=inst.drones, battery_steps=inst.battery_steps, window_steps=inst.window_steps)
+
+
 def contract_violations(inst: Instance, plan: Plan, alloc: Allocation) -> list[str]:
     """The contract's plan and allocation rules, checked independently of the planner."""
     bad = []

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import RADIOS, small
+from instances import RADIOS, late, small
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs, relaxation
@@ -25,11 +25,6 @@ from pipeline.planning.start import start_sites
 MID = dict(n_areas=20, n_zones=12, n_sites=3, steps=20, drones=4, battery_steps=6, window_steps=4)
 
 
-def late(inst: Instance, first_step: int) -> Instance:
-    N = inst.N.copy()
-    N[:, :first_step] = 0.0
-    return Instance(T_mbps=inst.T_mbps, N=N, is_recharge=inst.is_recharge, links=inst.links,
-                    drones=inst.drones, battery_steps=inst.battery_steps, window_steps=inst.window_steps)
 
 
 def waves(seed: int) -> Instance:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import RADIOS, checker_problems, contract_violations, reference_objective, small
+from instances import RADIOS, checker_problems, contract_violations, late, reference_objective, small
 
 from pipeline.planning import optimized
 from pipeline.planning.exact import plan_exact
@@ -22,13 +22,6 @@ MID = dict(n_areas=20, n_zones=12, n_sites=3, steps=20, drones=4, battery_steps=
 def with_N(inst: Instance, N: np.ndarray) -> Instance:
     return Instance(T_mbps=inst.T_mbps, N=N, is_recharge=inst.is_recharge, links=inst.links,
                     drones=inst.drones, battery_steps=inst.battery_steps, window_steps=inst.window_steps)
-
-
-def late(inst: Instance, first_step: int) -> Instance:
-    """``inst`` with no vehicle before ``first_step``."""
-    N = inst.N.copy()
-    N[:, :first_step] = 0.0
-    return with_N(inst, N)
 
 
 def holes(inst: Instance) -> Instance:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import PAPER_LITERAL_T, checker_problems, contract_violations, small
+from instances import PAPER_LITERAL_T, checker_problems, contract_violations, late, small
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
@@ -29,12 +29,6 @@ def flow_lp_value(inst: Instance) -> float:
     return float(r.objective)
 
 
-def late(inst: Instance, first_step: int) -> Instance:
-    """``inst`` with no vehicle before ``first_step`` (a bottleneck away from the start)."""
-    N = inst.N.copy()
-    N[:, :first_step] = 0.0
-    return Instance(T_mbps=inst.T_mbps, N=N, is_recharge=inst.is_recharge, links=inst.links,
-                    drones=inst.drones, battery_steps=inst.battery_steps, window_steps=inst.window_steps)
 
 
 def holes(inst: Instance) -> Instance:
