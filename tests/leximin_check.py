@@ -67,17 +67,29 @@ def capacity_rows(var, K, Z):
     return G, np.ones(len(keys))
 
 
-def leximin_vector_lp(T, N, H, cover, servable, tol: float = 1e-7) -> list[float]:
-    """The leximin-optimal sorted μ̄ vector on fixed coverage ``cover`` (K, Z) by S_m LPs.
-
-    ``tol``: each earlier S_j* is kept up to ``tol``·max(1, |S_j*|)."""
-    M, pairs, var = mubar_rows(T, N, H, cover, servable)
+def _fixed_flight_rows(T, N, H, cover, servable):
+    """(M, G, g) of the allocation LP on fixed coverage: μ̄ = M s per servable pair and the
+    capacity rows G s ≤ g; or the sorted vector itself when it is trivial ([] with no
+    servable pair, all zeros with no share variable)."""
+    M, _, var = mubar_rows(T, N, H, cover, servable)
     n, nv = M.shape
     if n == 0:
         return []
     if nv == 0:
         return [0.0] * n
     G, g = capacity_rows(var, *cover.shape)
+    return M, G, g
+
+
+def leximin_vector_lp(T, N, H, cover, servable, tol: float = 1e-7) -> list[float]:
+    """The leximin-optimal sorted μ̄ vector on fixed coverage ``cover`` (K, Z) by S_m LPs.
+
+    ``tol``: each earlier S_j* is kept up to ``tol``·max(1, |S_j*|)."""
+    rows = _fixed_flight_rows(T, N, H, cover, servable)
+    if isinstance(rows, list):  # no pair, or no share variable: the vector is known
+        return rows
+    M, G, g = rows
+    n, nv = M.shape
     Ms = sp.csr_matrix(M)
     eye = sp.identity(n, format="csr")
     S_star: list[float] = []
@@ -143,13 +155,11 @@ def leximin_vector_filling(T, N, H, cover, servable, rtol: float = 1e-9) -> list
     free pair p is tested alone: max μ̄_p with the free pairs ≥ t* (fixed ones kept); p
     is fixed at t* when it cannot exceed t*·(1 + rtol).  Exact to the LPs' tolerance
     (1e-10), unlike the chain of S_m LPs whose kept sums drift."""
-    M, pairs, var = mubar_rows(T, N, H, cover, servable)
+    rows = _fixed_flight_rows(T, N, H, cover, servable)
+    if isinstance(rows, list):  # no pair, or no share variable: the vector is known
+        return rows
+    M, G, g = rows
     n, nv = M.shape
-    if n == 0:
-        return []
-    if nv == 0:
-        return [0.0] * n
-    G, g = capacity_rows(var, *cover.shape)
     opts = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
     value = np.full(n, np.nan)
     while np.isnan(value).any():
