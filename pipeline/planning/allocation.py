@@ -26,6 +26,7 @@ area without vehicles serves nobody), for areas that enter the objective.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -120,6 +121,11 @@ def allocate_spectrum(
     shape does not match the instance and :class:`SolverError` when HiGHS fails.
     """
     K, Z = instance.steps, instance.n_zones
+    deadline = None if time_limit_s is None else time.perf_counter() + float(time_limit_s)
+
+    def remaining() -> float | None:  # every stage gets the time left of ``time_limit_s``
+        return None if deadline is None else max(deadline - time.perf_counter(), 0.01)
+
     if plan.steps != K:
         raise InstanceError(f"plan has {plan.steps} steps, instance K = {K}", field="plan.action")
     if plan.action.size and (plan.zone.min() < 0 or plan.zone.max() >= Z):
@@ -136,7 +142,7 @@ def allocate_spectrum(
     if known_max_min is None or not lexicographic or not len(model.s_a):
         r1 = highs.solve(
             model.c, model.A, model.row_lo, model.row_hi, model.col_lo, model.col_hi,
-            solver=solver, time_limit_s=time_limit_s, run_crossover=crossover,
+            solver=solver, time_limit_s=remaining(), run_crossover=crossover,
         )
         if r1.x is None:
             raise SolverError(f"allocation LP: {r1.status}", field="allocation")
@@ -145,9 +151,10 @@ def allocate_spectrum(
         if r1.row_dual is not None and model.servable_pairs:
             srv_a, srv_k = np.nonzero(instance.servable())
             w[srv_a, srv_k] = np.abs(model.row_block(r1.row_dual, ROW_MAXMIN))
-        x, status, algorithm = r1.x, r1.status, r1.algorithm
+        x, status, algorithm, stage1_status = r1.x, r1.status, r1.algorithm, r1.status
     else:
         seconds, t_star, x, status, algorithm = 0.0, float(known_max_min), None, "not run", solver
+        stage1_status = "given"
     x_min_star = float("nan")
     if fair_totals == "auto":
         fair_totals = len(model.s_a) <= FAIR_TOTALS_MAX_SHARES
@@ -173,23 +180,21 @@ def allocate_spectrum(
             col_hi = np.r_[col_hi, np.inf]
             c_fair = np.zeros(n + 1)
             c_fair[n] = 1.0
-            remaining = None if time_limit_s is None else max(1.0, time_limit_s - seconds)
             rf = highs.solve(c_fair, A, row_lo, row_hi, col_lo, col_hi,
-                             solver=solver, time_limit_s=remaining, run_crossover=crossover)
+                             solver=solver, time_limit_s=remaining(), run_crossover=crossover)
             seconds += rf.solve_seconds
-            if rf.x is not None:
+            if rf.x is not None and rf.status == "Optimal":  # a truncated stage keeps stage 1's shares
                 x_min_star = float(rf.x[n])
                 col_lo[n] = max(0.0, x_min_star - tolerance * abs(x_min_star))
                 x, status, algorithm = rf.x[:n], rf.status, rf.algorithm
         c2 = np.zeros(A.shape[1])
         c2[lo:hi] = model.s_T
-        remaining = None if time_limit_s is None else max(1.0, time_limit_s - seconds)
         r2 = highs.solve(
             c2, A, row_lo, row_hi, col_lo, col_hi,
-            solver=solver, time_limit_s=remaining, run_crossover=crossover,
+            solver=solver, time_limit_s=remaining(), run_crossover=crossover,
         )
         seconds += r2.solve_seconds
-        if r2.x is not None:
+        if r2.x is not None and (r2.status == "Optimal" or x is None):
             x, status = r2.x[:n], r2.status
             algorithm = r2.algorithm
     if x is None:
@@ -205,5 +210,5 @@ def allocate_spectrum(
         status=status,
         stage1_objective=t_star,
         info={"algorithm": algorithm, "window_duals": w, "min_area_total_mbps": x_min_star,
-              "fair_totals": bool(fair_totals)},
+              "fair_totals": bool(fair_totals), "stage1_status": stage1_status},
     )

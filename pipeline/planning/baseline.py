@@ -281,7 +281,8 @@ def plan_baseline(
     t0 = time.perf_counter()
     flights = baseline_flights(instance, stagger=stagger)
     flights_s = time.perf_counter() - t0
-    alloc = final_allocation(instance, flights.plan, objective, time_limit_s=time_limit_s)
+    left = None if time_limit_s is None else max(time_limit_s - flights_s, 0.01)  # the limit covers the flights
+    alloc = final_allocation(instance, flights.plan, objective, time_limit_s=left)
     return PlanResult(
         plan=flights.plan,
         allocation=alloc.allocation,

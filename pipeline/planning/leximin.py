@@ -114,7 +114,8 @@ class LeximinRun:
     ``complete``: every servable pair fixed; ``floor``: the last level value (the pairs
     still free are kept at least there); ``fixed_value``: each pair's level value (NaN:
     still free); ``level1_duals``: the first level LP's duals of the max-min rows
-    (eq. 10's, one per servable pair, Σ = 1)."""
+    (eq. 10's, one per servable pair, Σ = 1); ``first_lp_seconds``: the first level LP's
+    solve time (warm levels; what an allocation of these flights needs at least)."""
 
     x: np.ndarray | None
     levels: list[dict] = field(default_factory=list)
@@ -125,6 +126,7 @@ class LeximinRun:
     floor: float = 0.0
     fixed_value: np.ndarray | None = None
     level1_duals: np.ndarray | None = None
+    first_lp_seconds: float = float("nan")
 
 
 class _Levels:
@@ -491,12 +493,14 @@ def _warm_tie_break(wm: _WarmModel, floor: float, time_limit_s: float | None) ->
 
 def leximin_shares_warm(
     model: AllocationLp, *, time_limit_s: float | None = None, max_levels: int | None = None,
+    tie_break: bool = True,
 ) -> LeximinRun:
     """Progressive filling by warm-started dual simplex: each LP fixes the pairs its duals
     prove blocked (:func:`_warm_blocked`), the next LP starts from its basis; LPs at the
     same value make one level.  Same result as :func:`leximin_shares` (to the tolerances);
     the level values are exact on these flights (each LP is solved to optimality: value =
-    bound).  Returns a :class:`LeximinRun` (``rule`` ``"dual-warm"``)."""
+    bound).  ``tie_break=False``: no total-throughput LP at the end (the levels alone, e.g.
+    to compare flights).  Returns a :class:`LeximinRun` (``rule`` ``"dual-warm"``)."""
     t0 = time.perf_counter()
 
     def left() -> float | None:
@@ -516,12 +520,15 @@ def leximin_shares_warm(
         if budget is not None and x_last is not None and budget - reserve < 0.05 * reserve:
             status = "time limit: levels left"
             break
-        r = wm.solve(None if budget is None or x_last is None else budget - reserve)
+        # the first (cold) LP gets all the time there is (a truncated one returns no
+        # shares: the caller falls back); later ones keep the tie-break's time back
+        r = wm.solve(budget if budget is None or x_last is None else budget - reserve)
         if r.x is None or r.status != "Optimal" or r.row_dual is None:
             status = "time limit: levels left" if x_last is not None else f"first level LP: {r.status}"
             break
         if x_last is None:  # the tie-break's time, kept back: the first (cold) LP's
             reserve = r.solve_seconds
+            run.first_lp_seconds = r.solve_seconds
         x_last, status = r.x, r.status
         t_star = max(float(r.x[model.t_col]), 0.0)
         if run.level1_duals is None:
@@ -543,9 +550,10 @@ def leximin_shares_warm(
                                "pairs": int(len(blocked)), "rule": "dual-warm", "lps": 1, "seconds": 0.0})
         floor = min(t_star, free_min)
     run.complete = bool(wm.fixed.all())
-    if x_last is not None:
+    if x_last is not None and tie_break:
         tb = _warm_tie_break(wm, floor, left())
-        if tb is None and (left() or 1.0) > 0:  # a cold interior-point tie-break, as leximin_shares'
+        lt = left()
+        if tb is None and (lt is None or lt > max(1.0, reserve)):  # a cold interior-point tie-break
             cold = _Levels(model)
             cold.fix(np.flatnonzero(wm.fixed), 0.0)
             cold.value[:] = wm.value

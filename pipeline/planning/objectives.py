@@ -37,7 +37,7 @@ from pipeline.planning.allocation import AllocationResult, allocate_spectrum, mi
 from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, plan_capacity
 from pipeline.planning.alpha_fair import allocate_alpha_fair, alpha_utility
 from pipeline.planning.instance import Allocation, Instance, Plan
-from pipeline.planning.leximin import leximin_shares, leximin_shares_warm
+from pipeline.planning.leximin import LeximinRun, leximin_shares, leximin_shares_warm
 
 #: the objective names (contract 2: ``parameters.objective``), the default first
 OBJECTIVES = ("leximin", "paper", "alpha-fair")
@@ -106,6 +106,14 @@ def _allocate_paper(instance: Instance, plan: Plan, time_limit_s: float | None) 
     except SolverError:
         model = build_allocation_lp(instance, plan_capacity(instance, plan))
         return _result(instance, model.equal_split(), model, "paper", t0, "time limit: equal split")
+    if res.info.get("stage1_status") != "Optimal":  # a truncated eq. (10) LP certifies nothing
+        model = build_allocation_lp(instance, plan_capacity(instance, plan))
+        split = _result(instance, model.equal_split(), model, "paper", t0, "time limit: equal split")
+        if split.objective >= res.objective:
+            return split
+        res.objective_name, res.objective_value = "paper", res.objective
+        res.status = f"eq. (10) LP: {res.info.get('stage1_status')} (its shares beat the equal split)"
+        return res
     res.objective_name = "paper"
     res.objective_value = res.objective
     res.levels = [{"level": 1, "value": float(res.stage1_objective), "bound": float(res.stage1_objective),
@@ -120,12 +128,9 @@ def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None
     interior-point LP per level (:func:`~pipeline.planning.leximin.leximin_shares`)."""
     t0 = time.perf_counter()
     model = build_allocation_lp(instance, plan_capacity(instance, plan))
-    left = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - t0), 0.01)
-    run = (leximin_shares_warm if method == "warm" else leximin_shares)(model, time_limit_s=left)
+    run = (leximin_shares_warm if method == "warm" else leximin_shares)(model, time_limit_s=_left(time_limit_s, t0))
     if run.x is None:
-        res = _result(instance, model.equal_split(), model, "leximin", t0, "time limit: equal split")
-        res.levels = run.levels
-        return res
+        return _leximin_fallback(instance, plan, model, run, time_limit_s, t0)
     status = "Optimal" if run.complete else f"levels: {run.status}"
     res = _result(instance, model.shares(run.x), model, "leximin", t0, status)
     w = np.zeros((instance.n_areas, instance.steps))
@@ -135,6 +140,41 @@ def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None
     res.stage1_objective = float(run.levels[0]["value"]) if run.levels else res.objective
     res.info.update({"algorithm": f"{method}-levels", "lps": run.lps, "complete": run.complete,
                      "floor": run.floor, "window_duals": w})
+    return res
+
+
+def _left(time_limit_s: float | None, t0: float) -> float | None:
+    """Seconds left of ``time_limit_s`` since ``t0`` (None: no limit; at least 0.01)."""
+    return None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - t0), 0.01)
+
+
+#: the paper's allocation is tried after a failed first leximin level only with this much time left
+FALLBACK_MIN_S = 1.0
+
+
+def _leximin_fallback(instance: Instance, plan: Plan, model: AllocationLp, run: LeximinRun,
+                      time_limit_s: float | None, t0: float) -> AllocationResult:
+    """No leximin level finished (time limit, or numerical trouble): the paper's eq. (10)
+    allocation alone (one LP, with the time left, when at least :data:`FALLBACK_MIN_S`
+    is), else the equal split of each covered (k,z)'s capacity.  Both are eqs. (6)-(7)
+    feasible; ``levels`` holds what is certified (the zero level of structural zeros,
+    eq. (10)'s value when the paper's LP finished)."""
+    left = _left(time_limit_s, t0)
+    if left is None or left >= FALLBACK_MIN_S:
+        try:
+            paper = allocate_spectrum(instance, plan, lexicographic=False, time_limit_s=left)
+        except SolverError:
+            paper = None
+        if paper is not None and paper.status == "Optimal":
+            res = _result(instance, paper.allocation, model, "leximin", t0,
+                          f"first leximin level not solved ({run.status}): the paper's eq. (10) allocation")
+            res.levels = [{"level": 1, "value": float(paper.stage1_objective),
+                           "bound": float(paper.stage1_objective), "pairs": None, "rule": "paper fallback"}]
+            res.info["algorithm"] = "paper-fallback"
+            return res
+    res = _result(instance, model.equal_split(), model, "leximin", t0,
+                  f"first leximin level not solved ({run.status}): time limit: equal split")
+    res.levels = [lv for lv in run.levels if lv.get("rule") == "no share in the window"]
     return res
 
 

@@ -68,7 +68,8 @@ def plan_stay(instance: Instance, *, objective: Any = None, time_limit_s: float 
     ends with (:func:`~pipeline.planning.exact.final_allocation`)."""
     t0 = time.perf_counter()
     plan = stay_plan(instance)
-    alloc = final_allocation(instance, plan, objective, time_limit_s=time_limit_s)
+    left = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - t0), 0.01)
+    alloc = final_allocation(instance, plan, objective, time_limit_s=left)
     return PlanResult(
         plan=plan,
         allocation=alloc.allocation,
