@@ -4,8 +4,10 @@ kept move feasible, within the exact optimum)."""
 
 from __future__ import annotations
 
+import itertools
 import time
 
+import leximin_check as lc
 import numpy as np
 import pytest
 from instances import checker_problems, reference_objective, small
@@ -18,8 +20,11 @@ from pipeline.planning.local_search import (
     Score,
     better,
     cover_of,
+    lex_better,
+    lex_prefix,
     local_search,
     repair_cover,
+    reroute,
     structural_zeros,
 )
 from pipeline.planning.network import FlightNetwork, build_network, plan_arcs
@@ -179,3 +184,56 @@ def test_optimized_is_never_below_its_candidates(seed):
     values = [v for k, v in row.items() if k not in ("stage", "chosen")]
     assert any(k.startswith("paper rounding") for k in row)
     assert res.objective >= max(values) * (1 - 1e-6) - 1e-9
+
+
+def test_lex_prefix_and_lex_better_by_hand():
+    levels = [{"value": 0.0, "pairs": 1}, {"value": 2.0, "pairs": 2}, {"value": 3.0, "pairs": 1}]
+    np.testing.assert_array_equal(lex_prefix(levels), [0.0, 2.0, 2.0, 3.0])
+    assert lex_better(np.array([1.0, 2.0, 5.0]), np.array([1.0, 2.0, 4.0]))
+    assert not lex_better(np.array([1.0, 2.0, 4.0]), np.array([1.0, 2.0, 5.0]))
+    assert lex_better(np.array([1.0, 3.0]), np.array([1.0, 2.0, 9.0]))  # rank 1 decides
+    assert not lex_better(np.array([1.0, 2.0]), np.array([1.0, 2.0, 9.0]))  # equal where both certify
+    # a tie on eq. (10) is broken by the leximin prefixes, whatever the scalar secondary says
+    a = Score(zeros=0, t=1.0, second=0.0, lex=np.array([1.0, 3.0]))
+    b = Score(zeros=0, t=1.0, second=9.0, lex=np.array([1.0, 2.0]))
+    assert better(a, b) and not better(b, a)
+
+
+def test_leximin_secondary_breaks_a_tie_only_where_the_leximin_vector_is_higher():
+    """Among flights tied on eq. (10), ``better`` under the ``leximin`` secondary prefers
+    one only when its leximin-optimal μ̄ vector on those flights (tests/leximin_check.py's
+    progressive filling, independent of the planner) is higher in the leximin order."""
+    inst = small(0, n_areas=8, n_zones=6, steps=10, drones=3, battery_steps=5)
+    cut, net, first = setup(inst)
+    rng = np.random.default_rng(0)
+    plans = [first, grounded(net, cut)]
+    for base in (first, plans[1]):
+        for d in range(cut.drones):
+            for _ in range(3):
+                trial = base.copy()
+                trial[d] = reroute(net, trial, d, rng.random((cut.steps, cut.n_zones)))
+                plans.append(trial)
+    scorer = PlanScorer(cut, net, secondary="leximin")
+    scores = [scorer.score(p) for p in plans]
+    srv = cut.servable()
+    exact: dict[int, np.ndarray] = {}
+
+    def vector(i: int) -> np.ndarray:
+        if i not in exact:
+            exact[i] = np.asarray(lc.leximin_vector_filling(cut.T_mbps, cut.N, cut.window_steps,
+                                                       cover_of(net, plans[i]), srv, rtol=1e-7))
+        return exact[i]
+
+    decided = 0
+    for i, j in itertools.combinations(range(len(plans)), 2):
+        if not (scores[i].ties(scores[j]) and scores[i].t > 0):
+            continue
+        scorer.second(scores[i])
+        scorer.second(scores[j])
+        for x, y in ((i, j), (j, i)):
+            if better(scores[x], scores[y]):
+                decided += 1
+                vx, vy = vector(x), vector(y)
+                diff = np.abs(vx - vy) > 1e-6 * np.maximum(np.maximum(np.abs(vx), np.abs(vy)), 1e-12)
+                assert diff.any() and vx[int(np.argmax(diff))] > vy[int(np.argmax(diff))]
+    assert decided > 0  # the instance has ties the leximin levels tell apart

@@ -9,9 +9,13 @@ network (:mod:`pipeline.planning.network`): any such array is a feasible plan
   pairs no covered zone can serve within their window (structural zeros: μ̄(a,k) = 0
   whatever the shares, so eq. (10) = 0), fewer first; (2) eq. (10), the max-min μ̄ of
   the allocation LP on the flights (eqs. 6-10, :func:`~pipeline.planning.allocation_lp.build_allocation_lp`);
-  (3) on a tie, the build's next criterion: ``"worst-share"`` (leximin): the mean μ̄ of
-  the worst 10 % of the servable pairs with t kept at its value (Ogryczak's LP, the
-  leximin order's next levels in one LP), ``"throughput"``: Σ T(a,z)·s(a,k,z).
+  (3) on a tie, the build's next criterion: ``"leximin"``: the first
+  :data:`LEX_LEVELS` leximin levels of each plan (warm progressive filling,
+  :func:`~pipeline.planning.leximin.leximin_shares_warm`), compared in the leximin order
+  over the ranks both certify (a tie is broken only where the leximin vector is higher);
+  ``"worst-share"``: the mean μ̄ of the worst 10 % of the servable pairs with t kept at
+  its value (Ogryczak's LP, a proxy of the next levels in one LP); ``"throughput"``
+  (``paper``): Σ T(a,z)·s(a,k,z).
 * **Covering repair** (:func:`repair_cover`): while some pair is a structural zero,
   re-route one UAV at a time (the others fixed) on the longest path whose cover arcs are
   worth the zero pairs (given the others) they would serve; a move is kept when the
@@ -43,13 +47,17 @@ from pipeline.planning.allocation_lp import build_allocation_lp
 from pipeline.planning.flow_model import ROW_MAXMIN
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, normalise_weights, path_cover
+from pipeline.planning.leximin import leximin_shares_warm
 from pipeline.planning.network import FlightNetwork
 
 #: relative tolerance of "better" on eq. (10) and on the secondary criterion
 REL_TOL = 1e-6
 #: the share of servable pairs whose mean μ̄ is the ``worst-share`` criterion (as in relaxation)
 WORST_SHARE = 0.1
-SECONDARY = ("none", "worst-share", "throughput")
+SECONDARY = ("none", "worst-share", "throughput", "leximin")
+#: ``leximin`` secondary: the leximin levels of each plan computed to compare ties (the
+#: first is eq. (10) itself, so 2 tell tied plans apart; more cost a warm LP each)
+LEX_LEVELS = 3
 
 
 # ---------------------------------------------------------------------------------------
@@ -95,6 +103,7 @@ class Score:
     mubar: np.ndarray | None = field(default=None, repr=False)
     seconds: float = 0.0
     lp: object = field(default=None, repr=False)  # the allocation LP, kept for a later secondary
+    lex: np.ndarray | None = field(default=None, repr=False)  # ``leximin``: the certified sorted μ̄ prefix
 
     def ties(self, other: Score) -> bool:
         """Same structural zeros and eq. (10) equal within :data:`REL_TOL`."""
@@ -103,15 +112,42 @@ class Score:
 
 def better(a: Score, b: Score) -> bool:
     """``a`` strictly better than ``b``: fewer zeros, else eq. (10) higher by more than
-    :data:`REL_TOL`, else (eq. (10) tied within it) a higher secondary criterion."""
+    :data:`REL_TOL`, else (eq. (10) tied within it) a higher secondary criterion; for
+    ``leximin`` the certified leximin prefixes (:func:`lex_better`: a tie is broken only
+    where the leximin vector itself is higher)."""
     if a.zeros != b.zeros:
         return a.zeros < b.zeros
     tol = REL_TOL * max(abs(a.t), abs(b.t), 1e-12)
     if a.t > b.t + tol:
         return True
-    if a.t < b.t - tol or not (np.isfinite(a.second) and np.isfinite(b.second)):
+    if a.t < b.t - tol:
+        return False
+    if a.lex is not None and b.lex is not None:
+        return lex_better(a.lex, b.lex)
+    if not (np.isfinite(a.second) and np.isfinite(b.second)):
         return False
     return a.second > b.second + REL_TOL * max(abs(a.second), abs(b.second), 1e-12)
+
+
+def lex_better(x: np.ndarray, y: np.ndarray) -> bool:
+    """Sorted ``x`` above sorted ``y`` in the leximin order over their common length: at the
+    first rank where they differ by more than :data:`REL_TOL` (relative), x is higher.
+    Equal over the common length: not better (what lies beyond is not certified)."""
+    n = min(len(x), len(y))
+    xs, ys = x[:n], y[:n]
+    diff = np.abs(xs - ys) > REL_TOL * np.maximum(np.maximum(np.abs(xs), np.abs(ys)), 1e-12)
+    if not diff.any():
+        return False
+    i = int(np.argmax(diff))
+    return bool(xs[i] > ys[i])
+
+
+def lex_prefix(levels: list[dict]) -> np.ndarray:
+    """The sorted μ̄ prefix that leximin ``levels`` certify: each level's value once per
+    pair fixed at it (every pair of a complete level; a level cut short by the time
+    limit certifies the pairs it fixed)."""
+    parts = [np.full(int(lv["pairs"] or 0), float(lv["value"])) for lv in levels]
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 class PlanScorer:
@@ -126,6 +162,7 @@ class PlanScorer:
         self.srv = inst.servable()
         self.evaluations = 0
         self.lp_seconds = 0.0
+        self.max_lp_seconds = 0.0  # the longest eq. (10) evaluation: what one allocation LP costs here
         self._cache: dict[bytes, Score] = {}  # scores by flights: a candidate met twice costs nothing
 
     def zeros(self, arcs: np.ndarray) -> int:
@@ -174,6 +211,7 @@ class PlanScorer:
         sc = Score(zeros=zeros, t=t, w=w, mubar=lp.pair_mubar(r.x), lp=lp)
         sc.seconds = time.perf_counter() - t0
         self.lp_seconds += sc.seconds
+        self.max_lp_seconds = max(self.max_lp_seconds, sc.seconds)
         return sc
 
     def second(self, sc: Score, *, time_limit_s: float | None = None) -> None:
@@ -182,8 +220,14 @@ class PlanScorer:
             return
         t0 = time.perf_counter()
         lp = sc.lp
-        solver, kw = self._solver(lp)
-        self._second_lp(lp, sc, solver, kw, time_limit_s)
+        if self.secondary == "leximin":
+            run = leximin_shares_warm(lp, time_limit_s=time_limit_s, max_levels=LEX_LEVELS,  # type: ignore[arg-type]
+                                      tie_break=False)
+            sc.lex = lex_prefix(run.levels)
+            sc.second = float(sc.lex.mean()) if len(sc.lex) else float("nan")
+        else:
+            solver, kw = self._solver(lp)
+            self._second_lp(lp, sc, solver, kw, time_limit_s)
         self.evaluations += 1
         self.lp_seconds += time.perf_counter() - t0
 
@@ -363,8 +407,8 @@ def _try(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float) ->
     sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()))
     ok = better(sc, best)
     if not ok and sc.ties(best) and scorer.secondary != "none":
-        scorer.second(best)
-        scorer.second(sc)
+        scorer.second(best, time_limit_s=max(1.0, deadline - time.perf_counter()))
+        scorer.second(sc, time_limit_s=max(1.0, deadline - time.perf_counter()))
         ok = better(sc, best)
     return sc, ok
 

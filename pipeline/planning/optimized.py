@@ -71,6 +71,11 @@ from pipeline.planning.start import start_sites
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
+#: the allocation stage's need in allocation LPs of the final flights, its fixed overhead
+#: (seconds) and the most of the budget ever held back for it (:meth:`_State.need_allocation`)
+ALLOC_LPS = 4.0
+ALLOC_OVERHEAD_S = 5.0
+ALLOC_MAX_SHARE = 0.5
 #: two LPs' eq. (10) values this close (relative) are equal: the master and the allocation
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
 LP_SAME = 1e-5
@@ -92,6 +97,16 @@ class _State:
 
     def total_left(self) -> float:
         return self.t0 + self.budget - time.perf_counter()
+
+    def need_allocation(self, lp_seconds: float) -> None:
+        """Hold back at least what the allocation stage is measured to need: one
+        allocation LP of these flights takes ``lp_seconds`` (the scorer's longest eq. (10)
+        LP, measured in this run), the allocation solves :data:`ALLOC_LPS` of them (its
+        first level cold, the tie-break, the build) plus :data:`ALLOC_OVERHEAD_S`; never
+        more than :data:`ALLOC_MAX_SHARE` of the budget (beyond that the allocation's own
+        fallbacks keep the limit: the levels so far, the paper's LP, the equal split)."""
+        need = ALLOC_LPS * max(float(lp_seconds), 0.0) + ALLOC_OVERHEAD_S
+        self.reserve = max(self.reserve, min(need, ALLOC_MAX_SHARE * self.budget))
 
     def mark(self, name: str, since: float) -> float:
         now = time.perf_counter()
@@ -392,13 +407,13 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
     fewer structural zeros, then eq. (10), then the build's next criterion); ties: the
     earlier one.  Each candidate costs one allocation LP (the city: ~16 s)."""
     t = time.perf_counter()
-    best_i, best = 0, scorer.score(cands[0][0])
+    best_i, best = 0, scorer.score(cands[0][0], time_limit_s=max(1.0, st.left()))
     row: dict[str, Any] = {"stage": "candidates", cands[0][1]: best.t}
     for i in range(1, len(cands)):
-        sc = scorer.score(cands[i][0])
+        sc = scorer.score(cands[i][0], time_limit_s=max(1.0, st.left()))
         if sc.ties(best):
-            scorer.second(best)
-            scorer.second(sc)
+            scorer.second(best, time_limit_s=max(1.0, st.left()))
+            scorer.second(sc, time_limit_s=max(1.0, st.left()))
         row[cands[i][1]] = sc.t
         if better(sc, best):
             best_i, best = i, sc
@@ -459,7 +474,13 @@ def plan_optimized(
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
     st = _State(t0=t0, budget=budget, reserve=alloc_share * budget)
-    tie_break = "worst-share" if getattr(objective, "name", None) == "leximin" else "throughput"
+    # the flights are searched alike for every objective (eq. 10, then the throughput
+    # tie-break of the column generation's stage 2 and of the MILP), so that a leximin run
+    # has the paper run's candidates; only the scorer's next criterion differs: leximin
+    # breaks ties by the leximin vector itself (issue 18: the leximin plan must dominate
+    # the paper-objective plan; measured on SF, a worst-share search lost at rank 0)
+    tie_break = "throughput"
+    secondary = "leximin" if getattr(objective, "name", None) == "leximin" else "throughput"
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
     master = PathMaster(cut, net, verbose=verbose)
@@ -469,12 +490,13 @@ def plan_optimized(
     first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
     st.mark("build", t0)
     r: Any = None
-    scorer = PlanScorer(cut, net, secondary=tie_break, threads=threads)
+    scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
     if cut.servable().any():
         r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break)
         lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
         t = time.perf_counter()
-        first_t = scorer.score(first).t
+        first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
+        st.need_allocation(scorer.max_lp_seconds)
         st.mark("candidates", t)
         arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                           tie_break=tie_break if r is not None else "none",
@@ -489,6 +511,7 @@ def plan_optimized(
         # on late-wave instances the MILP's plan left a servable pair at 0), then the
         # covering repair and the local search improve the best
         arcs, how, start = _best_candidate(scorer, _candidates(master, r, arcs, how, first), st)
+        st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st)
     elif arcs is None:
         arcs, how = _fallback_plan(master, r, first)
