@@ -71,10 +71,13 @@ from pipeline.planning.start import start_sites
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
-#: the allocation stage's need in allocation LPs of the final flights, its fixed overhead
+#: the allocation stage's need in allocation LPs of the final flights (measured on the
+#: default city at load 4-5: 52 s for two leximin levels against 47 s per scorer LP; at 4
+#: the reserve took the candidates' time and the paper rounding's LP was cut), its fixed overhead
 #: (seconds) and the most of the budget ever held back for it (:meth:`_State.need_allocation`)
-ALLOC_LPS = 4.0
-ALLOC_OVERHEAD_S = 5.0
+ALLOC_LPS = 2.0
+ALLOC_OVERHEAD_S = 0.5
+ALLOC_OVERHEAD_SHARE = 0.01  # building the LPs and the tables: ~5 s at full size
 ALLOC_MAX_SHARE = 0.5
 #: two LPs' eq. (10) values this close (relative) are equal: the master and the allocation
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
@@ -102,10 +105,11 @@ class _State:
         """Hold back at least what the allocation stage is measured to need: one
         allocation LP of these flights takes ``lp_seconds`` (the scorer's longest eq. (10)
         LP, measured in this run), the allocation solves :data:`ALLOC_LPS` of them (its
-        first level cold, the tie-break, the build) plus :data:`ALLOC_OVERHEAD_S`; never
+        first level cold, the tie-break, the build) plus :data:`ALLOC_OVERHEAD_S` and
+        :data:`ALLOC_OVERHEAD_SHARE` of the budget; never
         more than :data:`ALLOC_MAX_SHARE` of the budget (beyond that the allocation's own
         fallbacks keep the limit: the levels so far, the paper's LP, the equal split)."""
-        need = ALLOC_LPS * max(float(lp_seconds), 0.0) + ALLOC_OVERHEAD_S
+        need = ALLOC_LPS * max(float(lp_seconds), 0.0) + ALLOC_OVERHEAD_S + ALLOC_OVERHEAD_SHARE * self.budget
         self.reserve = max(self.reserve, min(need, ALLOC_MAX_SHARE * self.budget))
 
     def mark(self, name: str, since: float) -> float:
