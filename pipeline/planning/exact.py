@@ -73,7 +73,10 @@ def plan_exact(
     if formulation not in ("flow", "paper"):
         raise InstanceError(f"formulation={formulation!r}; expected 'flow' or 'paper'", field="formulation")
     t0 = time.perf_counter()
-    if formulation == "flow" and getattr(objective, "name", None) == "leximin":
+    # leximin over no servable pair is the empty vector: every plan is optimal, and the
+    # ordered MILPs have no level to solve (they end with no plan): the eq.-(10) MILP below
+    # (t = 0) gives a plan and its bound 0
+    if formulation == "flow" and getattr(objective, "name", None) == "leximin" and instance.servable().any():
         return _plan_exact_leximin(instance, objective, time_limit_s=time_limit_s, mip_gap=mip_gap, t0=t0)
     if formulation == "paper":
         plan, status, ub, secs, size = _solve_paper(
@@ -136,7 +139,8 @@ def _plan_exact_leximin(instance: Instance, objective: Any, *, time_limit_s: flo
     plan = decompose_flow(run.model.network, run.model.block(run.x, "arc"), instance.drones)
     alloc = final_allocation(instance, plan, objective)
     value = alloc.objective
-    ub = max(float(run.levels[0]["bound"]), value) if run.levels else float("inf")
+    ub = max(float(run.levels[0]["bound"]), value) if run.levels else float("nan")
+    reason = "" if run.levels else f"the time limit ended before leximin level 1 was certified ({run.status})"
     gap = relative_gap(value, ub)
     status = "Optimal" if run.complete else f"levels: {run.status}"
     return PlanResult(
@@ -145,7 +149,7 @@ def _plan_exact_leximin(instance: Instance, objective: Any, *, time_limit_s: flo
         proven_optimal=run.complete and gap <= 1e-6, total_throughput_mbps=alloc.total_throughput_mbps,
         report={"method": "exact-leximin-ordered-milp", "size": run.model.size, "milps": run.milps,
                 "milp_seconds": run.seconds},
-        levels=run.levels, objective_name="leximin", objective_value=value,
+        levels=run.levels, objective_name="leximin", objective_value=value, bound_reason=reason,
     )
 
 
