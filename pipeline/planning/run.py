@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.errors import InstanceError
+from pipeline.errors import InstanceError, SolverError
 from pipeline.planning.instance import Allocation, Instance, Plan
 from pipeline.planning.objectives import Objective
 from pipeline.planning.result import PlanResult
@@ -72,6 +72,28 @@ PLANNERS: dict[str, Callable[..., PlanResult]] = {
 STRATEGIES = tuple(PLANNERS)
 #: the strategies a build runs when its settings name none
 DEFAULT_STRATEGIES = ("optimized", "relaxed", "baseline", "stay")
+
+
+def _plan_or_fallback(instance: Instance, name: str, objective: Objective, time_limit_s: float) -> PlanResult:
+    """The strategy's result; when its solver ends without any plan (a MILP stopped by the
+    time limit before its first incumbent: :class:`SolverError`), the ``stay`` plan
+    instead (feasible by construction), its status and ``bound_reason`` saying so, so that
+    minutes of planning never end in a crash that loses the build.  Bad input
+    (:class:`InstanceError`) still raises."""
+    t0 = time.perf_counter()
+    try:
+        return PLANNERS[name](instance, objective=objective, time_limit_s=time_limit_s)
+    except SolverError as exc:
+        from pipeline.planning.stay import plan_stay
+
+        log.warning("strategy %s found no plan (%s): reporting the stay plan instead", name, exc)
+        left = max(time_limit_s - (time.perf_counter() - t0), 10.0)
+        res = plan_stay(instance, objective=objective, time_limit_s=left)
+        res.status = f"no plan: {exc}"
+        res.solve_seconds = time.perf_counter() - t0
+        res.bound_reason = f"{name} found no plan within its limit ({exc}): the stay plan is reported instead"
+        res.report["fallback"] = {"strategy": name, "error": str(exc), "plan": "stay"}
+        return res
 
 
 def check_strategy(name: str) -> None:
@@ -132,7 +154,7 @@ def run_strategy(
     check_strategy(name)
     objective = Objective() if objective is None else objective
     t0 = time.perf_counter()
-    res = PLANNERS[name](instance, objective=objective, time_limit_s=time_limit_s)
+    res = _plan_or_fallback(instance, name, objective, time_limit_s)
     res = _through_the_objective(instance, res, objective, time_limit_s - (time.perf_counter() - t0))
     extra: dict[str, float] = {"solve_seconds": float(res.solve_seconds)}
     report: dict[str, Any] = {"status": res.status, **res.report}
