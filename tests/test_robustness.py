@@ -126,3 +126,23 @@ def test_exact_stopped_before_any_plan_reports_the_stay_plan() -> None:
         assert out.report["status"].startswith("no plan")
     elif "upper_bound" not in out.extra:
         assert "leximin level 1" in out.report["bound_reason"]
+
+
+def test_relaxed_repairs_a_rounding_that_leaves_pairs_unservable() -> None:
+    """H = 1 (every step with vehicles must be covered) with one UAV at each of two sites,
+    B = 4: the paper's highest-variable rule has both UAVs recharge at steps 4 and 9, so
+    no zone is covered there and eq. (10) is 0 although the LP's value is 1.92; the
+    covering repair re-times one UAV's recharges.  The result is at most the exact
+    optimum, 1.069923 (``plan_exact(..., objective=Objective("paper"))``, proven to 1e-7;
+    too slow to re-solve here)."""
+    from pipeline.planning.relaxed import plan_relaxed
+
+    inst = small(6, window_steps=1)
+    res = plan_relaxed(inst, objective=Objective("paper"), time_limit_s=10)
+    cover = res.report["cover_repair"]
+    assert cover["zeros_before"] > 0 and cover["zeros_after"] == 0 and cover["moves"] >= 1
+    assert res.report["rounding_repairs"] >= cover["moves"]
+    steps_covered = (res.plan.action == 0).any(axis=0)
+    assert steps_covered.all()
+    assert 0 < res.objective <= 1.069923
+    assert checker_problems(inst, res.plan, res.allocation, "relaxed") == []

@@ -13,7 +13,10 @@ highest relaxed variable".  Here, for ``model="paths"`` (default):
    whatever the solver tolerances.
 2. :func:`~pipeline.planning.rounding.round_paper`: per-UAV relaxed values dealt from
    the LP's path flows, the highest action per UAV and step, the repairs counted
-   (``rounding_repairs``: teleports, battery violations, steps without value).
+   (``rounding_repairs``: teleports, battery violations, steps without value); then,
+   not the paper's rule, :func:`~pipeline.planning.rounding.repair_uncovered` while a
+   servable pair is left where no covered zone can serve it (its moves are counted in
+   ``rounding_repairs`` too, ``cover_repair`` in the report).
 3. After the last step with a servable pair (the LP's horizon cut), every UAV hovers
    where it is while a site stays in reach and otherwise flies to its closest site and
    recharges (:func:`~pipeline.planning.rounding.tail_plan`): nothing is served there.
@@ -42,7 +45,7 @@ from pipeline.planning.instance import Instance
 from pipeline.planning.lagrangian import lagrangian_bound, plan_dual
 from pipeline.planning.network import FlightNetwork, build_network, decompose_flow
 from pipeline.planning.relaxation import STAGE2_T_TOL, Relaxation, cut_horizon, solve_relaxation
-from pipeline.planning.rounding import fractional_paths, round_flow, round_paper, tail_plan
+from pipeline.planning.rounding import fractional_paths, repair_uncovered, round_flow, round_paper, tail_plan
 from pipeline.planning.start import start_sites
 
 METHODS = ("choose", "simplex", "ipm", "pdlp")
@@ -141,6 +144,14 @@ def plan_relaxed(
     if rounding == "paper":
         plan_cut, rep = round_paper(rel.instance, rel.network, rel.x_star, paths=rel.paths)
         repairs = rep.as_dict()
+        # a servable pair the rounded flights cannot serve makes eq. (10) 0: covering repair
+        budget = 30.0
+        if time_limit_s is not None:
+            budget = max(0.5, min(0.1 * time_limit_s, (time_limit_s - (time.perf_counter() - t0)) / 3))
+        deadline = time.perf_counter() + budget
+        plan_cut, cover = repair_uncovered(rel.instance, rel.network, plan_cut, deadline=deadline)
+        repairs["cover_repair"] = cover
+        repairs["rounding_repairs"] += cover["moves"]
     else:
         plan_cut = decompose_flow(rel.network, round_flow(rel.network, rel.x_star, instance.drones), instance.drones)
         repairs = {"rounding_repairs": 0}

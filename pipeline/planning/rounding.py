@@ -254,6 +254,23 @@ def round_paper(
     return plan_from_arcs(net, arcs), rep
 
 
+def repair_uncovered(instance: Instance, net: FlightNetwork, plan: Plan, *, deadline: float) -> tuple[Plan, dict]:
+    """Not the paper's rule: after it, the covering repair of
+    :func:`~pipeline.planning.local_search.repair_cover` while the rounded flights leave
+    a servable pair a *structural zero* (no covered zone with T > 0 at a step of its
+    window with vehicles: μ̄ = 0 whatever the allocation, eqs. 8-9, so eq. (10) is 0).
+    The LP spreads a UAV over several sectors and the highest-variable rule keeps one,
+    which can leave a sector no UAV visits although the LP's value is > 0 (found by
+    ``benchmarks/sweep_robustness.py``).  One UAV at a time is re-routed (a longest path
+    over the pairs left at zero), kept only when fewer pairs are left at zero, until
+    ``deadline``.  Returns (plan, report: zeros before/after, moves)."""
+    from pipeline.planning.local_search import repair_cover
+    from pipeline.planning.network import plan_arcs
+
+    arcs, rep = repair_cover(instance, net, plan_arcs(net, plan), deadline=deadline)
+    return (plan_from_arcs(net, arcs) if rep["moves"] else plan), rep
+
+
 def round_flow(net: FlightNetwork, x_star: np.ndarray, drones: int) -> np.ndarray:
     """Not the paper's rule: the integral D-unit flow maximising Σ x*·x with capacity
     ⌈x*⌉ on the LP's support (a network LP: integral at a vertex), for comparison."""
