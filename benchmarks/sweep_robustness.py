@@ -269,7 +269,13 @@ def run_one(case: str, strategy: str, objective: str, limit_s: float) -> dict[st
     bound = vals.get("upper_bound", float("nan"))
     row.update(value=value, bound=bound, gap=vals.get("gap", float("nan")), bound_reason=fig.get("bound_reason", ""),
                p10=vals.get("mubar_p10_mbps"), levels=vals.get("leximin_levels"),
-               status=out.report.get("status"))
+               status=out.report.get("status"),
+               phases={k: round(float(v), 1) for k, v in {
+                   **(out.report.get("seconds") or {}),
+                   **{k: out.report[k] for k in ("lp_seconds", "rounding_seconds", "flights_seconds", "milp_seconds")
+                      if isinstance(out.report.get(k), int | float)}}.items()},
+               allocation_s=round(float(out.report.get("allocation", {}).get("seconds", float("nan"))), 1),
+               allocation_status=out.report.get("allocation", {}).get("status"))
     row["problems"] += _metric_problems(inst, vals, out.plan, fig)
     if np.isfinite(bound) and np.isfinite(value) and bound < value * (1 - 1e-6) - 1e-9:
         row["problems"].append(f"bound<obj: {bound} < {value}")
