@@ -146,3 +146,21 @@ def test_relaxed_repairs_a_rounding_that_leaves_pairs_unservable() -> None:
     assert steps_covered.all()
     assert 0 < res.objective <= 1.069923
     assert checker_problems(inst, res.plan, res.allocation, "relaxed") == []
+
+
+@pytest.mark.parametrize("objective", ["leximin", "paper"])  # the two MILP paths
+def test_exact_leaves_the_allocation_part_of_its_limit(objective: str, monkeypatch) -> None:
+    """exact's MILP may use MILP_SHARE of the limit and the allocation stage gets what is
+    left (it was called without a limit: 14.8 s for a 10 s run, H = 1, alpha-fair)."""
+    from pipeline.planning import exact
+
+    seen: list[float | None] = []
+    real = exact.final_allocation
+
+    def spy(instance, plan, obj=None, *, time_limit_s=None):
+        seen.append(time_limit_s)
+        return real(instance, plan, obj, time_limit_s=time_limit_s)
+
+    monkeypatch.setattr(exact, "final_allocation", spy)
+    exact.plan_exact(small(0), objective=Objective(objective), time_limit_s=2.0)
+    assert len(seen) == 1 and seen[0] is not None and 0 < seen[0] <= 2.0

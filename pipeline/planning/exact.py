@@ -35,6 +35,15 @@ from pipeline.planning.network import decompose_flow
 from pipeline.planning.result import PlanResult, relative_gap  # re-exported: planners import them from here
 from pipeline.planning.start import start_sites
 
+#: the share of ``time_limit_s`` the MILP may use; the allocation stage has the rest
+MILP_SHARE = 0.85
+
+
+def _left(time_limit_s: float, t0: float) -> float:
+    """The seconds of ``time_limit_s`` left since ``t0`` (at least 1: the allocation
+    stage falls back to an equal split when its LP does not finish)."""
+    return max(time_limit_s - (time.perf_counter() - t0), 1.0)
+
 
 def final_allocation(
     instance: Instance, plan: Plan, objective: Any = None, *, time_limit_s: float | None = None
@@ -73,11 +82,13 @@ def plan_exact(
     if formulation not in ("flow", "paper"):
         raise InstanceError(f"formulation={formulation!r}; expected 'flow' or 'paper'", field="formulation")
     t0 = time.perf_counter()
+    limit_total = time_limit_s
+    time_limit_s = MILP_SHARE * time_limit_s  # the rest is the allocation's (it ran unbounded after the MILP)
     # leximin over no servable pair is the empty vector: every plan is optimal, and the
     # ordered MILPs have no level to solve (they end with no plan): the eq.-(10) MILP below
     # (t = 0) gives a plan and its bound 0
     if formulation == "flow" and getattr(objective, "name", None) == "leximin" and instance.servable().any():
-        return _plan_exact_leximin(instance, objective, time_limit_s=time_limit_s, mip_gap=mip_gap, t0=t0)
+        return _plan_exact_leximin(instance, objective, time_limit_s=limit_total, mip_gap=mip_gap, t0=t0)
     if formulation == "paper":
         plan, status, ub, secs, size = _solve_paper(
             instance, time_limit_s=time_limit_s, mip_gap=mip_gap, verbose=verbose
@@ -104,7 +115,7 @@ def plan_exact(
             "milp_objective": r.objective,
             "mip_gap": r.gap,
         }
-    alloc = final_allocation(instance, plan, objective)
+    alloc = final_allocation(instance, plan, objective, time_limit_s=_left(limit_total, t0))
     value = alloc.objective
     ub = max(float(ub), value)  # the dual bound is never below a feasible value
     gap = relative_gap(value, ub)
@@ -132,12 +143,12 @@ def _plan_exact_leximin(instance: Instance, objective: Any, *, time_limit_s: flo
     ``upper_bound`` is level 1's dual bound, a bound on eq. (10) over all plans."""
     from pipeline.planning.leximin_milp import ordered_leximin
 
-    run = ordered_leximin(instance, time_limit_s=time_limit_s, mip_gap=min(mip_gap, 1e-9))
+    run = ordered_leximin(instance, time_limit_s=MILP_SHARE * time_limit_s, mip_gap=min(mip_gap, 1e-9))
     if run.x is None:
         raise SolverError(f"leximin MILP ended without a feasible plan: {run.status}", field="exact")
     assert run.model.network is not None
     plan = decompose_flow(run.model.network, run.model.block(run.x, "arc"), instance.drones)
-    alloc = final_allocation(instance, plan, objective)
+    alloc = final_allocation(instance, plan, objective, time_limit_s=_left(time_limit_s, t0))
     value = alloc.objective
     ub = max(float(run.levels[0]["bound"]), value) if run.levels else float("nan")
     reason = "" if run.levels else f"the time limit ended before leximin level 1 was certified ({run.status})"
