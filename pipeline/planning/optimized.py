@@ -390,16 +390,18 @@ def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.nd
 
 def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
                 first: np.ndarray) -> list[tuple[np.ndarray, str]]:
-    """The flights the integer phase compares: the restricted MILP's (if any), the paper's
-    rounding of the LP's path flows (always, when an LP was solved: the ``relaxed``
-    strategy's rule on the same master), and the greedy first columns when there is no
-    MILP plan."""
+    """The flights the integer phase compares, in scoring order: the paper's rounding of
+    the LP's path flows (always, when an LP was solved: the ``relaxed`` strategy's rule on
+    the same master), the restricted MILP's (if any), and the greedy first columns when
+    there is no MILP plan."""
     out: list[tuple[np.ndarray, str]] = []
-    if arcs is not None:
-        out.append((arcs, how))
+    # the rounding first: its scoring LP is the one cut by the time limit when scored last
+    # (default city: 0.0790 kept; scored first, the rounding's 0.2574 won, both scored)
     rounded, how_r = _fallback_plan(master, r, first)
     if rounded is not first:
         out.append((rounded, how_r))
+    if arcs is not None:
+        out.append((arcs, how))
     if arcs is None:
         out.append((first, "greedy first columns"))
     return out
@@ -408,8 +410,8 @@ def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
 def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st: _State
                     ) -> tuple[np.ndarray, str, Score]:
     """The candidate with the best score (:func:`~pipeline.planning.local_search.better`:
-    fewer structural zeros, then eq. (10), then the build's next criterion); ties: the
-    earlier one.  Each candidate costs one allocation LP (the city: ~16 s)."""
+    fewer structural zeros, then eq. (10), then the build's next criterion); a full tie:
+    the MILP's plan, else the earlier one.  Each candidate costs one allocation LP (the city: ~16 s)."""
     t = time.perf_counter()
     best_i, best = 0, scorer.score(cands[0][0], time_limit_s=max(1.0, st.left()))
     row: dict[str, Any] = {"stage": "candidates", cands[0][1]: best.t}
@@ -419,13 +421,14 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
             scorer.second(best, time_limit_s=max(1.0, st.left()))
             scorer.second(sc, time_limit_s=max(1.0, st.left()))
         row[cands[i][1]] = sc.t
-        if better(sc, best):
+        milp_tie = cands[i][1].startswith("restricted MILP") and sc.ties(best) and not better(best, sc)
+        if better(sc, best) or milp_tie:  # a full tie goes to the MILP's plan
             best_i, best = i, sc
     row["chosen"] = cands[best_i][1]
     st.history.append(row)
     st.mark("candidates", t)
     arcs, how = cands[best_i]
-    if best_i > 0 and len(cands) > 1 and cands[0][1].startswith("restricted MILP"):
+    if not how.startswith("restricted MILP") and any(c[1].startswith("restricted MILP") for c in cands):
         how += " (beat the MILP's plan)"
     return arcs, how, best
 
