@@ -67,23 +67,20 @@ import scipy.sparse as sp
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
 from pipeline.planning.dual_search import STABILIZATIONS, Stabilizer, evaluate
-from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES, FlowModel, build_model
-from pipeline.planning.instance import COVER, Instance
+from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES
+from pipeline.planning.instance import Instance
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights, prefix_instance
+from pipeline.planning.master_lp import MasterDuals, MasterLP, useful_capacity
+from pipeline.planning.mission_master import MissionMaster
 from pipeline.planning.network import FlightNetwork, build_network, plan_arcs
+from pipeline.planning.rounding import fractional_paths
 from pipeline.planning.start import start_sites
 
-ROW_PATH_CAPACITY = "capacity_eq6"
 ROW_CONVEXITY = "convexity_eq1_5"
 TIE_BREAKS = ("none", "throughput", "worst-share")
 
 #: relative tolerance kept on stage 1's value t* in stage 2
 STAGE2_T_TOL = 1e-6
-
-#: master LP algorithms (``master_solver``); "auto": interior point above this many shares
-MASTER_SOLVERS = ("auto", "simplex", "ipm")
-MASTER_IPM_MIN_SHARES = 60_000
-
 
 def cut_horizon(instance: Instance) -> tuple[Instance, int]:
     """The instance cut after its last step with a servable pair, and that step count.
@@ -99,57 +96,17 @@ def cut_horizon(instance: Instance) -> tuple[Instance, int]:
     return prefix_instance(instance, K_cut), K_cut
 
 
-def useful_capacity(instance: Instance, net: FlightNetwork) -> np.ndarray:
-    """bool (K, Z): coverable (k,z) where some servable-area pair with T > 0 has N > 0
-    (elsewhere a covering UAV hands out nothing: no capacity row is needed)."""
-    served: np.ndarray = np.asarray(instance.servable().any(axis=1))
-    need = ((instance.N > 0) & served[:, None]).T.astype(float) @ (instance.T_mbps > 0).astype(float)
-    return net.coverable() & (need > 0)
-
-
-@dataclass
-class MasterDuals:
-    """The master's duals read by block: α(k,z) ≥ 0, π per start site, w(a,k) ≥ 0."""
-
-    alpha: np.ndarray  # (K, Z)
-    pi: np.ndarray  # (n_sites,)
-    w: np.ndarray  # (A, K)
-
-
-class PathMaster:
+class PathMaster(MasterLP):
     """The restricted master LP over flight paths (module docstring), kept in one
     ``highspy.Highs`` object so that every simplex re-solve starts from the last basis
-    (:meth:`use_solver`: simplex or interior point)."""
+    (:meth:`~pipeline.planning.master_lp.MasterLP.use_solver`: simplex or interior
+    point).  Flight rows: ``convexity_eq1_5``, Σ_{p from site r} λ_p = n_r."""
+
+    kind = "path"
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False) -> None:
-        self.instance, self.net = instance, net
-        self.useful = useful_capacity(instance, net)
-        model = build_model(instance, fixed_capacity=self.useful.astype(float))
-        self.model: FlowModel = model
-        K, Z = instance.steps, instance.n_zones
-        self.kz_id = np.full((K, Z), -1, dtype=np.int64)
-        self.kz_id[model.kz_k, model.kz_z] = np.arange(len(model.kz_k))
-        self.sites, self.site_uavs = np.unique(net.start_zone, return_counts=True)
-        n_kz, n_sites = len(model.kz_k), len(self.sites)
-        m0, n0 = model.A.shape
-        s_lo, _ = model.cols["s"]
-        # capacity_eq6: Σ_a s(a,k,z) − Σ_p cov_p(k,z) λ_p ≤ 0 (path terms added with the paths)
-        cap = sp.csr_matrix(
-            (np.ones(len(model.s_a)), (self.kz_id[model.s_k, model.s_z], s_lo + np.arange(len(model.s_a)))),
-            shape=(n_kz, n0),
-        )
-        A = sp.vstack([model.A, cap, sp.csr_matrix((n_sites, n0))], format="csc")
-        self.rows = dict(model.rows)
-        self.rows[ROW_PATH_CAPACITY] = (m0, m0 + n_kz)
-        self.rows[ROW_CONVEXITY] = (m0 + n_kz, m0 + n_kz + n_sites)
-        row_lo = np.r_[model.row_lo, np.full(n_kz, -np.inf), self.site_uavs.astype(float)]
-        row_hi = np.r_[model.row_hi, np.zeros(n_kz), self.site_uavs.astype(float)]
-        self.n_base_cols = n0
-        self.h = highs.new_highs(verbose)
-        highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
-        self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, model.col_hi))
-        self.solver = "simplex"
-        self.worst: dict[str, int] = {}
+        _, uavs = np.unique(net.start_zone, return_counts=True)
+        super().__init__(instance, net, (ROW_CONVEXITY, uavs.astype(float), uavs.astype(float)), verbose=verbose)
         self.path_arcs: list[np.ndarray] = []
         self.path_site: list[int] = []
         self.path_cols: list[int] = []
@@ -159,79 +116,47 @@ class PathMaster:
     def add_paths(self, paths: list[tuple[int, np.ndarray]]) -> int:
         """Add path columns (site index, arcs (K,)); duplicates are skipped.  Returns the
         number added."""
-        net = self.net
-        starts, index, values = [0], [], []
-        r_cap, _ = self.rows[ROW_PATH_CAPACITY]
         r_conv, _ = self.rows[ROW_CONVEXITY]
-        added, first_col = 0, self.h.getNumCol()
+        index: list[list[int]] = []
+        values: list[list[float]] = []
+        new: list[tuple[int, np.ndarray]] = []
         for site, arcs in paths:
             key = arcs.tobytes()
             if key in self._seen:
                 continue
             self._seen.add(key)
-            cov = arcs[net.arc_kind[arcs] == COVER]
-            ids = self.kz_id[net.arc_k[cov], net.arc_z[cov]]
-            ids = np.unique(ids[ids >= 0])
-            index.extend((r_cap + ids).tolist() + [r_conv + site])
-            values.extend([-1.0] * len(ids) + [1.0])
-            starts.append(len(index))
+            ids = self.cover_rows(arcs)
+            index.append(ids.tolist() + [r_conv + int(site)])
+            values.append([-1.0] * len(ids) + [1.0])
+            new.append((int(site), arcs))
+        first = self._add_cols(index, values)
+        for j, (site, arcs) in enumerate(new):
             self.path_arcs.append(arcs)
-            self.path_site.append(int(site))
-            self.path_cols.append(first_col + added)
-            added += 1
-        if added:
-            self.h.addCols(
-                added, np.zeros(added), np.zeros(added), np.full(added, highs._INF), len(index),
-                np.asarray(starts[:-1], dtype=np.int32), np.asarray(index, dtype=np.int32),
-                np.asarray(values, dtype=np.float64),
-            )
-        return added
+            self.path_site.append(site)
+            self.path_cols.append(first + j)
+        return len(new)
 
     def has_path(self, arcs: np.ndarray) -> bool:
         """Whether the path ``arcs`` is a column already."""
         return arcs.tobytes() in self._seen
 
-    # solving ------------------------------------------------------------------------
-    def use_solver(self, name: str) -> None:
-        """``"simplex"`` (vertex solutions, warm re-solves from the last basis) or
-        ``"ipm"`` (HiGHS' interior point without crossover, every solve from scratch:
-        duals near the centre of the optimal dual face, the interior-point stabilisation
-        of Rousseau, Gendreau & Feillet, "Interior point stabilization for column
-        generation", Oper. Res. Lett. 35 (2007)).  ``"auto"``: ipm above
-        ``MASTER_IPM_MIN_SHARES`` share variables.  Measured on the default city (one
-        thread, machine load 3-5): the first master 117 s by simplex, 24 s by ipm; the
-        next two ipm masters 12 s and 23 s, where warm simplex re-solves took > 100 s."""
-        if name not in MASTER_SOLVERS:
-            raise InstanceError(f"master_solver={name!r}; expected one of {MASTER_SOLVERS}", field="master_solver")
-        if name == "auto":
-            name = "ipm" if len(self.model.s_a) > MASTER_IPM_MIN_SHARES else "simplex"
-        self.solver = name
-        self.h.setOptionValue("solver", name)
-        self.h.setOptionValue("run_crossover", "off" if name == "ipm" else "on")
+    # the generic column-generation interface (shared with MissionMaster)
+    add_columns = add_paths
 
-    def solve(self, time_limit_s: float | None = None, *, cold: bool = False) -> highs.HighsResult:
-        """Re-solve from the last basis (``cold``: from scratch, with presolve: measured
-        faster right after a master whose t was 0, where the new paths change the whole
-        optimal face: 24 s cold against 151 s warm on a 150-area random instance)."""
-        highs.set_time_limit(self.h, None if time_limit_s is None else max(time_limit_s, 1.0))
-        if cold:
-            self.h.clearSolver()
-        n = self.h.getNumCol()
-        return highs.run(self.h, is_mip=False, size=(self.h.getNumRow(), n, 0))
+    def has_column(self, column: tuple[int, np.ndarray]) -> bool:
+        return self.has_path(column[1])
+
+    @property
+    def n_columns(self) -> int:
+        return len(self.path_arcs)
 
     def duals(self, row_dual: np.ndarray) -> MasterDuals:
-        """α, π, w from HiGHS' row duals (maximisation: a binding ≤ row has a dual ≥ 0)."""
-        K, Z = self.instance.steps, self.instance.n_zones
-        lo, hi = self.rows[ROW_PATH_CAPACITY]
-        alpha = np.zeros((K, Z))
-        alpha[self.model.kz_k, self.model.kz_z] = np.maximum(row_dual[lo:hi], 0.0)
-        lo, hi = self.rows[ROW_CONVEXITY]
-        pi = row_dual[lo:hi].copy()
-        w = np.zeros((self.instance.n_areas, K))
-        srv_a, srv_k = np.nonzero(self.instance.servable())
-        lo, hi = self.rows[ROW_MAXMIN]
-        w[srv_a, srv_k] = np.abs(row_dual[lo:hi])
-        return MasterDuals(alpha=alpha, pi=pi, w=w)
+        """α, π (per start site), w from HiGHS' row duals."""
+        return self.block_duals(row_dual, ROW_CONVEXITY)
+
+    def price(self, d: MasterDuals) -> Pricing:
+        """Best path per start site at the duals (:func:`price`)."""
+        return price(self, d)
 
     def path_flows(self, x: np.ndarray) -> np.ndarray:
         """λ: the (fractional) number of UAVs on each path column."""
@@ -300,7 +225,7 @@ class Relaxation:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _initial_paths(inst: Instance, net: FlightNetwork, master: PathMaster) -> list[tuple[int, np.ndarray]]:
+def _initial_paths(inst: Instance, net: FlightNetwork, master: MasterLP) -> list[tuple[int, np.ndarray]]:
     """Greedy spread paths (each UAV from its site on the longest path over uncovered
     (k,z), priced by the capacity values of uniform weights) as first columns."""
     m, _ = capacity_value(inst, normalise_weights(inst, np.ones_like(inst.N)), net.coverable())
@@ -310,7 +235,7 @@ def _initial_paths(inst: Instance, net: FlightNetwork, master: PathMaster) -> li
     return [(site_index[int(net.start_zone[d])], arcs[d]) for d in range(inst.drones)]
 
 
-def _solve_master(master: PathMaster, deadline: float, cold_s: float | None) -> highs.HighsResult:
+def _solve_master(master: AnyMaster, deadline: float, cold_s: float | None) -> highs.HighsResult:
     """Re-solve the master from its last basis within twice the last solve from scratch
     (at least 10 s); if that does not finish, solve from scratch with presolve.
 
@@ -330,30 +255,34 @@ def _solve_master(master: PathMaster, deadline: float, cold_s: float | None) -> 
     return r
 
 
+#: the restricted masters the column generation runs on
+AnyMaster = PathMaster | MissionMaster
+MASTERS = ("path", "mission")
+
 #: extra columns per round, from the master and its duals (``optimized``: whole greedy fleets)
-ExtraColumns = Callable[[PathMaster, MasterDuals], list[tuple[int, np.ndarray]]]
+ExtraColumns = Callable[[Any, MasterDuals], list[tuple[int, np.ndarray]]]
 
 
 def _price_round(
-    master: PathMaster, r: highs.HighsResult, stage: int, stabilizer: Stabilizer | None, deadline: float,
+    master: AnyMaster, r: highs.HighsResult, stage: int, stabilizer: Stabilizer | None, deadline: float,
 ) -> tuple[MasterDuals, list[tuple[int, np.ndarray]], np.ndarray, float, dict[str, Any]]:
-    """Pricing after one master solve: stage 1 by the ``stabilizer``
-    (:meth:`~pipeline.planning.dual_search.Stabilizer.price_round`), stage 2 at the
-    master's duals only.  Returns (duals, paths priced, reduced costs at the master's
-    duals, the round's bound, history fields)."""
+    """Pricing after one master solve: stage 1 of the path master by the ``stabilizer``
+    (:meth:`~pipeline.planning.dual_search.Stabilizer.price_round`), otherwise at the
+    master's duals only (``master.price``).  Returns (duals, columns priced, reduced
+    costs at the master's duals, the round's bound, history fields)."""
     assert r.row_dual is not None
     d = master.duals(r.row_dual)
-    if stage == 1 and stabilizer is not None:
+    if stage == 1 and stabilizer is not None and isinstance(master, PathMaster):
         rr = stabilizer.price_round(master, d.alpha, d.pi, d.w, master_value=float(r.objective),
                                     master_seconds=r.solve_seconds, deadline=deadline)
         info = {"dual_evaluations": rr.evaluations, "dual_seconds": rr.seconds, "beta": rr.beta}
         return d, rr.paths, rr.reduced_cost, rr.bound, info
-    pr = price(master, d)
+    pr = master.price(d)
     return d, pr.paths, pr.reduced_cost, pr.bound, {}
 
 
 def _column_generation(
-    master: PathMaster, *, stage: int, deadline: float, gap_tol: float, rc_tol: float,
+    master: AnyMaster, *, stage: int, deadline: float, gap_tol: float, rc_tol: float,
     history: list[dict[str, Any]], best_bound: float, stabilizer: Stabilizer | None = None,
     extra_columns: ExtraColumns | None = None,
 ) -> tuple[highs.HighsResult | None, float, bool]:
@@ -373,7 +302,7 @@ def _column_generation(
         if not r.optimal or r.x is None or r.row_dual is None:
             # the master hit the deadline: neither its primal nor its duals can be used
             history.append({"stage": stage, "master_status": r.status, "master_seconds": r.solve_seconds,
-                            "columns": len(master.path_arcs), "seconds": time.perf_counter() - t0})
+                            "columns": master.n_columns, "seconds": time.perf_counter() - t0})
             return last_ok, best_bound, False
         last_ok = r
         if r.iterations.get("cold"):
@@ -386,21 +315,21 @@ def _column_generation(
         gap = 1.0 - obj / best_bound if stage == 1 and np.isfinite(best_bound) and best_bound > 1e-15 else float("nan")
         history.append({
             "stage": stage, "objective": obj, "bound": best_bound if stage == 1 else float("nan"),
-            "columns": len(master.path_arcs), "max_reduced_cost": float(rc.max(initial=0.0)),
+            "columns": master.n_columns, "max_reduced_cost": float(rc.max(initial=0.0)),
             "master_seconds": r.solve_seconds, "master_status": r.status,
             "master_iterations": r.iterations["simplex"], "seconds": time.perf_counter() - t0, **info,
         })
         if not improving or (stage == 1 and gap <= gap_tol):
             return r, best_bound, True
-        if not any(not master.has_path(a) for _, a in improving):
+        if not any(not master.has_column(p) for p in improving):
             return r, best_bound, True  # only paths already in the master price out:
             # optimal within the master's dual tolerance
         if time.perf_counter() >= deadline:
             return r, best_bound, False
-        master.add_paths(paths + (extra_columns(master, d) if extra_columns is not None else []))
+        master.add_columns(paths + (extra_columns(master, d) if extra_columns is not None else []))
 
 
-def _add_worst_share_rows(master: PathMaster, worst_share: float) -> np.ndarray:
+def _add_worst_share_rows(master: AnyMaster, worst_share: float) -> np.ndarray:
     """Ogryczak's LP for the sum of the m smallest μ̄ over the servable pairs
     (m = ⌈worst_share · pairs⌉): columns r (free) and d_i ≥ 0, rows μ̄_i + d_i − r ≥ 0
     (the ``maxmin_eq9_10`` rows with d_i − r in place of −t).  Returns the stage-2 costs
@@ -432,7 +361,7 @@ def _add_worst_share_rows(master: PathMaster, worst_share: float) -> np.ndarray:
     return cost
 
 
-def _stage2_objective(master: PathMaster, t_star: float, tie_break: str, worst_share: float) -> None:
+def _stage2_objective(master: AnyMaster, t_star: float, tie_break: str, worst_share: float) -> None:
     """Keep t ≥ t*(1 − 1e-6) and set stage 2's objective (module docstring)."""
     model, h = master.model, master.h
     t_col = model.t_col
@@ -473,6 +402,38 @@ def _unsolved(
     )
 
 
+def build_master(
+    cut: Instance, net: FlightNetwork, master: str, *, stabilization: str = "none", verbose: bool = False,
+) -> tuple[AnyMaster, list[tuple[int, np.ndarray]]]:
+    """The restricted master ``master`` ("path" | "mission") with its first columns: the
+    greedy paths of :func:`_initial_paths` (the mission master: cut at their recharges).
+    Returns (master, the initial paths)."""
+    if master not in MASTERS:
+        raise InstanceError(f"master={master!r}; expected one of {MASTERS}", field="master")
+    if master == "mission" and stabilization != "none":
+        raise InstanceError(f"stabilization={stabilization!r} is for the path master; the mission master "
+                            "prices at its duals only (stabilization='none')", field="stabilization")
+    mst: AnyMaster = (PathMaster if master == "path" else MissionMaster)(cut, net, verbose=verbose)
+    initial = _initial_paths(cut, net, mst)
+    if isinstance(mst, PathMaster):
+        mst.add_paths(initial)
+    else:
+        mst.add_missions([m for _, arcs in initial for m in mst.split(arcs)])
+    return mst, initial
+
+
+def relaxed_flow(master: AnyMaster, x: np.ndarray) -> tuple[list[tuple[float, np.ndarray]], np.ndarray]:
+    """(weighted full-horizon paths, x* the arc flow) of a master solution ``x``: the
+    path master's path columns; the mission master's fleet flow (missions + waits)
+    decomposed into paths (:func:`~pipeline.planning.rounding.fractional_paths`)."""
+    if isinstance(master, PathMaster):
+        lam = master.path_flows(x)
+        paths = [(float(w), a) for w, a in zip(lam, master.path_arcs, strict=True) if w > 1e-9]
+        return paths, master.arc_flow(lam)
+    flow = master.arc_flow(x)
+    return fractional_paths(master.net, flow, max_paths=50 * master.instance.drones), flow
+
+
 def solve_relaxation(
     instance: Instance,
     *,
@@ -483,6 +444,7 @@ def solve_relaxation(
     stage1_share: float = 0.7,
     stabilization: str = "none",
     master_solver: str = "auto",
+    master: str = "path",
     verbose: bool = False,
 ) -> Relaxation:
     """The LP relaxation by column generation (module docstring).
@@ -492,6 +454,9 @@ def solve_relaxation(
     master solves, ``"auto"`` both (:mod:`pipeline.planning.dual_search`); the default
     "none" because neither lowered the bound at full size in 300 s (docs/benchmarks.md).
     ``master_solver`` (stage 1; stage 2 runs simplex): :meth:`PathMaster.use_solver`.
+    ``master``: ``"path"`` (:class:`PathMaster`, columns: full-horizon flight paths) or
+    ``"mission"`` (:class:`~pipeline.planning.mission_master.MissionMaster`, columns:
+    missions between recharges and waits; the same LP; ``stabilization`` must be "none").
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial
@@ -505,14 +470,12 @@ def solve_relaxation(
     budget = float("inf") if time_limit_s is None else float(time_limit_s)
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
-    master = PathMaster(cut, net, verbose=verbose)
-    master.use_solver(master_solver)
-    initial = _initial_paths(cut, net, master)
-    master.add_paths(initial)
+    mst, initial = build_master(cut, net, master, stabilization=stabilization, verbose=verbose)
+    mst.use_solver(master_solver)
     build_s = time.perf_counter() - t0
     history: list[dict[str, Any]] = []
     r, bound, converged = _column_generation(
-        master, stage=1, deadline=t0 + stage1_share * budget, gap_tol=gap_tol, rc_tol=1e-9,
+        mst, stage=1, deadline=t0 + stage1_share * budget, gap_tol=gap_tol, rc_tol=1e-9,
         history=history, best_bound=float("inf"), stabilizer=Stabilizer(stabilization),
     )
     if r is None or r.x is None:
@@ -524,27 +487,26 @@ def solve_relaxation(
     stage2_value, stage2_conv = float("nan"), False
     x = r.x
     if tie_break != "none" and cut.servable().any():
-        master.use_solver("simplex")  # a vertex of the optimal face for the rounding
-        _stage2_objective(master, t_star, tie_break, worst_share)
+        mst.use_solver("simplex")  # a vertex of the optimal face for the rounding
+        _stage2_objective(mst, t_star, tie_break, worst_share)
         r2, _, stage2_conv = _column_generation(
-            master, stage=2, deadline=t0 + budget, gap_tol=gap_tol, rc_tol=1e-7, history=history, best_bound=bound,
+            mst, stage=2, deadline=t0 + budget, gap_tol=gap_tol, rc_tol=1e-7, history=history, best_bound=bound,
         )
         if r2 is not None and r2.x is not None:
             x, stage2_value = r2.x, float(r2.objective)
-    lam = master.path_flows(x)
-    keep = lam > 1e-9
-    paths = [(float(w), a) for w, a, k in zip(lam, master.path_arcs, keep, strict=True) if k]
+    paths, x_star = relaxed_flow(mst, x)
     gap = 1.0 - t_star / bound if np.isfinite(bound) and bound > 1e-15 else (0.0 if bound <= 1e-15 else float("nan"))
     return Relaxation(
-        instance=cut, network=net, steps_full=instance.steps, paths=paths, x_star=master.arc_flow(lam),
+        instance=cut, network=net, steps_full=instance.steps, paths=paths, x_star=x_star,
         lp_value=t_star, bound=bound, gap=float(max(gap, 0.0)) if np.isfinite(gap) else gap,
         converged=converged, tie_break=tie_break, stage2_value=stage2_value, stage2_converged=stage2_conv,
         seconds={"build": build_s, "stage1": stage1_s, "stage2": time.perf_counter() - t0 - build_s - stage1_s},
-        size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states, "share_vars": int(len(master.model.s_a)),
-              "capacity_rows": int(len(master.model.kz_k)), "servable_pairs": int(master.model.servable_pairs),
-              "path_columns": len(master.path_arcs), "rounds": len(history)},
+        size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states, "share_vars": int(len(mst.model.s_a)),
+              "capacity_rows": int(len(mst.model.kz_k)), "servable_pairs": int(mst.model.servable_pairs),
+              "path_columns": mst.n_columns, "master": master, "rounds": len(history)},
         history=history,
     )
 
 
-__all__ = ["ROW_SHARES", "PathMaster", "Relaxation", "cut_horizon", "solve_relaxation", "useful_capacity"]
+__all__ = ["MASTERS", "ROW_SHARES", "MasterDuals", "PathMaster", "Relaxation", "build_master", "cut_horizon",
+           "relaxed_flow", "solve_relaxation", "useful_capacity"]

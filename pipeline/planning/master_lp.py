@@ -1,0 +1,167 @@
+"""What every restricted master LP of the relaxation shares (issue 19).
+
+Both Dantzig-Wolfe masters of the LP relaxation (eqs. 1-10 with γ, τ, ρ relaxed),
+:class:`~pipeline.planning.relaxation.PathMaster` (columns: full-horizon flight paths of
+one UAV) and :class:`~pipeline.planning.mission_master.MissionMaster` (columns: missions
+between recharges, and waits), are the allocation part of the flow LP of
+:func:`~pipeline.planning.flow_model.build_model` (shares s, running sums S, t; blocks
+``shares_eq6_7`` with Σ_a s ≤ 1, ``running_sum_eq8``, ``maxmin_eq9_10``), plus
+
+* block ``capacity_eq6``: Σ_a s(a,k,z) − Σ_j cov_j(k,z)·λ_j ≤ 0 (a zone hands out
+  spectrum only as far as UAVs cover it; u = Σ_a s eliminated; the column terms are
+  added with the columns), and
+* one block of flight rows the subclass defines (its rows' bounds given here, their
+  coefficients added with the columns).
+
+:class:`MasterLP` builds that LP in one ``highspy.Highs`` object, switches between
+simplex and interior point, solves within a time limit and reads the duals α (capacity
+rows, ≥ 0) and w (``maxmin_eq9_10``, ≥ 0) by block; the bound U(α, w) of
+:func:`~pipeline.planning.dual_search.evaluate` depends on them only, so it is valid for
+the whole problem whichever master produced them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.errors import InstanceError
+from pipeline.planning import highs
+from pipeline.planning.flow_model import ROW_MAXMIN, FlowModel, build_model
+from pipeline.planning.instance import COVER, Instance
+from pipeline.planning.network import FlightNetwork
+
+ROW_PATH_CAPACITY = "capacity_eq6"
+
+#: master LP algorithms (``master_solver``); "auto": interior point above this many shares
+MASTER_SOLVERS = ("auto", "simplex", "ipm")
+MASTER_IPM_MIN_SHARES = 60_000
+
+
+def useful_capacity(instance: Instance, net: FlightNetwork) -> np.ndarray:
+    """bool (K, Z): coverable (k,z) where some servable-area pair with T > 0 has N > 0
+    (elsewhere a covering UAV hands out nothing: no capacity row is needed)."""
+    served: np.ndarray = np.asarray(instance.servable().any(axis=1))
+    need = ((instance.N > 0) & served[:, None]).T.astype(float) @ (instance.T_mbps > 0).astype(float)
+    return net.coverable() & (need > 0)
+
+
+@dataclass
+class MasterDuals:
+    """The master's duals read by block: α(k,z) ≥ 0, π on the flight rows (the path
+    master: per start site; the mission master: ρ per full-battery site state), w(a,k) ≥ 0."""
+
+    alpha: np.ndarray  # (K, Z)
+    pi: np.ndarray  # (flight rows,)
+    w: np.ndarray  # (A, K)
+
+
+class MasterLP:
+    """The allocation LP + ``capacity_eq6`` + one block of flight rows (module docstring).
+
+    ``flight_block`` = (name, row_lo, row_hi) of the subclass' flight rows; the rows of
+    the block are ``self.rows[name]``."""
+
+    def __init__(
+        self, instance: Instance, net: FlightNetwork, flight_block: tuple[str, np.ndarray, np.ndarray], *,
+        verbose: bool = False,
+    ) -> None:
+        self.instance, self.net = instance, net
+        self.useful = useful_capacity(instance, net)
+        model = build_model(instance, fixed_capacity=self.useful.astype(float))
+        self.model: FlowModel = model
+        K, Z = instance.steps, instance.n_zones
+        self.kz_id = np.full((K, Z), -1, dtype=np.int64)
+        self.kz_id[model.kz_k, model.kz_z] = np.arange(len(model.kz_k))
+        self.sites, self.site_uavs = np.unique(net.start_zone, return_counts=True)
+        name, f_lo, f_hi = flight_block
+        n_kz, n_f = len(model.kz_k), len(f_lo)
+        m0, n0 = model.A.shape
+        s_lo, _ = model.cols["s"]
+        # capacity_eq6: Σ_a s(a,k,z) − Σ_j cov_j(k,z) λ_j ≤ 0 (column terms added with the columns)
+        cap = sp.csr_matrix(
+            (np.ones(len(model.s_a)), (self.kz_id[model.s_k, model.s_z], s_lo + np.arange(len(model.s_a)))),
+            shape=(n_kz, n0),
+        )
+        A = sp.vstack([model.A, cap, sp.csr_matrix((n_f, n0))], format="csc")
+        self.rows = dict(model.rows)
+        self.rows[ROW_PATH_CAPACITY] = (m0, m0 + n_kz)
+        self.rows[name] = (m0 + n_kz, m0 + n_kz + n_f)
+        row_lo = np.r_[model.row_lo, np.full(n_kz, -np.inf), np.asarray(f_lo, dtype=float)]
+        row_hi = np.r_[model.row_hi, np.zeros(n_kz), np.asarray(f_hi, dtype=float)]
+        self.n_base_cols = n0
+        self.h = highs.new_highs(verbose)
+        highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
+        self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, model.col_hi))
+        self.solver = "simplex"
+        self.worst: dict[str, int] = {}
+
+    # columns ------------------------------------------------------------------------
+    def cover_rows(self, arcs: np.ndarray) -> np.ndarray:
+        """Row indices of ``capacity_eq6`` for the useful (k,z) the arcs cover (each once)."""
+        net = self.net
+        cov = arcs[net.arc_kind[arcs] == COVER]
+        ids = self.kz_id[net.arc_k[cov], net.arc_z[cov]]
+        return self.rows[ROW_PATH_CAPACITY][0] + np.unique(ids[ids >= 0])
+
+    def _add_cols(self, index: list[list[int]], values: list[list[float]]) -> int:
+        """Append columns (cost 0, λ ≥ 0), one per (row indices, coefficients); returns
+        the index of the first."""
+        first = self.h.getNumCol()
+        n = len(index)
+        if n:
+            starts = np.cumsum([0] + [len(i) for i in index[:-1]])
+            self.h.addCols(
+                n, np.zeros(n), np.zeros(n), np.full(n, highs._INF), int(sum(len(i) for i in index)),
+                starts.astype(np.int32), np.concatenate([np.asarray(i, np.int32) for i in index]).astype(np.int32),
+                np.concatenate([np.asarray(v, np.float64) for v in values]),
+            )
+        return first
+
+    # solving ------------------------------------------------------------------------
+    def use_solver(self, name: str) -> None:
+        """``"simplex"`` (vertex solutions, warm re-solves from the last basis) or
+        ``"ipm"`` (HiGHS' interior point without crossover, every solve from scratch:
+        duals near the centre of the optimal dual face, the interior-point stabilisation
+        of Rousseau, Gendreau & Feillet, "Interior point stabilization for column
+        generation", Oper. Res. Lett. 35 (2007)).  ``"auto"``: ipm above
+        ``MASTER_IPM_MIN_SHARES`` share variables.  Measured on the default city (one
+        thread, machine load 3-5): the first master 117 s by simplex, 24 s by ipm; the
+        next two ipm masters 12 s and 23 s, where warm simplex re-solves took > 100 s."""
+        if name not in MASTER_SOLVERS:
+            raise InstanceError(f"master_solver={name!r}; expected one of {MASTER_SOLVERS}", field="master_solver")
+        if name == "auto":
+            name = "ipm" if len(self.model.s_a) > MASTER_IPM_MIN_SHARES else "simplex"
+        self.solver = name
+        self.h.setOptionValue("solver", name)
+        self.h.setOptionValue("run_crossover", "off" if name == "ipm" else "on")
+
+    def solve(self, time_limit_s: float | None = None, *, cold: bool = False) -> highs.HighsResult:
+        """Re-solve from the last basis (``cold``: from scratch, with presolve: measured
+        faster right after a master whose t was 0, where the new paths change the whole
+        optimal face: 24 s cold against 151 s warm on a 150-area random instance)."""
+        highs.set_time_limit(self.h, None if time_limit_s is None else max(time_limit_s, 1.0))
+        if cold:
+            self.h.clearSolver()
+        n = self.h.getNumCol()
+        return highs.run(self.h, is_mip=False, size=(self.h.getNumRow(), n, 0))
+
+    def block_duals(self, row_dual: np.ndarray, flight_block: str) -> MasterDuals:
+        """α, π (the rows of ``flight_block``), w from HiGHS' row duals (maximisation: a
+        binding ≤ row has a dual ≥ 0)."""
+        K, Z = self.instance.steps, self.instance.n_zones
+        lo, hi = self.rows[ROW_PATH_CAPACITY]
+        alpha = np.zeros((K, Z))
+        alpha[self.model.kz_k, self.model.kz_z] = np.maximum(row_dual[lo:hi], 0.0)
+        lo, hi = self.rows[flight_block]
+        pi = row_dual[lo:hi].copy()
+        w = np.zeros((self.instance.n_areas, K))
+        srv_a, srv_k = np.nonzero(self.instance.servable())
+        lo, hi = self.rows[ROW_MAXMIN]
+        w[srv_a, srv_k] = np.abs(row_dual[lo:hi])
+        return MasterDuals(alpha=alpha, pi=pi, w=w)
+
+
+__all__ = ["MASTER_SOLVERS", "ROW_PATH_CAPACITY", "MasterDuals", "MasterLP", "useful_capacity"]
