@@ -20,8 +20,10 @@ highest relaxed variable".  Here, for ``model="paths"`` (default):
 4. The allocation stage every strategy ends with
    (:func:`~pipeline.planning.exact.final_allocation` for the build's objective).
 
-``model="full"`` solves the same LP directly with HiGHS (``method``: simplex, ipm, pdlp;
-small instances and measurements), ``model="dual"`` is the Lagrangian-dual planner of
+``model="missions"`` solves the same LP by column generation over missions between
+recharges (:mod:`pipeline.planning.mission_master`); ``model="full"`` solves the same
+LP directly with HiGHS (``method``: simplex, ipm, pdlp; small instances and
+measurements), ``model="dual"`` is the Lagrangian-dual planner of
 :func:`~pipeline.planning.lagrangian.plan_dual` (not the paper's method: the project's
 fast planner, run by the ``optimized`` strategy until its own planner lands).
 """
@@ -47,7 +49,7 @@ from pipeline.planning.start import start_sites
 
 METHODS = ("choose", "simplex", "ipm", "pdlp")
 ROUNDINGS = ("paper", "flow")
-MODELS = ("paths", "full", "dual")
+MODELS = ("paths", "missions", "full", "dual")
 
 
 def default_tie_break(objective: Any) -> str:
@@ -133,8 +135,9 @@ def plan_relaxed(
                                  gap_target=gap_target, allocation_time_limit_s=None)
     tb = default_tie_break(objective) if tie_break is None else tie_break
     lp_limit = None if time_limit_s is None else lp_share * time_limit_s
-    if model == "paths":
-        rel = solve_relaxation(instance, time_limit_s=lp_limit, tie_break=tb)
+    if model in ("paths", "missions"):
+        rel = solve_relaxation(instance, time_limit_s=lp_limit, tie_break=tb,
+                               master="mission" if model == "missions" else "path")
     else:
         rel = _solve_full_lp(instance, method=method, time_limit_s=lp_limit, tie_break=tb)
     t1 = time.perf_counter()
