@@ -3,12 +3,15 @@ and stabilisation method, the master LP value and the smallest U(α, w) after ev
 round, stage 1 (eq. 10) only.
 
     python benchmarks/bench_bound.py --cases city,sf,waves:0,waves60:1 --time-limit 300 --methods none,auto
+    python benchmarks/bench_bound.py --cases city --methods none --master mission   # missions, not paths
 
 Cases: ``city`` (``--instance``, default /work/main/out/default), ``sf``
 (``--sf``, default /work/main/out/san-francisco), ``waves:<seed>`` / ``waves60:<seed>``
 (``random_instance.evacuation_waves`` with first_step 0 / 60).  Methods: the
 ``stabilization`` argument of :func:`pipeline.planning.relaxation.solve_relaxation`
-(``main``: call it without that argument, i.e. the code before it existed).  Each
+(``main``: call it without that argument, i.e. the code before it existed).
+``--master``: the restricted master, ``path`` (full-horizon flight paths) or ``mission``
+(missions between recharges, :mod:`pipeline.planning.mission_master`).  Each
 (case, method) runs in its own child process (own peak RSS), HiGHS on 1 thread.
 Prints one JSON line per run (no assertions).
 """
@@ -39,7 +42,7 @@ def load(case: str, city: str, sf: str):
     return evacuation_waves(seed=int(seed), first_step=60 if kind == "waves60" else 0)
 
 
-def run_one(case: str, method: str, time_limit: float, city: str, sf: str) -> dict:
+def run_one(case: str, method: str, time_limit: float, city: str, sf: str, master: str = "path") -> dict:
     from pipeline.planning import highs
     from pipeline.planning.relaxation import solve_relaxation
 
@@ -53,12 +56,14 @@ def run_one(case: str, method: str, time_limit: float, city: str, sf: str) -> di
     highs.new_highs = one_thread
     inst = load(case, city, sf)
     t0 = time.perf_counter()
-    kw = {} if method == "main" else dict(zip(("stabilization", "master_solver"), method.split("+")))
+    kw: dict = {} if method == "main" else dict(zip(("stabilization", "master_solver"), method.split("+")))
+    if master != "path":
+        kw["master"] = master
     rel = solve_relaxation(inst, time_limit_s=time_limit, tie_break="none", stage1_share=1.0, **kw)
     rounds = [{k: (round(v, 6) if isinstance(v, float) else v) for k, v in h.items()
                if k in ("seconds", "objective", "bound", "columns", "master_seconds", "dual_steps", "dual_seconds",
                         "beta", "master_status", "dual_evaluations")} for h in rel.history]
-    return {"case": case, "method": method, "wall_s": round(time.perf_counter() - t0, 1),
+    return {"case": case, "method": method, "master": master, "wall_s": round(time.perf_counter() - t0, 1),
             "build_s": round(rel.seconds["build"], 1), "lp": rel.lp_value, "bound": rel.bound, "gap": rel.gap,
             "converged": rel.converged, "columns": rel.size.get("path_columns"),
             "rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, 2),
@@ -72,15 +77,16 @@ def main() -> None:
     ap.add_argument("--time-limit", type=float, default=300.0)
     ap.add_argument("--instance", default="/work/main/out/default")
     ap.add_argument("--sf", default="/work/main/out/san-francisco")
+    ap.add_argument("--master", default="path", choices=("path", "mission"))
     ap.add_argument("--one", nargs=2, metavar=("CASE", "METHOD"))
     a = ap.parse_args()
     if a.one:
-        print(json.dumps(run_one(a.one[0], a.one[1], a.time_limit, a.instance, a.sf)), flush=True)
+        print(json.dumps(run_one(a.one[0], a.one[1], a.time_limit, a.instance, a.sf, a.master)), flush=True)
         return
     for case in a.cases.split(","):
         for method in a.methods.split(","):
             cmd = [sys.executable, __file__, "--one", case, method, "--time-limit", str(a.time_limit),
-                   "--instance", a.instance, "--sf", a.sf]
+                   "--instance", a.instance, "--sf", a.sf, "--master", a.master]
             out = subprocess.run(cmd, capture_output=True, text=True)
             line = out.stdout.strip().splitlines()[-1:] or [json.dumps({"case": case, "method": method,
                                                                          "error": out.stderr[-2000:]})]
