@@ -167,3 +167,15 @@ def test_relaxed_strategy_over_missions_plans_feasibly_with_the_same_lp(case):
     assert res.report["lp_value"] == pytest.approx(ref.report["lp_value"], rel=1e-6, abs=1e-9)
     assert res.upper_bound >= res.objective - 1e-9
     assert checker_problems(inst, res.plan, res.allocation, "relaxed") == []
+
+
+@pytest.mark.parametrize("case", ["small2-decay", "late6-s1"])
+def test_stabilised_mission_column_generation_ends_at_the_same_lp(case):
+    """Wentges smoothing and dual steps price full paths; their missions become columns:
+    the same LP optimum and a bound at it."""
+    inst = CASES[case]()
+    mis = solve_relaxation(inst, tie_break="none", master="mission", stabilization="auto")
+    lp = flow_lp_value(inst)
+    assert mis.converged
+    assert mis.lp_value == pytest.approx(lp, rel=1e-6, abs=1e-9)
+    assert mis.bound >= lp * (1 - 1e-9) - 1e-12 and mis.bound == pytest.approx(lp, rel=1e-6, abs=1e-9)

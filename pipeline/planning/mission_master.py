@@ -190,9 +190,14 @@ class MissionMaster(MasterLP):
         return flow
 
     # pricing ------------------------------------------------------------------------
-    def price(self, d: MasterDuals) -> MissionPricing:
-        """:func:`price_missions` at the duals."""
-        return price_missions(self, d)
+    def price(self, d: MasterDuals, extra_paths: list[np.ndarray] | None = None) -> MissionPricing:
+        """:func:`price_missions` at the duals (``extra_paths``: more full paths to split)."""
+        return price_missions(self, d, extra_paths)
+
+    def start_rho(self, rho: np.ndarray) -> np.ndarray:
+        """ρ of the layer-0 state of every start site (in :attr:`sites` order): a full
+        path's reduced cost is its α-value minus this (ρ telescopes along its missions)."""
+        return rho[self.row_of_state[self.net.state_id[0, self.sites, self.net.battery_steps]]]
 
 
 def mission_values(master: MissionMaster, alpha: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -262,10 +267,12 @@ def mission_reduced_cost(master: MissionMaster, arcs: np.ndarray, alpha: np.ndar
     return float(alpha[net.arc_k[cov], net.arc_z[cov]].sum() + (rho[r_end] if r_end >= 0 else 0.0) - rho[start])
 
 
-def price_missions(master: MissionMaster, d: MasterDuals) -> MissionPricing:
+def price_missions(master: MissionMaster, d: MasterDuals, extra_paths: list[np.ndarray] | None = None
+                   ) -> MissionPricing:
     """The best mission from every full-battery site state with a positive reduced
     cost, plus the missions of the best full path of every start site (priced for the
-    bound), and U(α, w) at the duals (:func:`~pipeline.planning.dual_search.evaluate`)."""
+    bound) and of ``extra_paths`` that have one, and U(α, w) at the duals
+    (:func:`~pipeline.planning.dual_search.evaluate`)."""
     ev = evaluate(master, d.alpha, d.w)
     rho = d.pi
     if not (np.isfinite(d.alpha).all() and np.isfinite(rho).all()):
@@ -281,7 +288,7 @@ def price_missions(master: MissionMaster, d: MasterDuals) -> MissionPricing:
         arcs = trace_mission(master.net, arc_of, int(master.site_state.ravel()[row]))
         cols.append((int(row), arcs))
         costs.append(float(rc[row]))
-    for _, path in ev.paths:
+    for path in [a for _, a in ev.paths] + list(extra_paths or []):
         for m in master.split(path):
             c = mission_reduced_cost(master, m[1], alpha, rho)
             if c > 1e-12:

@@ -277,6 +277,16 @@ def _price_round(
                                     master_seconds=r.solve_seconds, deadline=deadline)
         info = {"dual_evaluations": rr.evaluations, "dual_seconds": rr.seconds, "beta": rr.beta}
         return d, rr.paths, rr.reduced_cost, rr.bound, info
+    if stage == 1 and stabilizer is not None and stabilizer.method != "none":
+        # a full path's reduced cost in the mission master telescopes to Σ α − ρ(0, r):
+        # the stabiliser prices full paths at π = ρ of the layer-0 site states; their
+        # missions with a positive reduced cost join the best mission of every state
+        assert isinstance(master, MissionMaster)
+        rr = stabilizer.price_round(master, d.alpha, master.start_rho(d.pi), d.w, master_value=float(r.objective),
+                                    master_seconds=r.solve_seconds, deadline=deadline)
+        mp = master.price(d, extra_paths=[a for _, a in rr.paths])
+        info = {"dual_evaluations": rr.evaluations + 1, "dual_seconds": rr.seconds, "beta": rr.beta}
+        return d, mp.paths, mp.reduced_cost, min(rr.bound, mp.bound), info
     pr = master.price(d)
     return d, pr.paths, pr.reduced_cost, pr.bound, {}
 
@@ -403,16 +413,13 @@ def _unsolved(
 
 
 def build_master(
-    cut: Instance, net: FlightNetwork, master: str, *, stabilization: str = "none", verbose: bool = False,
+    cut: Instance, net: FlightNetwork, master: str, *, verbose: bool = False,
 ) -> tuple[AnyMaster, list[tuple[int, np.ndarray]]]:
     """The restricted master ``master`` ("path" | "mission") with its first columns: the
     greedy paths of :func:`_initial_paths` (the mission master: cut at their recharges).
     Returns (master, the initial paths)."""
     if master not in MASTERS:
         raise InstanceError(f"master={master!r}; expected one of {MASTERS}", field="master")
-    if master == "mission" and stabilization != "none":
-        raise InstanceError(f"stabilization={stabilization!r} is for the path master; the mission master "
-                            "prices at its duals only (stabilization='none')", field="stabilization")
     mst: AnyMaster = (PathMaster if master == "path" else MissionMaster)(cut, net, verbose=verbose)
     initial = _initial_paths(cut, net, mst)
     if isinstance(mst, PathMaster):
@@ -456,7 +463,8 @@ def solve_relaxation(
     ``master_solver`` (stage 1; stage 2 runs simplex): :meth:`PathMaster.use_solver`.
     ``master``: ``"path"`` (:class:`PathMaster`, columns: full-horizon flight paths) or
     ``"mission"`` (:class:`~pipeline.planning.mission_master.MissionMaster`, columns:
-    missions between recharges and waits; the same LP; ``stabilization`` must be "none").
+    missions between recharges and waits; the same LP; ``stabilization`` prices full
+    paths, whose missions become columns).
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial
@@ -470,7 +478,7 @@ def solve_relaxation(
     budget = float("inf") if time_limit_s is None else float(time_limit_s)
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
-    mst, initial = build_master(cut, net, master, stabilization=stabilization, verbose=verbose)
+    mst, initial = build_master(cut, net, master, verbose=verbose)
     mst.use_solver(master_solver)
     build_s = time.perf_counter() - t0
     history: list[dict[str, Any]] = []
