@@ -169,12 +169,16 @@ def test_relaxed_strategy_over_missions_plans_feasibly_with_the_same_lp(case):
     assert checker_problems(inst, res.plan, res.allocation, "relaxed") == []
 
 
-@pytest.mark.parametrize("case", ["small2-decay", "late6-s1"])
-def test_stabilised_mission_column_generation_ends_at_the_same_lp(case):
-    """Wentges smoothing and dual steps price full paths; their missions become columns:
-    the same LP optimum and a bound at it."""
+@pytest.mark.parametrize(("case", "master", "stabilization"), [
+    ("small2-decay", "mission", "auto"), ("late6-s1", "mission", "auto"),
+    ("small1-paper-literal", "mission-cont", "none"), ("waves2", "mission-cont", "none"),
+])
+def test_stabilised_mission_column_generation_ends_at_the_same_lp(case, master, stabilization):
+    """Wentges smoothing and dual steps price full paths, whose missions become columns;
+    ``mission-cont`` adds the missions of the best continuations: the same LP optimum
+    and a bound at it."""
     inst = CASES[case]()
-    mis = solve_relaxation(inst, tie_break="none", master="mission", stabilization="auto")
+    mis = solve_relaxation(inst, tie_break="none", master=master, stabilization=stabilization)
     lp = flow_lp_value(inst)
     assert mis.converged
     assert mis.lp_value == pytest.approx(lp, rel=1e-6, abs=1e-9)

@@ -48,7 +48,7 @@ from pipeline.errors import SolverError
 from pipeline.planning.dual_search import evaluate
 from pipeline.planning.instance import COVER, RECHARGE, Instance
 from pipeline.planning.master_lp import MasterDuals, MasterLP
-from pipeline.planning.network import FlightNetwork
+from pipeline.planning.network import FlightNetwork, longest_path
 
 ROW_SITE_FLOW = "site_flow_eq2_4"
 
@@ -81,7 +81,8 @@ class MissionMaster(MasterLP):
 
     kind = "mission"
 
-    def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False) -> None:
+    def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False,
+                 continuations: bool = False) -> None:
         K, B = net.steps, net.battery_steps
         states = site_states(net, instance)  # (K, |R|)
         self.row_of_state = np.full(net.n_states, -1, dtype=np.int64)
@@ -103,6 +104,7 @@ class MissionMaster(MasterLP):
             index.append(i)
             values.append(v)
         self.wait_cols = self._add_cols(index, values) + np.arange(len(self.wait_arcs))
+        self.continuations = continuations  # also price :func:`extra_missions`
         self.mission_arcs: list[np.ndarray] = []
         self.mission_cols: list[int] = []
         self._seen: set[bytes] = set()
@@ -288,13 +290,31 @@ def price_missions(master: MissionMaster, d: MasterDuals, extra_paths: list[np.n
         arcs = trace_mission(master.net, arc_of, int(master.site_state.ravel()[row]))
         cols.append((int(row), arcs))
         costs.append(float(rc[row]))
-    for path in [a for _, a in ev.paths] + list(extra_paths or []):
-        for m in master.split(path):
-            c = mission_reduced_cost(master, m[1], alpha, rho)
-            if c > 1e-12:
-                cols.append(m)
-                costs.append(c)
+    extra = [a for _, a in ev.paths] + list(extra_paths or [])
+    more = extra_missions(master, alpha) if master.continuations else []
+    for m in [m for path in extra for m in master.split(path)] + more:
+        c = mission_reduced_cost(master, m[1], alpha, rho)
+        if c > 1e-12:
+            cols.append(m)
+            costs.append(c)
     return MissionPricing(paths=cols, reduced_cost=np.asarray(costs), bound=ev.bound)
+
+
+def extra_missions(master: MissionMaster, alpha: np.ndarray) -> list[Mission]:
+    """The first mission of the best full continuation (α-value to the horizon,
+    :func:`~pipeline.planning.network.longest_path`) from every full-battery site state
+    whose best continuation is not a wait: the missions the potentials V(k, r, B) of
+    the full-path DP would price at 0, independent of the master's ρ."""
+    net = master.net
+    weight = np.where(net.arc_kind == COVER, alpha[net.arc_k, net.arc_z], 0.0)
+    _, V = longest_path(net, weight)
+    gain = weight + V[net.arc_to]
+    arc_of = best_arcs(net, gain)
+    starts = master.site_state.ravel()
+    first = arc_of[starts]
+    ok = (first >= 0) & (net.arc_kind[np.maximum(first, 0)] != RECHARGE)
+    ok[: master.site_state.shape[1]] &= np.isin(starts[: master.site_state.shape[1]], net.start_state)
+    return [(int(row), trace_mission(net, arc_of, int(starts[row]))) for row in np.flatnonzero(ok)]
 
 
 __all__ = ["ROW_SITE_FLOW", "MissionMaster", "MissionPricing", "mission_values", "price_missions", "site_states"]

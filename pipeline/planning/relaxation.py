@@ -257,7 +257,7 @@ def _solve_master(master: AnyMaster, deadline: float, cold_s: float | None) -> h
 
 #: the restricted masters the column generation runs on
 AnyMaster = PathMaster | MissionMaster
-MASTERS = ("path", "mission")
+MASTERS = ("path", "mission", "mission-cont")
 
 #: extra columns per round, from the master and its duals (``optimized``: whole greedy fleets)
 ExtraColumns = Callable[[Any, MasterDuals], list[tuple[int, np.ndarray]]]
@@ -420,7 +420,8 @@ def build_master(
     Returns (master, the initial paths)."""
     if master not in MASTERS:
         raise InstanceError(f"master={master!r}; expected one of {MASTERS}", field="master")
-    mst: AnyMaster = (PathMaster if master == "path" else MissionMaster)(cut, net, verbose=verbose)
+    mst: AnyMaster = (PathMaster(cut, net, verbose=verbose) if master == "path"
+                      else MissionMaster(cut, net, verbose=verbose, continuations=master == "mission-cont"))
     initial = _initial_paths(cut, net, mst)
     if isinstance(mst, PathMaster):
         mst.add_paths(initial)
@@ -464,7 +465,9 @@ def solve_relaxation(
     ``master``: ``"path"`` (:class:`PathMaster`, columns: full-horizon flight paths) or
     ``"mission"`` (:class:`~pipeline.planning.mission_master.MissionMaster`, columns:
     missions between recharges and waits; the same LP; ``stabilization`` prices full
-    paths, whose missions become columns).
+    paths, whose missions become columns) or ``"mission-cont"`` (the mission master also
+    pricing the first mission of the best continuation from every site state,
+    :func:`~pipeline.planning.mission_master.extra_missions`).
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial
