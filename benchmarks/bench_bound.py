@@ -77,7 +77,7 @@ def main() -> None:
     ap.add_argument("--time-limit", type=float, default=300.0)
     ap.add_argument("--instance", default="/work/main/out/default")
     ap.add_argument("--sf", default="/work/main/out/san-francisco")
-    ap.add_argument("--master", default="path", choices=("path", "mission", "mission-cont"))
+    ap.add_argument("--master", default="path", choices=("path", "mission", "mission-cont", "mission-top"))
     ap.add_argument("--one", nargs=2, metavar=("CASE", "METHOD"))
     a = ap.parse_args()
     if a.one:

@@ -82,7 +82,7 @@ class MissionMaster(MasterLP):
     kind = "mission"
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False,
-                 continuations: bool = False) -> None:
+                 continuations: bool = False, max_new: int | None = None) -> None:
         K, B = net.steps, net.battery_steps
         states = site_states(net, instance)  # (K, |R|)
         self.row_of_state = np.full(net.n_states, -1, dtype=np.int64)
@@ -105,6 +105,7 @@ class MissionMaster(MasterLP):
             values.append(v)
         self.wait_cols = self._add_cols(index, values) + np.arange(len(self.wait_arcs))
         self.continuations = continuations  # also price :func:`extra_missions`
+        self.max_new = max_new  # at most this many DP missions per round (best reduced costs)
         self.mission_arcs: list[np.ndarray] = []
         self.mission_cols: list[int] = []
         self._seen: set[bytes] = set()
@@ -292,6 +293,9 @@ def price_missions(master: MissionMaster, d: MasterDuals, extra_paths: list[np.n
         costs.append(float(rc[row]))
     extra = [a for _, a in ev.paths] + list(extra_paths or [])
     more = extra_missions(master, alpha) if master.continuations else []
+    if master.max_new is not None and len(cols) > master.max_new:
+        keep = np.argsort(-np.asarray(costs), kind="stable")[: master.max_new]
+        cols, costs = [cols[i] for i in keep], [costs[i] for i in keep]
     for m in [m for path in extra for m in master.split(path)] + more:
         c = mission_reduced_cost(master, m[1], alpha, rho)
         if c > 1e-12:

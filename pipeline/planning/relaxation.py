@@ -257,7 +257,9 @@ def _solve_master(master: AnyMaster, deadline: float, cold_s: float | None) -> h
 
 #: the restricted masters the column generation runs on
 AnyMaster = PathMaster | MissionMaster
-MASTERS = ("path", "mission", "mission-cont")
+#: ``master="mission-top"``: at most this many DP missions per recharge site and round
+MISSION_TOP_PER_SITE = 10
+MASTERS = ("path", "mission", "mission-cont", "mission-top")
 
 #: extra columns per round, from the master and its duals (``optimized``: whole greedy fleets)
 ExtraColumns = Callable[[Any, MasterDuals], list[tuple[int, np.ndarray]]]
@@ -421,7 +423,9 @@ def build_master(
     if master not in MASTERS:
         raise InstanceError(f"master={master!r}; expected one of {MASTERS}", field="master")
     mst: AnyMaster = (PathMaster(cut, net, verbose=verbose) if master == "path"
-                      else MissionMaster(cut, net, verbose=verbose, continuations=master == "mission-cont"))
+                      else MissionMaster(cut, net, verbose=verbose, continuations=master == "mission-cont",
+                                         max_new=MISSION_TOP_PER_SITE * len(cut.recharge_zones)
+                                         if master == "mission-top" else None))
     initial = _initial_paths(cut, net, mst)
     if isinstance(mst, PathMaster):
         mst.add_paths(initial)
@@ -467,7 +471,8 @@ def solve_relaxation(
     missions between recharges and waits; the same LP; ``stabilization`` prices full
     paths, whose missions become columns) or ``"mission-cont"`` (the mission master also
     pricing the first mission of the best continuation from every site state,
-    :func:`~pipeline.planning.mission_master.extra_missions`).
+    :func:`~pipeline.planning.mission_master.extra_missions`) or ``"mission-top"`` (only
+    the ``MISSION_TOP_PER_SITE``·|R| best missions of the DP per round).
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial
