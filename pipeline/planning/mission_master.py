@@ -32,6 +32,12 @@ layers, V(K) = 0 and V(s) = max over arcs of α-weight + (ρ(k+1, r') for a rech
 into a site state, else V(head)), gives the best mission from every (k0, r) at once:
 up to K·|R| columns per round, each covering at most B cells.
 
+Measured at full size (docs/benchmarks.md, 300 s of stage 1, interior-point master):
+the master value rises faster than the path master's on the default city and on a late
+wave, but the bound U(α, w) falls more slowly everywhere except that late wave, and a
+round of ~1,000 missions makes the master 2-6x slower; so ``solve_relaxation``'s
+default stays the path master.
+
 References
 ----------
 [1] Desrosiers, Lübbecke, "A primer in column generation", in Desaulniers, Desrosiers,
