@@ -12,9 +12,9 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    for the whole integer problem whatever the solver tolerances; the smallest is the
    strategy's ``upper_bound``.  Stage 1 runs the interior point at full size
    (``PathMaster.use_solver("auto")``; :mod:`pipeline.planning.dual_search` optional).
-   Then stage 2 (the tie-break among the LP's optima:
-   ``"worst-share"`` for ``leximin``, ``"throughput"`` otherwise) keeps generating
-   columns that look past the bottleneck (step 0 or wherever it is).
+   Then stage 2 (the tie-break among the LP's optima: ``"throughput"`` for every
+   objective, so that a leximin run has the paper run's candidates, issue 18) keeps
+   generating columns that look past the bottleneck (step 0 or wherever it is).
 2. **Integer plan** (:func:`_restricted_milp`): the same master with λ integer over the
    generated columns (HiGHS branch-and-cut, time-limited): max t (eq. 10); then, with t
    kept within 1e-6 of that value, the tie-break objective from that incumbent.  Any
@@ -29,7 +29,8 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    first columns (each a feasible flight), scored by
    :class:`~pipeline.planning.local_search.PlanScorer`: fewest servable pairs left
    without any covered zone in their window, then eq. (10), then the build's next
-   criterion (leximin: the mean μ̄ of the worst 10 %).
+   criterion (leximin: the first leximin levels, a tie kept only where the leximin
+   vector is higher; paper: the total throughput).
 5. Improvement (:func:`_improve`): a covering repair while a servable pair is
    unserved, then the local search that re-plans one UAV against the others
    (:mod:`pipeline.planning.local_search`) for the rest of the planning time
