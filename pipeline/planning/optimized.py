@@ -12,9 +12,9 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    for the whole integer problem whatever the solver tolerances; the smallest is the
    strategy's ``upper_bound``.  Stage 1 runs the interior point at full size
    (``PathMaster.use_solver("auto")``; :mod:`pipeline.planning.dual_search` optional).
-   Then stage 2 (the tie-break among the LP's optima:
-   ``"worst-share"`` for ``leximin``, ``"throughput"`` otherwise) keeps generating
-   columns that look past the bottleneck (step 0 or wherever it is).
+   Then stage 2 (the tie-break among the LP's optima: ``"throughput"`` for every
+   objective, so that a leximin run has the paper run's candidates, issue 18) keeps
+   generating columns that look past the bottleneck (step 0 or wherever it is).
 2. **Integer plan** (:func:`_restricted_milp`): the same master with λ integer over the
    generated columns (HiGHS branch-and-cut, time-limited): max t (eq. 10); then, with t
    kept within 1e-6 of that value, the tie-break objective from that incumbent.  Any
@@ -29,7 +29,8 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    first columns (each a feasible flight), scored by
    :class:`~pipeline.planning.local_search.PlanScorer`: fewest servable pairs left
    without any covered zone in their window, then eq. (10), then the build's next
-   criterion (leximin: the mean μ̄ of the worst 10 %).
+   criterion (leximin: the first leximin levels, a tie kept only where the leximin
+   vector is higher; paper: the total throughput).
 5. Improvement (:func:`_improve`): a covering repair while a servable pair is
    unserved, then the local search that re-plans one UAV against the others
    (:mod:`pipeline.planning.local_search`) for the rest of the planning time
@@ -71,6 +72,14 @@ from pipeline.planning.start import start_sites
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
+#: the allocation stage's need in allocation LPs of the final flights (measured on the
+#: default city at load 4-5: 52 s for two leximin levels against 47 s per scorer LP; at 4
+#: the reserve took the candidates' time and the paper rounding's LP was cut), its fixed overhead
+#: (seconds) and the most of the budget ever held back for it (:meth:`_State.need_allocation`)
+ALLOC_LPS = 2.0
+ALLOC_OVERHEAD_S = 0.5
+ALLOC_OVERHEAD_SHARE = 0.01  # building the LPs and the tables: ~5 s at full size
+ALLOC_MAX_SHARE = 0.5
 #: two LPs' eq. (10) values this close (relative) are equal: the master and the allocation
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
 LP_SAME = 1e-5
@@ -92,6 +101,17 @@ class _State:
 
     def total_left(self) -> float:
         return self.t0 + self.budget - time.perf_counter()
+
+    def need_allocation(self, lp_seconds: float) -> None:
+        """Hold back at least what the allocation stage is measured to need: one
+        allocation LP of these flights takes ``lp_seconds`` (the scorer's longest eq. (10)
+        LP, measured in this run), the allocation solves :data:`ALLOC_LPS` of them (its
+        first level cold, the tie-break, the build) plus :data:`ALLOC_OVERHEAD_S` and
+        :data:`ALLOC_OVERHEAD_SHARE` of the budget; never
+        more than :data:`ALLOC_MAX_SHARE` of the budget (beyond that the allocation's own
+        fallbacks keep the limit: the levels so far, the paper's LP, the equal split)."""
+        need = ALLOC_LPS * max(float(lp_seconds), 0.0) + ALLOC_OVERHEAD_S + ALLOC_OVERHEAD_SHARE * self.budget
+        self.reserve = max(self.reserve, min(need, ALLOC_MAX_SHARE * self.budget))
 
     def mark(self, name: str, since: float) -> float:
         now = time.perf_counter()
@@ -371,16 +391,18 @@ def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.nd
 
 def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
                 first: np.ndarray) -> list[tuple[np.ndarray, str]]:
-    """The flights the integer phase compares: the restricted MILP's (if any), the paper's
-    rounding of the LP's path flows (always, when an LP was solved: the ``relaxed``
-    strategy's rule on the same master), and the greedy first columns when there is no
-    MILP plan."""
+    """The flights the integer phase compares, in scoring order: the paper's rounding of
+    the LP's path flows (always, when an LP was solved: the ``relaxed`` strategy's rule on
+    the same master), the restricted MILP's (if any), and the greedy first columns when
+    there is no MILP plan."""
     out: list[tuple[np.ndarray, str]] = []
-    if arcs is not None:
-        out.append((arcs, how))
+    # the rounding first: its scoring LP is the one cut by the time limit when scored last
+    # (default city: 0.0790 kept; scored first, the rounding's 0.2574 won, both scored)
     rounded, how_r = _fallback_plan(master, r, first)
     if rounded is not first:
         out.append((rounded, how_r))
+    if arcs is not None:
+        out.append((arcs, how))
     if arcs is None:
         out.append((first, "greedy first columns"))
     return out
@@ -389,24 +411,25 @@ def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
 def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st: _State
                     ) -> tuple[np.ndarray, str, Score]:
     """The candidate with the best score (:func:`~pipeline.planning.local_search.better`:
-    fewer structural zeros, then eq. (10), then the build's next criterion); ties: the
-    earlier one.  Each candidate costs one allocation LP (the city: ~16 s)."""
+    fewer structural zeros, then eq. (10), then the build's next criterion); a full tie:
+    the MILP's plan, else the earlier one.  Each candidate costs one allocation LP (the city: ~16 s)."""
     t = time.perf_counter()
-    best_i, best = 0, scorer.score(cands[0][0])
+    best_i, best = 0, scorer.score(cands[0][0], time_limit_s=max(1.0, st.left()))
     row: dict[str, Any] = {"stage": "candidates", cands[0][1]: best.t}
     for i in range(1, len(cands)):
-        sc = scorer.score(cands[i][0])
+        sc = scorer.score(cands[i][0], time_limit_s=max(1.0, st.left()))
         if sc.ties(best):
-            scorer.second(best)
-            scorer.second(sc)
+            scorer.second(best, time_limit_s=max(1.0, st.left()))
+            scorer.second(sc, time_limit_s=max(1.0, st.left()))
         row[cands[i][1]] = sc.t
-        if better(sc, best):
+        milp_tie = cands[i][1].startswith("restricted MILP") and sc.ties(best) and not better(best, sc)
+        if better(sc, best) or milp_tie:  # a full tie goes to the MILP's plan
             best_i, best = i, sc
     row["chosen"] = cands[best_i][1]
     st.history.append(row)
     st.mark("candidates", t)
     arcs, how = cands[best_i]
-    if best_i > 0 and len(cands) > 1 and cands[0][1].startswith("restricted MILP"):
+    if not how.startswith("restricted MILP") and any(c[1].startswith("restricted MILP") for c in cands):
         how += " (beat the MILP's plan)"
     return arcs, how, best
 
@@ -459,7 +482,13 @@ def plan_optimized(
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
     st = _State(t0=t0, budget=budget, reserve=alloc_share * budget)
-    tie_break = "worst-share" if getattr(objective, "name", None) == "leximin" else "throughput"
+    # the flights are searched alike for every objective (eq. 10, then the throughput
+    # tie-break of the column generation's stage 2 and of the MILP), so that a leximin run
+    # has the paper run's candidates; only the scorer's next criterion differs: leximin
+    # breaks ties by the leximin vector itself (issue 18: the leximin plan must dominate
+    # the paper-objective plan; measured on SF, a worst-share search lost at rank 0)
+    tie_break = "throughput"
+    secondary = "leximin" if getattr(objective, "name", None) == "leximin" else "throughput"
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
     master = PathMaster(cut, net, verbose=verbose)
@@ -469,12 +498,13 @@ def plan_optimized(
     first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
     st.mark("build", t0)
     r: Any = None
-    scorer = PlanScorer(cut, net, secondary=tie_break, threads=threads)
+    scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
     if cut.servable().any():
         r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break)
         lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
         t = time.perf_counter()
-        first_t = scorer.score(first).t
+        first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
+        st.need_allocation(scorer.max_lp_seconds)
         st.mark("candidates", t)
         arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                           tie_break=tie_break if r is not None else "none",
@@ -489,6 +519,7 @@ def plan_optimized(
         # on late-wave instances the MILP's plan left a servable pair at 0), then the
         # covering repair and the local search improve the best
         arcs, how, start = _best_candidate(scorer, _candidates(master, r, arcs, how, first), st)
+        st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st)
     elif arcs is None:
         arcs, how = _fallback_plan(master, r, first)
