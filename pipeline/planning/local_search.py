@@ -424,7 +424,7 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
     net = scorer.net
     D = arcs.shape[0]
     best_arcs = arcs.copy()
-    best = scorer.score(best_arcs) if start is None else start
+    best = scorer.score(best_arcs, time_limit_s=max(1.0, deadline - time.perf_counter())) if start is None else start
     rep = SearchReport(start=best, best=best)
     if ranked is None:
         ranked = (deadline - time.perf_counter()) / max(best.seconds, 1e-3) < 3 * D

@@ -446,8 +446,8 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
         st.mark("repair", t)
         info["repair"] = rep
         st.history.append({"stage": "repair", **rep})
-        if rep["moves"]:
-            sc = scorer.score(fixed)
+        if rep["moves"]:  # fewer structural zeros wins even if this LP is cut (better(): zeros first)
+            sc = scorer.score(fixed, time_limit_s=max(1.0, st.left()))
             if better(sc, best):
                 arcs, best, how = fixed, sc, how + f" + cover repair ({rep['zeros_before']} -> {rep['zeros_after']} "\
                     "unserved pairs)"
