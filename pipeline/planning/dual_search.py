@@ -89,8 +89,7 @@ def trace_paths(master: Master, weight: np.ndarray, V: np.ndarray) -> list[tuple
     """The arcs of a best path from every start site for arc ``weight`` and its value to
     go V (:func:`~pipeline.planning.network.longest_path`); ties to the lowest arc."""
     net = master.net
-    first = np.searchsorted(net.arc_from, np.arange(net.n_states), side="left")
-    stop = np.searchsorted(net.arc_from, np.arange(net.n_states), side="right")
+    first, stop = net.out_arcs
     gain = weight + V[net.arc_to]
     out = []
     for i, z0 in enumerate(master.sites):

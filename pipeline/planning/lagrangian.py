@@ -158,8 +158,7 @@ def path_cover(
     else:
         s = int(net.state_id[0, int(start_zone), net.battery_steps])
     value = float(V[s])
-    start = np.searchsorted(net.arc_from, np.arange(net.n_states), side="left")
-    stop = np.searchsorted(net.arc_from, np.arange(net.n_states), side="right")
+    start, stop = net.out_arcs
     arcs = np.empty(K, dtype=np.int64)
     for k in range(K):
         lo, hi = start[s], stop[s]

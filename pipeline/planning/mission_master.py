@@ -238,8 +238,7 @@ def mission_values(master: MissionMaster, alpha: np.ndarray, rho: np.ndarray) ->
 
 def best_arcs(net: FlightNetwork, gain: np.ndarray) -> np.ndarray:
     """int64 (n_states,): the first arc of the largest gain leaving each state (−1 if none)."""
-    first = np.searchsorted(net.arc_from, np.arange(net.n_states), side="left")
-    stop = np.searchsorted(net.arc_from, np.arange(net.n_states), side="right")
+    first, stop = net.out_arcs
     has = stop > first
     best = np.full(net.n_states, -np.inf)
     np.maximum.at(best, net.arc_from, gain)

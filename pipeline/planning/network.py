@@ -24,6 +24,7 @@ states.  :func:`longest_path` is the DP over this DAG that prices one UAV's flig
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -69,6 +70,15 @@ class FlightNetwork:
     def start_supply(self) -> np.ndarray:
         """int64 (n_states,): UAVs starting in each state (non-zero only at layer 0)."""
         return np.bincount(self.start_state, minlength=self.n_states).astype(np.int64)
+
+    @cached_property
+    def out_arcs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(first, stop): the arcs leaving state s are ``first[s]:stop[s]`` (arcs are
+        sorted by from-state); computed once per network (two binary searches over all
+        arcs: 23 ms per call at the paper's size, called once per UAV by the greedy fleet)."""
+        states = np.arange(self.n_states)
+        return (np.searchsorted(self.arc_from, states, side="left"),
+                np.searchsorted(self.arc_from, states, side="right"))
 
     @property
     def n_states(self) -> int:
@@ -266,8 +276,7 @@ def decompose_flow(net: FlightNetwork, flow: np.ndarray, drones: int):
     rem = np.rint(np.asarray(flow, dtype=float)).astype(np.int64)
     if np.abs(rem - flow).max(initial=0.0) > 1e-4:
         raise SolverError("flight flow is not integral", field="flow")
-    start = np.searchsorted(net.arc_from, np.arange(net.n_states), side="left")
-    stop = np.searchsorted(net.arc_from, np.arange(net.n_states), side="right")
+    start, stop = net.out_arcs
     first = np.flatnonzero(net.arc_k == 0)
     out0 = np.zeros(net.n_states, dtype=np.int64)
     np.add.at(out0, net.arc_from[first], rem[first])
@@ -367,8 +376,7 @@ def best_path(net: FlightNetwork, arc_weight: np.ndarray, start_zone: int | None
     """Arc indices (one per step) of a max-weight single-UAV path from the site
     ``start_zone`` (default: the best of the fleet's start sites); ties → lowest arc index."""
     _, V = longest_path(net, arc_weight)
-    start = np.searchsorted(net.arc_from, np.arange(net.n_states), side="left")
-    stop = np.searchsorted(net.arc_from, np.arange(net.n_states), side="right")
+    start, stop = net.out_arcs
     if start_zone is None or net.free_start:
         first = _start_states(net)
         s = int(first[np.argmax(V[first])])

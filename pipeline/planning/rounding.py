@@ -84,8 +84,7 @@ class RoundingReport:
 
 def _out_arcs(net: FlightNetwork) -> tuple[np.ndarray, np.ndarray]:
     """(first, stop): the arcs leaving state s are first[s]:stop[s] (arcs sorted by state)."""
-    states = np.arange(net.n_states)
-    return np.searchsorted(net.arc_from, states, side="left"), np.searchsorted(net.arc_from, states, side="right")
+    return net.out_arcs
 
 
 def fractional_paths(
