@@ -448,4 +448,8 @@ def test_exact_stopped_by_its_time_limit_publishes_a_feasible_plan_with_its_gap(
     assert plan_checker.check_dataset_dir(target) == []
     m = pd.read_parquet(target / "metrics.parquet")
     vals = dict(zip(m["metric"], m["value"], strict=True))
+    bounds = json.loads((target / "manifest.json").read_text())["planning"]["bounds"]
+    if "gap" not in vals:  # the MILP had no incumbent: the stay plan, and the manifest says so
+        assert "upper_bound" not in vals and "stay plan is reported instead" in bounds["exact"]
+        return
     assert 0.0 <= vals["gap"] <= 1.0 and vals["upper_bound"] >= vals["min_avg_per_vehicle_mbps"]
