@@ -12,8 +12,11 @@ import reference as ref
 from plan_checker import check_dataset_plans, tables_from_arrays
 
 from pipeline.coverage import radio
+from pipeline.planning import highs
+from pipeline.planning.flow_model import build_model
 from pipeline.planning.instance import RECHARGE, TRAVEL, Allocation, Instance, Plan
 from pipeline.planning.metrics import service_table, strategy_metrics
+from pipeline.planning.network import build_network
 from pipeline.planning.random_instance import random_instance
 
 #: T(d) of the paper's radio reading (``paper-literal``: flat, CQI 15 to ~6.6 km) for a UAV
@@ -37,6 +40,15 @@ def late(inst: Instance, first_step: int) -> Instance:
     N[:, :first_step] = 0.0
     return Instance(T_mbps=inst.T_mbps, N=N, is_recharge=inst.is_recharge, links=inst.links,
                     drones=inst.drones, battery_steps=inst.battery_steps, window_steps=inst.window_steps)
+
+
+def flow_lp_value(inst: Instance) -> float:
+    """The LP relaxation's optimum by the direct flow LP (flow_model, simplex): what every
+    column-generation master must end at."""
+    m = build_model(inst, network=build_network(inst))
+    r = highs.solve(m.c, m.A, m.row_lo, m.row_hi, m.col_lo, m.col_hi, solver="simplex")
+    assert r.optimal
+    return float(r.objective)
 
 
 def contract_violations(inst: Instance, plan: Plan, alloc: Allocation) -> list[str]:

@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import RADIOS, checker_problems, contract_violations, late, small
+from instances import RADIOS, checker_problems, contract_violations, flow_lp_value, late, small
 
 from pipeline.planning import highs
 from pipeline.planning.exact import final_allocation, plan_exact
-from pipeline.planning.flow_model import build_model
 from pipeline.planning.instance import COVER, RECHARGE, Instance
 from pipeline.planning.mission_master import MissionMaster, mission_values
 from pipeline.planning.network import build_network, decompose_flow
@@ -20,13 +19,6 @@ from pipeline.planning.relaxation import _column_generation, build_master, cut_h
 from pipeline.planning.relaxed import plan_relaxed
 from pipeline.planning.rounding import tail_plan
 from pipeline.planning.start import start_sites
-
-
-def flow_lp_value(inst: Instance) -> float:
-    m = build_model(inst, network=build_network(inst))
-    r = highs.solve(m.c, m.A, m.row_lo, m.row_hi, m.col_lo, m.col_hi, solver="simplex")
-    assert r.optimal
-    return float(r.objective)
 
 
 def waves(seed: int) -> Instance:

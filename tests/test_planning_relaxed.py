@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from instances import PAPER_LITERAL_T, checker_problems, contract_violations, late, small
+from instances import PAPER_LITERAL_T, checker_problems, contract_violations, flow_lp_value, late, small
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
@@ -20,13 +20,6 @@ from pipeline.planning.relaxed import dual_multipliers, plan_relaxed
 from pipeline.planning.rounding import fractional_paths, round_paper, tail_plan
 
 C, T, R = COVER, TRAVEL, RECHARGE
-
-
-def flow_lp_value(inst: Instance) -> float:
-    m = build_model(inst, network=build_network(inst))
-    r = highs.solve(m.c, m.A, m.row_lo, m.row_hi, m.col_lo, m.col_hi, solver="simplex")
-    assert r.optimal
-    return float(r.objective)
 
 
 
