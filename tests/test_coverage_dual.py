@@ -1,0 +1,129 @@
+"""The best α for a fixed w (:mod:`pipeline.planning.coverage_dual`, issue 19).
+
+U*(w) = min_α U(α, w) from the coverage master is checked against the same LP written
+directly over the flight network's arcs (an independent HiGHS solve, no paths); every
+bound is ≥ the exact MILP optimum and ≥ the LP relaxation's optimum; at the direct flow
+LP's own duals w, U*(w) is the LP optimum; the outer loop over w never raises its bound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from instances import RADIOS, flow_lp_value, late, small
+
+from pipeline.errors import InstanceError
+from pipeline.planning import highs
+from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights, improve_weights
+from pipeline.planning.dual_search import evaluate
+from pipeline.planning.exact import plan_exact
+from pipeline.planning.flow_model import build_model, dual_multipliers
+from pipeline.planning.instance import COVER, Instance
+from pipeline.planning.lagrangian import capacity_value, lagrangian_bound, normalise_weights
+from pipeline.planning.network import build_network, network_rows
+
+CASES = {
+    "seed0": lambda: small(0),
+    "seed3": lambda: small(3),
+    "seed2-paper-literal": lambda: small(2, radio=RADIOS["paper-literal"]),
+    "seed1-late4": lambda: late(small(1, steps=10), 4),
+    "seed5-late6-paper-literal": lambda: late(small(5, steps=12, radio=RADIOS["paper-literal"]), 6),
+}
+
+
+def direct_coverage_lp(inst: Instance, w: np.ndarray) -> float:
+    """max Σ m_w(k,z)·u(k,z), u(k,z) ≤ Σ_b cover(k,z,b), 0 ≤ u ≤ 1, over the fleet flow
+    of the flight network's arcs (network_rows: eqs. 1-5), by simplex: no paths."""
+    net = build_network(inst)
+    m, _ = capacity_value(inst, normalise_weights(inst, w), net.coverable())
+    M, lo, hi = network_rows(net, inst.drones)
+    K, Z = m.shape
+    cov = net.arc_kind == COVER
+    n_arc = net.n_arcs
+    C = sp.coo_matrix((-np.ones(int(cov.sum())), (net.arc_k[cov] * Z + net.arc_z[cov], np.flatnonzero(cov))),
+                      shape=(K * Z, n_arc))
+    A = sp.vstack([sp.hstack([M, sp.csr_matrix((M.shape[0], K * Z))]), sp.hstack([C, sp.eye(K * Z)])])
+    r = highs.solve(np.r_[np.zeros(n_arc), m.ravel()], A, np.r_[lo, np.full(K * Z, -np.inf)],
+                    np.r_[hi, np.zeros(K * Z)], np.zeros(n_arc + K * Z), np.r_[np.full(n_arc, np.inf), np.ones(K * Z)],
+                    solver="simplex")
+    assert r.optimal
+    return float(r.objective)
+
+
+def lp_duals(inst: Instance) -> tuple[float, np.ndarray, np.ndarray]:
+    """(the direct flow LP's optimum, its α, its w)."""
+    model = build_model(inst, network=build_network(inst))
+    r = highs.solve(model.c, model.A, model.row_lo, model.row_hi, model.col_lo, model.col_hi, solver="simplex")
+    assert r.optimal and r.row_dual is not None
+    a, w = dual_multipliers(model, r.row_dual, inst)
+    return float(r.objective), a, w
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_u_star_is_the_direct_coverage_lp_and_a_valid_bound(case):
+    inst = CASES[case]()
+    net = build_network(inst)
+    w = np.random.default_rng(7).random(inst.N.shape)
+    res = alpha_for_weights(inst, net, w, time_limit_s=60)
+    assert res.converged
+    direct = direct_coverage_lp(inst, w)
+    # the small master's value and the evaluated U(α, w) at its duals both equal the LP
+    assert res.lp_value == pytest.approx(direct, rel=1e-6, abs=1e-9)
+    assert res.bound == pytest.approx(direct, rel=1e-6, abs=1e-9)
+    # the reported α gives exactly the reported bound, by the independent formula
+    assert lagrangian_bound(inst, net, res.alpha, res.w)["bound"] == pytest.approx(res.bound, rel=1e-9)
+    assert res.bound >= flow_lp_value(inst) * (1 - 1e-9)
+    assert res.bound >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_at_the_lp_duals_u_star_is_the_lp_optimum(case):
+    inst = CASES[case]()
+    net = build_network(inst)
+    lp, alpha_lp, w_lp = lp_duals(inst)
+    res = alpha_for_weights(inst, net, w_lp, time_limit_s=60)
+    assert res.converged
+    assert res.bound == pytest.approx(lp, rel=1e-6)
+    assert res.bound >= lp * (1 - 1e-9)
+    # and never above U at the LP's own α (U* is the min over α)
+    assert res.bound <= lagrangian_bound(inst, net, alpha_lp, w_lp)["bound"] * (1 + 1e-9)
+
+
+def test_master_duals_price_like_the_dual_formula():
+    """Σ_r n_r·π_r + Σ (m − α)⁺ at the master's duals = its value (signs of HiGHS' duals)."""
+    inst = small(3)
+    net = build_network(inst)
+    w = normalise_weights(inst, np.ones_like(inst.N))
+    m, _ = capacity_value(inst, w, net.coverable())
+    cm = CoverageMaster(inst, net)
+    cm.set_weights(m)
+    ev = evaluate(cm, m, w)
+    cm.add_paths(ev.paths)
+    r = cm.solve(10)
+    alpha, pi, u = cm.duals(r)
+    dual = float(np.dot(cm.site_uavs, pi) + np.maximum(m - alpha, 0.0).sum())
+    assert dual == pytest.approx(r.objective, rel=1e-9, abs=1e-12)
+    assert (u >= 0).all() and (u <= 1).all()
+
+
+@pytest.mark.parametrize("case", ["seed0", "seed2-paper-literal", "seed1-late4"])
+def test_outer_loop_bound_never_rises_and_stays_valid(case):
+    inst = CASES[case]()
+    net = build_network(inst)
+    exact = plan_exact(inst, time_limit_s=60).objective
+    lp = flow_lp_value(inst)
+    w0 = np.random.default_rng(1).random(inst.N.shape)
+    ws = improve_weights(inst, net, w0, target=exact, time_limit_s=30, steps=15)
+    bounds = [h["bound"] for h in ws.history]
+    assert all(b1 <= b0 + 1e-12 for b0, b1 in zip(bounds, bounds[1:]))
+    assert ws.bound == bounds[-1]
+    assert ws.bound < ws.first.bound  # the steps in w lowered it on these instances
+    assert ws.bound >= lp * (1 - 1e-9) >= exact * (1 - 1e-9)
+    assert lagrangian_bound(inst, net, ws.alpha, ws.w)["bound"] == pytest.approx(ws.bound, rel=1e-9)
+
+
+def test_free_start_network_is_refused_with_a_reason():
+    inst = small(0)
+    net = build_network(inst, free_start=True)
+    with pytest.raises(InstanceError, match="free_start"):
+        CoverageMaster(inst, net)
