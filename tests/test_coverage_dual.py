@@ -7,6 +7,8 @@ LP's own duals w, U*(w) is the LP optimum; the outer loop over w never raises it
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -21,6 +23,7 @@ from pipeline.planning.flow_model import build_model, dual_multipliers
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, lagrangian_bound, normalise_weights
 from pipeline.planning.network import build_network, network_rows
+from pipeline.planning.random_instance import evacuation_waves
 
 CASES = {
     "seed0": lambda: small(0),
@@ -127,3 +130,32 @@ def test_free_start_network_is_refused_with_a_reason():
     net = build_network(inst, free_start=True)
     with pytest.raises(InstanceError, match="free_start"):
         CoverageMaster(inst, net)
+
+
+def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeypatch):
+    """``plan_optimized(alpha_share > 0)``: after a stage 1 cut short (one master round),
+    the best α for its w gives a certified bound ≤ the master's U, ≥ the LP optimum and
+    ≥ the exact optimum; the default (alpha_share = 0) runs no coverage LP."""
+    from pipeline.planning import optimized
+
+    inst = evacuation_waves(n_areas=6, n_zones=5, n_sites=2, steps=12, drones=2, battery_steps=4, window_steps=3,
+                            seed=1, n_waves=2, first_step=3, spacing_m=700, cutoff_m=1500)
+    cg = optimized.relaxation_cg
+    master_bounds: list[float] = []
+
+    def one_round(master, *, stage, deadline, **kw):
+        out = cg(master, stage=stage, deadline=time.perf_counter() if stage == 1 else deadline, **kw)
+        if stage == 1:
+            master_bounds.append(out[1])
+        return out
+
+    monkeypatch.setattr(optimized, "relaxation_cg", one_round)
+    res = optimized.plan_optimized(inst, time_limit_s=6, alpha_share=0.2)
+    rows = [h for h in res.report["history"] if h.get("stage") == "alpha"]
+    assert len(rows) == 1 and rows[0]["rounds"] >= 1
+    assert rows[0]["converged"] and rows[0]["bound"] < master_bounds[0]
+    assert res.report["lp_bound"] == pytest.approx(min(master_bounds[0], rows[0]["bound"]))
+    assert res.report["lp_bound"] >= flow_lp_value(inst) * (1 - 1e-9)
+    assert res.report["lp_bound"] >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
+    default = optimized.plan_optimized(inst, time_limit_s=6)
+    assert not [h for h in default.report["history"] if h.get("stage") == "alpha"]

@@ -74,7 +74,7 @@ class CoverageMaster:
     (identical UAVs pooled per site).  Changing w changes only the costs, so every
     re-solve (new paths or new w) starts from the last basis."""
 
-    def __init__(self, instance: Instance, net: FlightNetwork, *, threads: int | None = 1) -> None:
+    def __init__(self, instance: Instance, net: FlightNetwork, *, threads: int | None = None) -> None:
         if net.free_start:
             raise InstanceError("the coverage master needs fixed start sites (free_start=False)",
                                 field="free_start")
@@ -203,7 +203,7 @@ def alpha_for_weights(
     time_limit_s: float | None = 60.0,
     max_rounds: int = 10_000,
     rc_tol: float = 1e-9,
-    smoothing: float = 0.5,
+    smoothing: float = 0.0,
 ) -> CoverageDual:
     """U*(w) = min_α U(α, w) by column generation on the coverage LP (module docstring).
 

@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.planning import highs
+from pipeline.planning.coverage_dual import alpha_for_weights
 from pipeline.planning.dual_search import Stabilizer
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
@@ -165,10 +166,29 @@ def _column_generation(
     )
 
 
-def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str) -> tuple[Any, float, bool]:
+def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float) -> float:
+    """The best α for the last stage-1 master's w (:func:`~pipeline.planning.coverage_dual.alpha_for_weights`:
+    column generation on the small coverage LP, seeded with the master's paths) within
+    ``seconds``: a certified U(α, w) (inf without master duals)."""
+    if r is None or r.row_dual is None or seconds <= 0:
+        return float("inf")
+    t = time.perf_counter()
+    d = master.duals(r.row_dual)
+    res = alpha_for_weights(master.instance, master.net, d.w, paths=list(zip(master.path_site, master.path_arcs)),
+                            time_limit_s=seconds)
+    st.history.append({"stage": "alpha", "bound": res.bound, "coverage_lp": res.lp_value, "rounds": res.rounds,
+                       "converged": res.converged, "columns": res.columns, "seconds": res.seconds})
+    st.mark("alpha_bound", t)
+    return res.bound
+
+
+def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
+              alpha_share: float = 0.0) -> tuple[Any, float, bool]:
     """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget, then
-    stage 2 (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last
-    optimal master result or None, the best certified bound, stage 1 converged)."""
+    (``alpha_share`` > 0, opt-in) the best α for its last w in ``alpha_share`` of the
+    budget (:func:`_alpha_bound`; the bound is the smaller), then stage 2
+    (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last optimal
+    master result or None, the best certified bound, stage 1 converged)."""
     t = time.perf_counter()
     deadline = st.t0 + lp_share * st.budget
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
@@ -176,6 +196,9 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
                                              best_bound=float("inf"))
     master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
     t = st.mark("lp_stage1", t)
+    if alpha_share > 0 and not converged:
+        bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left())))
+        t = time.perf_counter()
     if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any():
         stage2_end = t + max(1.0, 0.5 * (deadline - t) + 0.05 * st.budget)
         _stage2_objective(master, float(r.objective), tie_break, 0.1)
@@ -472,13 +495,16 @@ def plan_optimized(
     milp_share: float = 0.25,
     alloc_share: float = 0.2,
     search_share: float = 0.15,
+    alpha_share: float = 0.0,
     threads: int | None = None,
     verbose: bool = False,
 ) -> PlanResult:
     """Our planner (module docstring) for the build's ``objective`` (default: the
     paper's lexicographic allocation); ``time_limit_s`` covers everything, the
     allocation included (``alloc_share`` of it is held back for the allocation: 134 s
-    measured at full size on a loaded machine).  ``threads``: HiGHS threads (benchmarks: 1)."""
+    measured at full size on a loaded machine).  ``alpha_share`` (opt-in, default 0): that
+    share of the budget after stage 1 for the best α at its w (:func:`_alpha_bound`).
+    ``threads``: HiGHS threads (benchmarks: 1)."""
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
     st = _State(t0=t0, budget=budget, reserve=alloc_share * budget)
@@ -500,7 +526,7 @@ def plan_optimized(
     r: Any = None
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
     if cut.servable().any():
-        r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break)
+        r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share)
         lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
         t = time.perf_counter()
         first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
