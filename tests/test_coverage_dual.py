@@ -16,7 +16,7 @@ from instances import RADIOS, flow_lp_value, late, small
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
-from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights, improve_weights
+from pipeline.planning.coverage_dual import WEIGHT_STEPS, CoverageMaster, alpha_for_weights, improve_weights
 from pipeline.planning.dual_search import evaluate
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.flow_model import build_model, dual_multipliers
@@ -109,14 +109,15 @@ def test_master_duals_price_like_the_dual_formula():
     assert (u >= 0).all() and (u <= 1).all()
 
 
+@pytest.mark.parametrize("method", WEIGHT_STEPS)
 @pytest.mark.parametrize("case", ["seed0", "seed2-paper-literal", "seed1-late4"])
-def test_outer_loop_bound_never_rises_and_stays_valid(case):
+def test_outer_loop_bound_never_rises_and_stays_valid(case, method):
     inst = CASES[case]()
     net = build_network(inst)
     exact = plan_exact(inst, time_limit_s=60).objective
     lp = flow_lp_value(inst)
     w0 = np.random.default_rng(1).random(inst.N.shape)
-    ws = improve_weights(inst, net, w0, target=exact, time_limit_s=30, steps=15)
+    ws = improve_weights(inst, net, w0, target=exact, time_limit_s=10, steps=8, method=method)
     bounds = [h["bound"] for h in ws.history]
     assert all(b1 <= b0 + 1e-12 for b0, b1 in zip(bounds, bounds[1:]))
     assert ws.bound == bounds[-1]
@@ -125,11 +126,12 @@ def test_outer_loop_bound_never_rises_and_stays_valid(case):
     assert lagrangian_bound(inst, net, ws.alpha, ws.w)["bound"] == pytest.approx(ws.bound, rel=1e-9)
 
 
-def test_free_start_network_is_refused_with_a_reason():
+def test_free_start_network_and_unknown_step_are_refused_with_a_reason():
     inst = small(0)
-    net = build_network(inst, free_start=True)
     with pytest.raises(InstanceError, match="free_start"):
-        CoverageMaster(inst, net)
+        CoverageMaster(inst, build_network(inst, free_start=True))
+    with pytest.raises(InstanceError, match="method"):
+        improve_weights(inst, build_network(inst), np.ones_like(inst.N), target=0.0, time_limit_s=5, method="newton")
 
 
 def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeypatch):

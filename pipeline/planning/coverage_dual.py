@@ -43,6 +43,8 @@ References
     (1969).
 [3] Wentges, "Weighted Dantzig-Wolfe decomposition for linear mixed-integer
     programming", Int. Trans. Oper. Res. 4 (1997).
+[4] Arora, Hazan, Kale, "The multiplicative weights update method: a meta-algorithm
+    and applications", Theory of Computing 8 (2012).
 """
 
 from __future__ import annotations
@@ -284,6 +286,28 @@ def weighted_weight_gradient(instance: Instance, u_kz: np.ndarray, arg_kz: np.nd
     return np.divide(c - sh, n_win, out=np.zeros_like(c), where=n_win > 0)
 
 
+#: ``improve_weights(method=...)``: exponentiated-gradient (mirror) steps or projected
+#: subgradient steps with Polyak's length
+WEIGHT_STEPS = ("mirror", "projected")
+
+
+def _mirror_step(w: np.ndarray, g: np.ndarray, srv: np.ndarray, eta: float, mix: float) -> np.ndarray:
+    """Exponentiated-gradient step on the simplex of the servable pairs [4]:
+    w ← w·exp(−η·g/max|g|), normalised; first mixed with ``mix`` of the uniform weights
+    (a pair at w = 0 would stay there).  g(a,k) is the μ̄ pair (a,k) gets when every
+    covered (k,z) hands its spectrum to its maximising area (U*(w) = Σ w·g by Euler's
+    rule: m_w is homogeneous in w), so weight moves to the pairs served worst."""
+    x = w[srv]
+    x = (1.0 - mix) * x / max(x.sum(), 1e-300) + mix / len(x)
+    gz = g[srv]
+    top = float(np.abs(gz).max(initial=0.0))
+    if top > 0:
+        x = x * np.exp(-eta * (gz - gz.min()) / top)
+    out = np.zeros_like(w, dtype=float)
+    out[srv] = x / x.sum()
+    return out
+
+
 @dataclass
 class WeightSearch:
     """:func:`improve_weights`: the smallest bound over all w tried, its (α, w), the
@@ -309,8 +333,15 @@ def improve_weights(
     inner_time_s: float | None = None,
     steps: int = 20,
     step_scale: float = 1.0,
+    method: str = "mirror",
+    mix: float = 0.01,
 ) -> WeightSearch:
-    """min over w of U*(w) by projected subgradient steps from ``w0`` (module docstring).
+    """min over w of U*(w) by steps in w from ``w0`` (module docstring).
+
+    ``method="mirror"`` (default): exponentiated-gradient steps (:func:`_mirror_step`,
+    η = ``step_scale``, ×1.5 after a w that lowered the bound); ``"projected"``:
+    Euclidean projected subgradient steps (measured on the default city: 4 steps in
+    240 s moved U*(w) by 1e-4 from 0.4502: Polyak's step is tiny per pair).
 
     Each w is solved by :func:`alpha_for_weights` on one shared :class:`CoverageMaster`
     (``inner_time_s`` each, default the time left); the step is Polyak's,
@@ -333,17 +364,22 @@ def improve_weights(
     hist: list[dict[str, Any]] = [{"step": 0, "U_star": first.lp_value, "bound": first.bound,
                                    "rounds": first.rounds, "converged": first.converged,
                                    "seconds": time.perf_counter() - t0}]
+    if method not in WEIGHT_STEPS:
+        raise InstanceError(f"method={method!r}; expected one of {WEIGHT_STEPS}", field="method")
     scale, n = step_scale, 0
     while n < steps and left() > 0 and srv.any():
         _, arg = capacity_value(instance, cur.w, net.coverable())
         g = np.where(srv, weighted_weight_gradient(instance, cur.u, arg), 0.0)
-        g[srv] -= g[srv].mean()  # tangent to the simplex
-        norm2 = float(np.sum(g * g))
-        if norm2 <= 0:
-            break
-        est = cur.lp_value if cur.converged else cur.bound
-        step = scale * max(est - target, 1e-9 * max(abs(est), 1e-12)) / norm2
-        w_new = _project_simplex_masked(cur.w - step * g, srv)
+        if method == "mirror":
+            w_new = _mirror_step(cur.w, g, srv, scale, mix if n == 0 else 0.0)
+        else:
+            g[srv] -= g[srv].mean()  # tangent to the simplex
+            norm2 = float(np.sum(g * g))
+            if norm2 <= 0:
+                break
+            est = cur.lp_value if cur.converged else cur.bound
+            step = scale * max(est - target, 1e-9 * max(abs(est), 1e-12)) / norm2
+            w_new = _project_simplex_masked(cur.w - step * g, srv)
         n += 1
         res = alpha_for_weights(instance, net, w_new, master=cm, time_limit_s=inner())
         improved = res.bound < best.bound
@@ -352,6 +388,7 @@ def improve_weights(
                      "scale": scale, "seconds": time.perf_counter() - t0})
         if improved:
             best, cur = res, res
+            scale *= 1.5 if method == "mirror" else 1.0
         else:
             scale *= 0.5
             cur = best
@@ -359,5 +396,5 @@ def improve_weights(
                         seconds=time.perf_counter() - t0, history=hist)
 
 
-__all__ = ["CoverageDual", "CoverageMaster", "WeightSearch", "alpha_for_weights", "improve_weights",
+__all__ = ["WEIGHT_STEPS", "CoverageDual", "CoverageMaster", "WeightSearch", "alpha_for_weights", "improve_weights",
            "weighted_weight_gradient"]
