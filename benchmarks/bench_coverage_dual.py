@@ -10,6 +10,11 @@ seconds, then at its last duals (α_M, w_M):
 
     python benchmarks/bench_coverage_dual.py --cases city,sf,waves:0,waves60:1 \\
         --master-time 180 --outer-time 240
+    python benchmarks/bench_coverage_dual.py --cases city --optimized 0.1 --time-limit 600
+
+``--optimized SHARE``: instead, ``plan_optimized(time_limit_s=--time-limit, threads=1,
+alpha_share=SHARE)`` (the opt-in hook; objective = the build default), printing its
+objective, certified bound, gap, the hook's history row and peak RSS.
 
 Each case runs in its own child process (own peak RSS), HiGHS on 1 thread.  The master's
 duals and columns are cached under ``--cache`` (``<case>-<master-time>.npz``) so that a
@@ -104,6 +109,23 @@ def run_one(case: str, master_time: float, outer_time: float, inner_time: float 
     }
 
 
+def run_optimized(case: str, share: float, time_limit: float, city: str, sf: str) -> dict:
+    from bench_bound import load
+
+    from pipeline.planning.optimized import plan_optimized
+
+    inst = load(case, city, sf)
+    t0 = time.perf_counter()
+    res = plan_optimized(inst, time_limit_s=time_limit, threads=1, alpha_share=share)
+    rep = res.report
+    return {"case": case, "alpha_share": share, "wall_s": round(time.perf_counter() - t0, 1),
+            "objective": res.objective, "bound": res.upper_bound, "gap": res.gap, "lp_value": rep.get("lp_value"),
+            "alpha": next((h for h in rep["history"] if h.get("stage") == "alpha"), None),
+            "master_bounds": [h.get("bound") for h in rep["history"] if h.get("stage") == 1],
+            "rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, 2),
+            "load_1min": os.getloadavg()[0]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cases", default="city,sf,waves:0,waves60:1")
@@ -114,7 +136,13 @@ def main() -> None:
     ap.add_argument("--sf", default="/work/main/out/san-francisco")
     ap.add_argument("--cache", default="/tmp/alphadual")
     ap.add_argument("--one")
+    ap.add_argument("--optimized", type=float, default=None, metavar="SHARE")
+    ap.add_argument("--time-limit", type=float, default=600.0)
     a = ap.parse_args()
+    if a.optimized is not None:
+        for case in a.cases.split(","):
+            print(json.dumps(run_optimized(case, a.optimized, a.time_limit, a.instance, a.sf)), flush=True)
+        return
     if a.one:
         print(json.dumps(run_one(a.one, a.master_time, a.outer_time, a.inner_time, a.instance, a.sf, a.cache)),
               flush=True)
