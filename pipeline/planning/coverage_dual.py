@@ -344,11 +344,13 @@ def improve_weights(
     240 s moved U*(w) by 1e-4 from 0.4502: Polyak's step is tiny per pair).
 
     Each w is solved by :func:`alpha_for_weights` on one shared :class:`CoverageMaster`
-    (``inner_time_s`` each, default the time left); the step is Polyak's,
+    (``inner_time_s`` each, default the time left); the projected step is Polyak's,
     ``step_scale``·(U − target)/‖g‖², with ``target`` a value ≤ the LP optimum (e.g. a
-    plan's objective or a restricted master's value); it halves after a w that did not
-    lower the bound (the next step then starts from the best w again).  Every U
+    plan's objective or a restricted master's value); either step halves after a w that
+    did not lower the bound (the next step then starts from the best w again).  Every U
     evaluated is a valid bound; the smallest is returned."""
+    if method not in WEIGHT_STEPS:
+        raise InstanceError(f"method={method!r}; expected one of {WEIGHT_STEPS}", field="method")
     t0 = time.perf_counter()
     srv = instance.servable()
     cm = CoverageMaster(instance, net)
@@ -364,8 +366,6 @@ def improve_weights(
     hist: list[dict[str, Any]] = [{"step": 0, "U_star": first.lp_value, "bound": first.bound,
                                    "rounds": first.rounds, "converged": first.converged,
                                    "seconds": time.perf_counter() - t0}]
-    if method not in WEIGHT_STEPS:
-        raise InstanceError(f"method={method!r}; expected one of {WEIGHT_STEPS}", field="method")
     scale, n = step_scale, 0
     while n < steps and left() > 0 and srv.any():
         _, arg = capacity_value(instance, cur.w, net.coverable())
