@@ -347,7 +347,8 @@ def improve_weights(
     (``inner_time_s`` each, default the time left); the projected step is Polyak's,
     ``step_scale``·(U − target)/‖g‖², with ``target`` a value ≤ the LP optimum (e.g. a
     plan's objective or a restricted master's value); either step halves after a w that
-    did not lower the bound (the next step then starts from the best w again).  Every U
+    did not lower the bound (the next step then starts from the best w again; stop below
+    1e-4·``step_scale``).  Every U
     evaluated is a valid bound; the smallest is returned."""
     if method not in WEIGHT_STEPS:
         raise InstanceError(f"method={method!r}; expected one of {WEIGHT_STEPS}", field="method")
@@ -367,7 +368,7 @@ def improve_weights(
                                    "rounds": first.rounds, "converged": first.converged,
                                    "seconds": time.perf_counter() - t0}]
     scale, n = step_scale, 0
-    while n < steps and left() > 0 and srv.any():
+    while n < steps and left() > 0 and srv.any() and scale >= 1e-4 * step_scale:
         _, arg = capacity_value(instance, cur.w, net.coverable())
         g = np.where(srv, weighted_weight_gradient(instance, cur.u, arg), 0.0)
         if method == "mirror":
@@ -381,7 +382,8 @@ def improve_weights(
             step = scale * max(est - target, 1e-9 * max(abs(est), 1e-12)) / norm2
             w_new = _project_simplex_masked(cur.w - step * g, srv)
         n += 1
-        res = alpha_for_weights(instance, net, w_new, master=cm, time_limit_s=inner())
+        # warm: U(α_cur, w_new) is evaluated first (a bound at once; its paths are columns)
+        res = alpha_for_weights(instance, net, w_new, master=cm, alpha0=cur.alpha, time_limit_s=inner())
         improved = res.bound < best.bound
         hist.append({"step": n, "U_star": res.lp_value, "bound": min(best.bound, res.bound),
                      "U_round": res.bound, "rounds": res.rounds, "converged": res.converged,
