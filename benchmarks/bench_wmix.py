@@ -13,7 +13,10 @@ coverage master seeded with the path master's columns, ``--inner-time`` s each) 
 * ``inv5`` / ``inv10``: w ∝ 1/μ̄ over the worst 5 % / 10 % of servable pairs (last x);
 * ``exp``: w ∝ exp(−(μ̄ − t)/τ), τ = 0.05·t, over all servable pairs;
 * ``mix``: ½·avg + ½·tight1;
-* ``last2``: the average of the last two w_M; ``round<i>``: the w_M of round i.
+* ``last2`` / ``last3``: the average of the last two / three w_M; ``ewa``: Σ_i 2^i·w_M(i);
+  ``round<i>``: the w_M of round i;
+* ``sharp`` / ``flat``: the last w_M squared / square-rooted (renormalised);
+  ``last_tight``: 0.9·last + 0.1·tight1.
 
 Every figure is a U(α, w) evaluated exactly (a certified bound for the whole problem).
 The master's rounds are cached under ``--cache`` so a re-run measures the candidates only.
@@ -111,6 +114,12 @@ def candidates(cut, md: dict) -> dict[str, np.ndarray]:
         "exp": on_pairs(np.exp(-(mu - t) / (0.05 * t))),
         "mix": normalise_weights(cut, 0.5 * avg + 0.5 * tight1),
         "last2": normalise_weights(cut, np.sum([normalise_weights(cut, r["w"]) for r in md["rounds"][-2:]], axis=0)),
+        "last3": normalise_weights(cut, np.sum([normalise_weights(cut, r["w"]) for r in md["rounds"][-3:]], axis=0)),
+        "ewa": normalise_weights(cut, np.sum([2.0 ** i * normalise_weights(cut, r["w"])
+                                              for i, r in enumerate(md["rounds"])], axis=0)),
+        "sharp": normalise_weights(cut, normalise_weights(cut, last["w"]) ** 2),
+        "flat": normalise_weights(cut, np.sqrt(normalise_weights(cut, last["w"]))),
+        "last_tight": normalise_weights(cut, 0.9 * normalise_weights(cut, last["w"]) + 0.1 * tight1),
         **{f"round{i + 1}": normalise_weights(cut, r["w"]) for i, r in enumerate(md["rounds"][:-1])},
     }
 
