@@ -11,7 +11,13 @@ Cases: ``city`` (``--instance``, default /work/main/out/default), ``sf``
 ``stabilization`` argument of :func:`pipeline.planning.relaxation.solve_relaxation`
 (``main``: call it without that argument, i.e. the code before it existed).
 ``--master``: the restricted master, ``path`` (full-horizon flight paths) or ``mission``
-(missions between recharges, :mod:`pipeline.planning.mission_master`).  Each
+(missions between recharges, :mod:`pipeline.planning.mission_master`).  ``--share-pool``:
+comma list of ``all`` (every share column in the master) or q (a pool of the q best
+zones per (a,k), the rest priced: :mod:`pipeline.planning.share_pool`), one run each;
+``default`` = the code's default.
+
+    python benchmarks/bench_bound.py --cases city,sf --methods none --share-pool all,2 --time-limit 300
+    SHARE_CAP=5000 EXTRA_PATHS=2 python benchmarks/bench_bound.py ...   # cap per round; more paths per site  Each
 (case, method) runs in its own child process (own peak RSS), HiGHS on 1 thread.
 Prints one JSON line per run (no assertions).
 """
@@ -42,7 +48,8 @@ def load(case: str, city: str, sf: str):
     return evacuation_waves(seed=int(seed), first_step=60 if kind == "waves60" else 0)
 
 
-def run_one(case: str, method: str, time_limit: float, city: str, sf: str, master: str = "path") -> dict:
+def run_one(case: str, method: str, time_limit: float, city: str, sf: str, master: str = "path",
+            pool: str = "default") -> dict:
     from pipeline.planning import highs
     from pipeline.planning.relaxation import solve_relaxation
 
@@ -59,11 +66,22 @@ def run_one(case: str, method: str, time_limit: float, city: str, sf: str, maste
     kw: dict = {} if method == "main" else dict(zip(("stabilization", "master_solver"), method.split("+")))
     if master != "path":
         kw["master"] = master
+    if pool != "default":
+        kw["share_pool"] = None if pool == "all" else int(pool)
+    if os.environ.get("SHARE_CAP"):  # shares opened per round at most (share_pool.SHARE_CAP_PER_ROUND)
+        from pipeline.planning import share_pool
+
+        share_pool.SHARE_CAP_PER_ROUND = int(os.environ["SHARE_CAP"])
+    if os.environ.get("EXTRA_PATHS"):  # solve_relaxation(extra_paths=...): complementary paths per site
+        kw["extra_paths"] = int(os.environ["EXTRA_PATHS"])
     rel = solve_relaxation(inst, time_limit_s=time_limit, tie_break="none", stage1_share=1.0, **kw)
     rounds = [{k: (round(v, 6) if isinstance(v, float) else v) for k, v in h.items()
                if k in ("seconds", "objective", "bound", "columns", "master_seconds", "dual_steps", "dual_seconds",
-                        "beta", "master_status", "dual_evaluations")} for h in rel.history]
-    return {"case": case, "method": method, "master": master, "wall_s": round(time.perf_counter() - t0, 1),
+                        "beta", "master_status", "dual_evaluations", "shares_open", "shares_priced")}
+              for h in rel.history]
+    return {"case": case, "method": method, "master": master, "share_pool": pool,
+            "share_cap": os.environ.get("SHARE_CAP"), "extra_paths": kw.get("extra_paths", 0),
+            "shares_open": rel.size.get("shares_open"), "wall_s": round(time.perf_counter() - t0, 1),
             "build_s": round(rel.seconds["build"], 1), "lp": rel.lp_value, "bound": rel.bound, "gap": rel.gap,
             "converged": rel.converged, "columns": rel.size.get("path_columns"),
             "rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, 2),
@@ -78,19 +96,22 @@ def main() -> None:
     ap.add_argument("--instance", default="/work/main/out/default")
     ap.add_argument("--sf", default="/work/main/out/san-francisco")
     ap.add_argument("--master", default="path", choices=("path", "mission", "mission-cont", "mission-top"))
+    ap.add_argument("--share-pool", default="default")
     ap.add_argument("--one", nargs=2, metavar=("CASE", "METHOD"))
     a = ap.parse_args()
     if a.one:
-        print(json.dumps(run_one(a.one[0], a.one[1], a.time_limit, a.instance, a.sf, a.master)), flush=True)
+        print(json.dumps(run_one(a.one[0], a.one[1], a.time_limit, a.instance, a.sf, a.master, a.share_pool)),
+              flush=True)
         return
     for case in a.cases.split(","):
         for method in a.methods.split(","):
-            cmd = [sys.executable, __file__, "--one", case, method, "--time-limit", str(a.time_limit),
-                   "--instance", a.instance, "--sf", a.sf, "--master", a.master]
-            out = subprocess.run(cmd, capture_output=True, text=True)
-            line = out.stdout.strip().splitlines()[-1:] or [json.dumps({"case": case, "method": method,
-                                                                         "error": out.stderr[-2000:]})]
-            print(line[0], flush=True)
+            for pool in a.share_pool.split(","):
+                cmd = [sys.executable, __file__, "--one", case, method, "--time-limit", str(a.time_limit),
+                       "--instance", a.instance, "--sf", a.sf, "--master", a.master, "--share-pool", pool]
+                out = subprocess.run(cmd, capture_output=True, text=True)
+                line = out.stdout.strip().splitlines()[-1:] or [json.dumps({"case": case, "method": method,
+                                                                             "error": out.stderr[-2000:]})]
+                print(line[0], flush=True)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ the whole problem whichever master produced them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -32,12 +33,17 @@ from pipeline.planning import highs
 from pipeline.planning.flow_model import ROW_MAXMIN, FlowModel, build_model
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.network import FlightNetwork
+from pipeline.planning.share_pool import SharePool, open_covered, top_zones
 
 ROW_PATH_CAPACITY = "capacity_eq6"
 
 #: master LP algorithms (``master_solver``); "auto": interior point above this many shares
 MASTER_SOLVERS = ("auto", "simplex", "ipm")
 MASTER_IPM_MIN_SHARES = 60_000
+
+#: ``share_pool`` when a master is built without one: None = every share column is open
+#: (:mod:`pipeline.planning.share_pool`); an int q = a pool of the q best zones per (a,k)
+DEFAULT_SHARE_POOL: int | None = None
 
 
 def useful_capacity(instance: Instance, net: FlightNetwork) -> np.ndarray:
@@ -62,11 +68,13 @@ class MasterLP:
     """The allocation LP + ``capacity_eq6`` + one block of flight rows (module docstring).
 
     ``flight_block`` = (name, row_lo, row_hi) of the subclass' flight rows; the rows of
-    the block are ``self.rows[name]``."""
+    the block are ``self.rows[name]``.  ``share_pool``: None = every share column open;
+    q = only a pool (the q best zones per (a,k), then by pricing:
+    :mod:`pipeline.planning.share_pool`); "default" = :data:`DEFAULT_SHARE_POOL`."""
 
     def __init__(
         self, instance: Instance, net: FlightNetwork, flight_block: tuple[str, np.ndarray, np.ndarray], *,
-        verbose: bool = False,
+        verbose: bool = False, share_pool: int | None | Literal["default"] = "default",
     ) -> None:
         self.instance, self.net = instance, net
         self.useful = useful_capacity(instance, net)
@@ -94,7 +102,15 @@ class MasterLP:
         self.n_base_cols = n0
         self.h = highs.new_highs(verbose)
         highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
-        self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, model.col_hi))
+        q = DEFAULT_SHARE_POOL if share_pool == "default" else share_pool
+        col_hi = model.col_hi
+        self.pool: SharePool | None = None
+        self.share_q = None if q is None else int(q)
+        if q is not None:  # share columns by pricing (pipeline.planning.share_pool)
+            self.pool = SharePool(self.h, A[:, s_lo : s_lo + len(model.s_a)], s_lo, top_zones(model, int(q)))
+            col_hi = col_hi.copy()
+            col_hi[s_lo : s_lo + len(model.s_a)] = self.pool.closed_bounds()
+        self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, col_hi))
         self.solver = "simplex"
         self.worst: dict[str, int] = {}
 
@@ -119,6 +135,29 @@ class MasterLP:
                 np.concatenate([np.asarray(v, np.float64) for v in values]),
             )
         return first
+
+    def open_covered_shares(self, arcs: list[np.ndarray]) -> int:
+        """Open, per (a,k), the pool's q best shares on the useful (k,z) the paths ``arcs``
+        cover (:func:`~pipeline.planning.share_pool.open_covered`)."""
+        if self.pool is None or self.share_q is None or not arcs:
+            return 0
+        K, Z = self.instance.steps, self.instance.n_zones
+        covered = np.zeros((K, Z), dtype=bool)
+        for a in arcs:
+            cov = a[self.net.arc_kind[a] == COVER]
+            covered[self.net.arc_k[cov], self.net.arc_z[cov]] = True
+        return open_covered(self.pool, self.model, covered & self.useful, self.share_q)
+
+    def price_shares(self, row_dual: np.ndarray, tol: float) -> np.ndarray:
+        """The closed shares with a reduced cost > ``tol`` at the row duals (best first,
+        capped; :meth:`~pipeline.planning.share_pool.SharePool.price`); none without a pool."""
+        if self.pool is None:
+            return np.zeros(0, dtype=np.int64)
+        return self.pool.price(row_dual, tol)
+
+    def add_shares(self, shares: np.ndarray) -> int:
+        """Open the shares (indices into the share block); returns how many were closed."""
+        return 0 if self.pool is None or not len(shares) else self.pool.add(shares)
 
     # solving ------------------------------------------------------------------------
     def use_solver(self, name: str) -> None:
@@ -164,4 +203,4 @@ class MasterLP:
         return MasterDuals(alpha=alpha, pi=pi, w=w)
 
 
-__all__ = ["MASTER_SOLVERS", "ROW_PATH_CAPACITY", "MasterDuals", "MasterLP", "useful_capacity"]
+__all__ = ["DEFAULT_SHARE_POOL", "MASTER_SOLVERS", "ROW_PATH_CAPACITY", "MasterDuals", "MasterLP", "useful_capacity"]

@@ -47,6 +47,7 @@ References
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -88,14 +89,15 @@ class MissionMaster(MasterLP):
     kind = "mission"
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False,
-                 continuations: bool = False, max_new: int | None = None) -> None:
+                 continuations: bool = False, max_new: int | None = None,
+                 share_pool: int | None | Literal["default"] = "default") -> None:
         K, B = net.steps, net.battery_steps
         states = site_states(net, instance)  # (K, |R|)
         self.row_of_state = np.full(net.n_states, -1, dtype=np.int64)
         self.row_of_state[states.ravel()] = np.arange(states.size)
         supply = np.zeros(states.size)
         np.add.at(supply, self.row_of_state[net.start_state], 1.0)
-        super().__init__(instance, net, (ROW_SITE_FLOW, supply, supply), verbose=verbose)
+        super().__init__(instance, net, (ROW_SITE_FLOW, supply, supply), verbose=verbose, share_pool=share_pool)
         self.site_state = states
         # waits: the recharge arc (k, r, B) -> (k+1, r, B)
         wait = (net.arc_kind == RECHARGE) & (net.state_b[net.arc_from] == B) & (self.row_of_state[net.arc_from] >= 0)

@@ -56,23 +56,24 @@ the relaxed variables of an optimal solution of eq. (10)'s LP, rounded by its ru
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
-from pipeline.planning.dual_search import STABILIZATIONS, Stabilizer, evaluate
+from pipeline.planning.dual_search import STABILIZATIONS, Stabilizer, evaluate, trace_paths
 from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES
-from pipeline.planning.instance import Instance
+from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights, prefix_instance
 from pipeline.planning.master_lp import MasterDuals, MasterLP, useful_capacity
 from pipeline.planning.mission_master import MissionMaster
-from pipeline.planning.network import FlightNetwork, build_network, plan_arcs
+from pipeline.planning.network import FlightNetwork, build_network, longest_path, plan_arcs
 from pipeline.planning.rounding import fractional_paths
 from pipeline.planning.start import start_sites
 
@@ -81,6 +82,9 @@ TIE_BREAKS = ("none", "throughput", "worst-share")
 
 #: relative tolerance kept on stage 1's value t* in stage 2
 STAGE2_T_TOL = 1e-6
+#: a closed share column joins the pool when its reduced cost exceeds max(this, the
+#: path tolerance): below HiGHS' dual feasibility tolerance (1e-7), above its noise
+SHARE_RC_FLOOR = 1e-9
 
 def cut_horizon(instance: Instance) -> tuple[Instance, int]:
     """The instance cut after its last step with a servable pair, and that step count.
@@ -104,9 +108,11 @@ class PathMaster(MasterLP):
 
     kind = "path"
 
-    def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False) -> None:
+    def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False,
+                 share_pool: int | None | Literal["default"] = "default") -> None:
         _, uavs = np.unique(net.start_zone, return_counts=True)
-        super().__init__(instance, net, (ROW_CONVEXITY, uavs.astype(float), uavs.astype(float)), verbose=verbose)
+        super().__init__(instance, net, (ROW_CONVEXITY, uavs.astype(float), uavs.astype(float)), verbose=verbose,
+                         share_pool=share_pool)
         self.path_arcs: list[np.ndarray] = []
         self.path_site: list[int] = []
         self.path_cols: list[int] = []
@@ -193,6 +199,34 @@ def price(master: PathMaster, d: MasterDuals) -> Pricing:
     :func:`~pipeline.planning.dual_search.evaluate`)."""
     ev = evaluate(master, d.alpha, d.w)
     return Pricing(paths=ev.paths, reduced_cost=ev.path_value - d.pi, bound=ev.bound)
+
+
+def complementary_paths(master: PathMaster, d: MasterDuals, n_extra: int) -> list[tuple[int, np.ndarray]]:
+    """Up to ``n_extra`` more paths per start site at the master's duals: the j-th is the
+    best path once α is zeroed on every (k,z) the paths found before cover (the greedy
+    fleet's rule, :func:`~pipeline.planning.lagrangian.greedy_fleet`), kept when its
+    reduced cost at the true α, Σ_{(k,z) covered} α(k,z) − π_r, is > 0."""
+    net = master.net
+    cover = net.arc_kind == COVER
+    alpha = np.maximum(d.alpha, 0.0)
+    left = alpha.copy()
+    out: list[tuple[int, np.ndarray]] = []
+    for j in range(n_extra + 1):
+        weight = np.where(cover, left[net.arc_k, net.arc_z], 0.0)
+        _, V = longest_path(net, weight)
+        for i, arcs in trace_paths(master, weight, V):
+            ca = arcs[cover[arcs]]
+            kz = np.unique(net.arc_k[ca] * net.n_zones + net.arc_z[ca])
+            if j > 0 and alpha.ravel()[kz].sum() - d.pi[i] > 0:
+                out.append((i, arcs))
+            left.ravel()[kz] = 0.0
+        if left.max(initial=0.0) <= 0:
+            break
+    return out
+
+
+def _extra_paths(master: Any, d: MasterDuals, *, n_extra: int) -> list[tuple[int, np.ndarray]]:
+    return complementary_paths(master, d, n_extra)
 
 
 # ---------------------------------------------------------------------------------------
@@ -323,22 +357,33 @@ def _column_generation(
         if stage == 1:
             best_bound = min(best_bound, bound)
         obj = float(r.objective)
-        improving = [p for p, c in zip(paths, rc, strict=False) if c > rc_tol * max(abs(obj), 1e-12)]
+        tol = rc_tol * max(abs(obj), 1e-12)
+        improving = [p for p, c in zip(paths, rc, strict=False) if c > tol]
+        shares = master.price_shares(r.row_dual, max(tol, SHARE_RC_FLOOR))  # (pool only) shares pricing out
         gap = 1.0 - obj / best_bound if stage == 1 and np.isfinite(best_bound) and best_bound > 1e-15 else float("nan")
         history.append({
             "stage": stage, "objective": obj, "bound": best_bound if stage == 1 else float("nan"),
             "columns": master.n_columns, "max_reduced_cost": float(rc.max(initial=0.0)),
             "master_seconds": r.solve_seconds, "master_status": r.status,
-            "master_iterations": r.iterations["simplex"], "seconds": time.perf_counter() - t0, **info,
+            "master_iterations": r.iterations["simplex"], "seconds": time.perf_counter() - t0,
+            **_pool_fields(master, shares), **info,
         })
-        if not improving or (stage == 1 and gap <= gap_tol):
+        if stage == 1 and gap <= gap_tol:
             return r, best_bound, True
-        if not any(not master.has_column(p) for p in improving):
-            return r, best_bound, True  # only paths already in the master price out:
-            # optimal within the master's dual tolerance
+        if not len(shares) and not any(not master.has_column(p) for p in improving):
+            return r, best_bound, True  # no path (or only paths already in the master: optimal
+            # within the master's dual tolerance) and no share prices out
         if time.perf_counter() >= deadline:
             return r, best_bound, False
         master.add_columns(paths + (extra_columns(master, d) if extra_columns is not None else []))
+        master.add_shares(shares)
+
+
+def _pool_fields(master: AnyMaster, shares: np.ndarray) -> dict[str, Any]:
+    """History fields of the share pool: shares open before this round, shares priced out."""
+    if master.pool is None:
+        return {}
+    return {"shares_open": master.pool.n_open, "shares_priced": int(len(shares))}
 
 
 def _add_worst_share_rows(master: AnyMaster, worst_share: float) -> np.ndarray:
@@ -416,14 +461,17 @@ def _unsolved(
 
 def build_master(
     cut: Instance, net: FlightNetwork, master: str, *, verbose: bool = False,
+    share_pool: int | None | Literal["default"] = "default",
 ) -> tuple[AnyMaster, list[tuple[int, np.ndarray]]]:
     """The restricted master ``master`` ("path" | "mission") with its first columns: the
-    greedy paths of :func:`_initial_paths` (the mission master: cut at their recharges).
-    Returns (master, the initial paths)."""
+    greedy paths of :func:`_initial_paths` (the mission master: cut at their recharges)
+    and, with a ``share_pool`` (:class:`~pipeline.planning.master_lp.MasterLP`), every
+    share on a (k,z) they cover.  Returns (master, the initial paths)."""
     if master not in MASTERS:
         raise InstanceError(f"master={master!r}; expected one of {MASTERS}", field="master")
-    mst: AnyMaster = (PathMaster(cut, net, verbose=verbose) if master == "path"
+    mst: AnyMaster = (PathMaster(cut, net, verbose=verbose, share_pool=share_pool) if master == "path"
                       else MissionMaster(cut, net, verbose=verbose, continuations=master == "mission-cont",
+                                         share_pool=share_pool,
                                          max_new=MISSION_TOP_PER_SITE * len(cut.recharge_zones)
                                          if master == "mission-top" else None))
     initial = _initial_paths(cut, net, mst)
@@ -431,6 +479,7 @@ def build_master(
         mst.add_paths(initial)
     else:
         mst.add_missions([m for _, arcs in initial for m in mst.split(arcs)])
+    mst.open_covered_shares([arcs for _, arcs in initial])
     return mst, initial
 
 
@@ -457,6 +506,8 @@ def solve_relaxation(
     stabilization: str = "none",
     master_solver: str = "auto",
     master: str = "path",
+    share_pool: int | None | Literal["default"] = "default",
+    extra_paths: int = 0,
     verbose: bool = False,
 ) -> Relaxation:
     """The LP relaxation by column generation (module docstring).
@@ -473,6 +524,10 @@ def solve_relaxation(
     pricing the first mission of the best continuation from every site state,
     :func:`~pipeline.planning.mission_master.extra_missions`) or ``"mission-top"`` (only
     the ``MISSION_TOP_PER_SITE``·|R| best missions of the DP per round).
+    ``share_pool``: the masters' share columns (:class:`~pipeline.planning.master_lp.MasterLP`:
+    None all, q a pool of the q best zones per (a,k) grown by pricing, "default"
+    :data:`~pipeline.planning.master_lp.DEFAULT_SHARE_POOL`).  ``extra_paths`` (path
+    master, stage 1): that many more paths per site and round (:func:`complementary_paths`).
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial
@@ -486,13 +541,16 @@ def solve_relaxation(
     budget = float("inf") if time_limit_s is None else float(time_limit_s)
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
-    mst, initial = build_master(cut, net, master, verbose=verbose)
+    mst, initial = build_master(cut, net, master, verbose=verbose, share_pool=share_pool)
     mst.use_solver(master_solver)
     build_s = time.perf_counter() - t0
     history: list[dict[str, Any]] = []
+    extra: ExtraColumns | None = None
+    if extra_paths > 0 and isinstance(mst, PathMaster):
+        extra = functools.partial(_extra_paths, n_extra=extra_paths)
     r, bound, converged = _column_generation(
         mst, stage=1, deadline=t0 + stage1_share * budget, gap_tol=gap_tol, rc_tol=1e-9,
-        history=history, best_bound=float("inf"), stabilizer=Stabilizer(stabilization),
+        history=history, best_bound=float("inf"), stabilizer=Stabilizer(stabilization), extra_columns=extra,
     )
     if r is None or r.x is None:
         # not one master solved within the time: no LP value and no bound, but a plan is
@@ -519,7 +577,8 @@ def solve_relaxation(
         seconds={"build": build_s, "stage1": stage1_s, "stage2": time.perf_counter() - t0 - build_s - stage1_s},
         size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states, "share_vars": int(len(mst.model.s_a)),
               "capacity_rows": int(len(mst.model.kz_k)), "servable_pairs": int(mst.model.servable_pairs),
-              "path_columns": mst.n_columns, "master": master, "rounds": len(history)},
+              "path_columns": mst.n_columns, "master": master, "rounds": len(history),
+              "shares_open": int(mst.pool.n_open) if mst.pool is not None else int(len(mst.model.s_a))},
         history=history,
     )
 
