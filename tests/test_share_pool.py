@@ -9,6 +9,7 @@ from instances import RADIOS, flow_lp_value, late, small
 
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.instance import COVER
+from pipeline.planning.master_lp import AUTO_POOL_ZONES, POOL_MIN_SHARES, pool_zones
 from pipeline.planning.network import build_network
 from pipeline.planning.random_instance import evacuation_waves
 from pipeline.planning.relaxation import (
@@ -143,6 +144,14 @@ def test_complementary_paths_price_out_and_keep_the_lp_value():
         ca = arcs[net.arc_kind[arcs] == COVER]
         kz = np.unique(net.arc_k[ca] * net.n_zones + net.arc_z[ca])
         assert d.alpha.ravel()[kz].sum() - d.pi[i] > 0
-    assert len(extra) <= 2 * len(m.sites)
+    assert 0 < len(extra) <= 2 * len(m.sites)  # here: 4 (2 sites, 2 more each)
     rel = solve_relaxation(inst, tie_break="none", share_pool=1, extra_paths=2)
     assert rel.converged and rel.lp_value == pytest.approx(flow_lp_value(inst), rel=1e-6, abs=1e-9)
+
+
+def test_auto_pool_only_above_the_share_threshold():
+    assert pool_zones("auto", POOL_MIN_SHARES + 1) == AUTO_POOL_ZONES == 1
+    assert pool_zones("auto", POOL_MIN_SHARES) is None
+    assert pool_zones(None, 10**6) is None and pool_zones(3, 10) == 3
+    m = _master(CASES["small0"]("decay"), "auto", open_covered=False)
+    assert m.pool is None  # a small master keeps every share column

@@ -41,9 +41,22 @@ ROW_PATH_CAPACITY = "capacity_eq6"
 MASTER_SOLVERS = ("auto", "simplex", "ipm")
 MASTER_IPM_MIN_SHARES = 60_000
 
-#: ``share_pool`` when a master is built without one: None = every share column is open
-#: (:mod:`pipeline.planning.share_pool`); an int q = a pool of the q best zones per (a,k)
-DEFAULT_SHARE_POOL: int | None = None
+#: ``share_pool="auto"``: a pool of the ``AUTO_POOL_ZONES`` best zones per (a,k) above
+#: ``POOL_MIN_SHARES`` share columns, every share open below (:mod:`pipeline.planning.share_pool`).
+#: Measured (300 s of stage 1, one thread, load 4-6; docs/benchmarks.md "Share pool"):
+#: San Francisco (119k shares) converged in 200 s (LP 19.2293 = bound) where the full
+#: master had not in 300 s; the default city (259k) 10 masters, not 5, in 300 s,
+#: restricted LP 0.258 against 0.221, bound 0.539 against 0.547.
+POOL_MIN_SHARES = 60_000
+AUTO_POOL_ZONES = 1
+SharePoolArg = int | None | Literal["auto"]
+
+
+def pool_zones(share_pool: SharePoolArg, n_shares: int) -> int | None:
+    """q of the pool for ``share_pool`` (None: every share open)."""
+    if share_pool == "auto":
+        return AUTO_POOL_ZONES if n_shares > POOL_MIN_SHARES else None
+    return None if share_pool is None else int(share_pool)
 
 
 def useful_capacity(instance: Instance, net: FlightNetwork) -> np.ndarray:
@@ -70,11 +83,12 @@ class MasterLP:
     ``flight_block`` = (name, row_lo, row_hi) of the subclass' flight rows; the rows of
     the block are ``self.rows[name]``.  ``share_pool``: None = every share column open;
     q = only a pool (the q best zones per (a,k), then by pricing:
-    :mod:`pipeline.planning.share_pool`); "default" = :data:`DEFAULT_SHARE_POOL`."""
+    :mod:`pipeline.planning.share_pool`); "auto" = a pool of :data:`AUTO_POOL_ZONES`
+    above :data:`POOL_MIN_SHARES` shares, all open below."""
 
     def __init__(
         self, instance: Instance, net: FlightNetwork, flight_block: tuple[str, np.ndarray, np.ndarray], *,
-        verbose: bool = False, share_pool: int | None | Literal["default"] = "default",
+        verbose: bool = False, share_pool: SharePoolArg = "auto",
     ) -> None:
         self.instance, self.net = instance, net
         self.useful = useful_capacity(instance, net)
@@ -102,7 +116,7 @@ class MasterLP:
         self.n_base_cols = n0
         self.h = highs.new_highs(verbose)
         highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
-        q = DEFAULT_SHARE_POOL if share_pool == "default" else share_pool
+        q = pool_zones(share_pool, len(model.s_a))
         col_hi = model.col_hi
         self.pool: SharePool | None = None
         self.share_q = None if q is None else int(q)
@@ -203,4 +217,5 @@ class MasterLP:
         return MasterDuals(alpha=alpha, pi=pi, w=w)
 
 
-__all__ = ["DEFAULT_SHARE_POOL", "MASTER_SOLVERS", "ROW_PATH_CAPACITY", "MasterDuals", "MasterLP", "useful_capacity"]
+__all__ = ["AUTO_POOL_ZONES", "MASTER_SOLVERS", "POOL_MIN_SHARES", "ROW_PATH_CAPACITY", "MasterDuals", "MasterLP",
+           "SharePoolArg", "pool_zones", "useful_capacity"]

@@ -47,14 +47,13 @@ References
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
 from pipeline.errors import SolverError
 from pipeline.planning.dual_search import evaluate
 from pipeline.planning.instance import COVER, RECHARGE, Instance
-from pipeline.planning.master_lp import MasterDuals, MasterLP
+from pipeline.planning.master_lp import MasterDuals, MasterLP, SharePoolArg
 from pipeline.planning.network import FlightNetwork, longest_path
 
 ROW_SITE_FLOW = "site_flow_eq2_4"
@@ -90,7 +89,7 @@ class MissionMaster(MasterLP):
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False,
                  continuations: bool = False, max_new: int | None = None,
-                 share_pool: int | None | Literal["default"] = "default") -> None:
+                 share_pool: SharePoolArg = "auto") -> None:
         K, B = net.steps, net.battery_steps
         states = site_states(net, instance)  # (K, |R|)
         self.row_of_state = np.full(net.n_states, -1, dtype=np.int64)

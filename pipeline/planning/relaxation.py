@@ -60,7 +60,7 @@ import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -71,7 +71,7 @@ from pipeline.planning.dual_search import STABILIZATIONS, Stabilizer, evaluate, 
 from pipeline.planning.flow_model import ROW_MAXMIN, ROW_SHARES
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights, prefix_instance
-from pipeline.planning.master_lp import MasterDuals, MasterLP, useful_capacity
+from pipeline.planning.master_lp import MasterDuals, MasterLP, SharePoolArg, useful_capacity
 from pipeline.planning.mission_master import MissionMaster
 from pipeline.planning.network import FlightNetwork, build_network, longest_path, plan_arcs
 from pipeline.planning.rounding import fractional_paths
@@ -109,7 +109,7 @@ class PathMaster(MasterLP):
     kind = "path"
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False,
-                 share_pool: int | None | Literal["default"] = "default") -> None:
+                 share_pool: SharePoolArg = "auto") -> None:
         _, uavs = np.unique(net.start_zone, return_counts=True)
         super().__init__(instance, net, (ROW_CONVEXITY, uavs.astype(float), uavs.astype(float)), verbose=verbose,
                          share_pool=share_pool)
@@ -461,7 +461,7 @@ def _unsolved(
 
 def build_master(
     cut: Instance, net: FlightNetwork, master: str, *, verbose: bool = False,
-    share_pool: int | None | Literal["default"] = "default",
+    share_pool: SharePoolArg = "auto",
 ) -> tuple[AnyMaster, list[tuple[int, np.ndarray]]]:
     """The restricted master ``master`` ("path" | "mission") with its first columns: the
     greedy paths of :func:`_initial_paths` (the mission master: cut at their recharges)
@@ -506,7 +506,7 @@ def solve_relaxation(
     stabilization: str = "none",
     master_solver: str = "auto",
     master: str = "path",
-    share_pool: int | None | Literal["default"] = "default",
+    share_pool: SharePoolArg = "auto",
     extra_paths: int = 0,
     verbose: bool = False,
 ) -> Relaxation:
@@ -525,9 +525,10 @@ def solve_relaxation(
     :func:`~pipeline.planning.mission_master.extra_missions`) or ``"mission-top"`` (only
     the ``MISSION_TOP_PER_SITE``·|R| best missions of the DP per round).
     ``share_pool``: the masters' share columns (:class:`~pipeline.planning.master_lp.MasterLP`:
-    None all, q a pool of the q best zones per (a,k) grown by pricing, "default"
-    :data:`~pipeline.planning.master_lp.DEFAULT_SHARE_POOL`).  ``extra_paths`` (path
-    master, stage 1): that many more paths per site and round (:func:`complementary_paths`).
+    None all, q a pool of the q best zones per (a,k) grown by pricing, "auto" (default)
+    a pool of 1 above 60k shares, as measured: :data:`~pipeline.planning.master_lp.POOL_MIN_SHARES`).
+    ``extra_paths`` (path master, stage 1): that many more paths per site and round
+    (:func:`complementary_paths`).
 
     Stage 1 (eq. 10) may use ``stage1_share`` of the time limit; stage 2 (``tie_break``)
     the rest.  If no master is solved within the time, the result holds the initial

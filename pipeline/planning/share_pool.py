@@ -41,8 +41,10 @@ import scipy.sparse as sp
 from pipeline.errors import InstanceError
 from pipeline.planning.flow_model import FlowModel
 
-#: shares opened per pricing round at most (best reduced cost first)
-SHARE_CAP_PER_ROUND = 20_000
+#: shares opened per pricing round at most (best reduced cost first; on the default city
+#: 3,000 gave 10 masters in 300 s where 20,000 gave 6: the first duals price out tens of
+#: thousands of shares, most of which a later round's duals would not want)
+SHARE_CAP_PER_ROUND = 3_000
 
 
 def top_zones(model: FlowModel, q: int, among: np.ndarray | None = None) -> np.ndarray:
