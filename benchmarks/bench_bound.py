@@ -14,7 +14,7 @@ Cases: ``city`` (``--instance``, default /work/main/out/default), ``sf``
 (missions between recharges, :mod:`pipeline.planning.mission_master`).  ``--share-pool``:
 comma list of ``all`` (every share column in the master) or q (a pool of the q best
 zones per (a,k), the rest priced: :mod:`pipeline.planning.share_pool`), one run each;
-``auto`` = the code's default (a pool of 1 above 60k shares).
+``auto`` = a pool of 1 above 60k shares; ``default`` = the code's default (all).
 
     python benchmarks/bench_bound.py --cases city,sf --methods none --share-pool all,2 --time-limit 300
     SHARE_CAP=5000 EXTRA_PATHS=2 python benchmarks/bench_bound.py ...   # cap per round; more paths per site  Each
@@ -49,7 +49,7 @@ def load(case: str, city: str, sf: str):
 
 
 def run_one(case: str, method: str, time_limit: float, city: str, sf: str, master: str = "path",
-            pool: str = "auto") -> dict:
+            pool: str = "default") -> dict:
     from pipeline.planning import highs
     from pipeline.planning.relaxation import solve_relaxation
 
@@ -66,8 +66,8 @@ def run_one(case: str, method: str, time_limit: float, city: str, sf: str, maste
     kw: dict = {} if method == "main" else dict(zip(("stabilization", "master_solver"), method.split("+")))
     if master != "path":
         kw["master"] = master
-    if pool != "auto":
-        kw["share_pool"] = None if pool == "all" else int(pool)
+    if pool != "default":
+        kw["share_pool"] = None if pool == "all" else pool if pool == "auto" else int(pool)
     if os.environ.get("SHARE_CAP"):  # shares opened per round at most (share_pool.SHARE_CAP_PER_ROUND)
         from pipeline.planning import share_pool
 
@@ -96,7 +96,7 @@ def main() -> None:
     ap.add_argument("--instance", default="/work/main/out/default")
     ap.add_argument("--sf", default="/work/main/out/san-francisco")
     ap.add_argument("--master", default="path", choices=("path", "mission", "mission-cont", "mission-top"))
-    ap.add_argument("--share-pool", default="auto")
+    ap.add_argument("--share-pool", default="default")
     ap.add_argument("--one", nargs=2, metavar=("CASE", "METHOD"))
     a = ap.parse_args()
     if a.one:

@@ -46,7 +46,9 @@ MASTER_IPM_MIN_SHARES = 60_000
 #: Measured (300 s of stage 1, one thread, load 4-6; docs/benchmarks.md "Share pool"):
 #: San Francisco (119k shares) converged in 200 s (LP 19.2293 = bound) where the full
 #: master had not in 300 s; the default city (259k) 10 masters, not 5, in 300 s,
-#: restricted LP 0.258 against 0.221, bound 0.539 against 0.547.
+#: restricted LP 0.258 against 0.221, bound 0.539 against 0.547.  But ``optimized`` on
+#: the city (600 s) with it ended at 0.079 / bound 2.85 (main: 0.2574 / 0.655-0.74), not
+#: yet understood: so the default stays None (every share open) and "auto" is opt-in.
 POOL_MIN_SHARES = 60_000
 AUTO_POOL_ZONES = 1
 SharePoolArg = int | None | Literal["auto"]
@@ -84,11 +86,11 @@ class MasterLP:
     the block are ``self.rows[name]``.  ``share_pool``: None = every share column open;
     q = only a pool (the q best zones per (a,k), then by pricing:
     :mod:`pipeline.planning.share_pool`); "auto" = a pool of :data:`AUTO_POOL_ZONES`
-    above :data:`POOL_MIN_SHARES` shares, all open below."""
+    above :data:`POOL_MIN_SHARES` shares, all open below (opt-in: see there)."""
 
     def __init__(
         self, instance: Instance, net: FlightNetwork, flight_block: tuple[str, np.ndarray, np.ndarray], *,
-        verbose: bool = False, share_pool: SharePoolArg = "auto",
+        verbose: bool = False, share_pool: SharePoolArg = None,
     ) -> None:
         self.instance, self.net = instance, net
         self.useful = useful_capacity(instance, net)

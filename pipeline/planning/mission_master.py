@@ -89,7 +89,7 @@ class MissionMaster(MasterLP):
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False,
                  continuations: bool = False, max_new: int | None = None,
-                 share_pool: SharePoolArg = "auto") -> None:
+                 share_pool: SharePoolArg = None) -> None:
         K, B = net.steps, net.battery_steps
         states = site_states(net, instance)  # (K, |R|)
         self.row_of_state = np.full(net.n_states, -1, dtype=np.int64)

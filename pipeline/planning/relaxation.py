@@ -109,7 +109,7 @@ class PathMaster(MasterLP):
     kind = "path"
 
     def __init__(self, instance: Instance, net: FlightNetwork, *, verbose: bool = False,
-                 share_pool: SharePoolArg = "auto") -> None:
+                 share_pool: SharePoolArg = None) -> None:
         _, uavs = np.unique(net.start_zone, return_counts=True)
         super().__init__(instance, net, (ROW_CONVEXITY, uavs.astype(float), uavs.astype(float)), verbose=verbose,
                          share_pool=share_pool)
@@ -461,7 +461,7 @@ def _unsolved(
 
 def build_master(
     cut: Instance, net: FlightNetwork, master: str, *, verbose: bool = False,
-    share_pool: SharePoolArg = "auto",
+    share_pool: SharePoolArg = None,
 ) -> tuple[AnyMaster, list[tuple[int, np.ndarray]]]:
     """The restricted master ``master`` ("path" | "mission") with its first columns: the
     greedy paths of :func:`_initial_paths` (the mission master: cut at their recharges)
@@ -506,7 +506,7 @@ def solve_relaxation(
     stabilization: str = "none",
     master_solver: str = "auto",
     master: str = "path",
-    share_pool: SharePoolArg = "auto",
+    share_pool: SharePoolArg = None,
     extra_paths: int = 0,
     verbose: bool = False,
 ) -> Relaxation:
@@ -525,8 +525,8 @@ def solve_relaxation(
     :func:`~pipeline.planning.mission_master.extra_missions`) or ``"mission-top"`` (only
     the ``MISSION_TOP_PER_SITE``·|R| best missions of the DP per round).
     ``share_pool``: the masters' share columns (:class:`~pipeline.planning.master_lp.MasterLP`:
-    None all, q a pool of the q best zones per (a,k) grown by pricing, "auto" (default)
-    a pool of 1 above 60k shares, as measured: :data:`~pipeline.planning.master_lp.POOL_MIN_SHARES`).
+    None (default) all, q a pool of the q best zones per (a,k) grown by pricing, "auto" a
+    pool of 1 above 60k shares: :data:`~pipeline.planning.master_lp.POOL_MIN_SHARES`).
     ``extra_paths`` (path master, stage 1): that many more paths per site and round
     (:func:`complementary_paths`).
 
