@@ -23,6 +23,7 @@ the whole problem whichever master produced them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -32,12 +33,32 @@ from pipeline.planning import highs
 from pipeline.planning.flow_model import ROW_MAXMIN, FlowModel, build_model
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.network import FlightNetwork
+from pipeline.planning.share_pool import SharePool, open_covered, top_zones
 
 ROW_PATH_CAPACITY = "capacity_eq6"
 
 #: master LP algorithms (``master_solver``); "auto": interior point above this many shares
 MASTER_SOLVERS = ("auto", "simplex", "ipm")
 MASTER_IPM_MIN_SHARES = 60_000
+
+#: ``share_pool="auto"``: a pool of the ``AUTO_POOL_ZONES`` best zones per (a,k) above
+#: ``POOL_MIN_SHARES`` share columns, every share open below (:mod:`pipeline.planning.share_pool`).
+#: Measured (300 s of stage 1, one thread, load 4-6; docs/benchmarks.md "Share pool"):
+#: San Francisco (119k shares) converged in 200 s (LP 19.2293 = bound) where the full
+#: master had not in 300 s; the default city (259k) 10 masters, not 5, in 300 s,
+#: restricted LP 0.258 against 0.221, bound 0.539 against 0.547.  But ``optimized`` on
+#: the city (600 s) with it ended at 0.079 / bound 2.85 (main: 0.2574 / 0.655-0.74), not
+#: yet understood: so the default stays None (every share open) and "auto" is opt-in.
+POOL_MIN_SHARES = 60_000
+AUTO_POOL_ZONES = 1
+SharePoolArg = int | None | Literal["auto"]
+
+
+def pool_zones(share_pool: SharePoolArg, n_shares: int) -> int | None:
+    """q of the pool for ``share_pool`` (None: every share open)."""
+    if share_pool == "auto":
+        return AUTO_POOL_ZONES if n_shares > POOL_MIN_SHARES else None
+    return None if share_pool is None else int(share_pool)
 
 
 def useful_capacity(instance: Instance, net: FlightNetwork) -> np.ndarray:
@@ -62,11 +83,14 @@ class MasterLP:
     """The allocation LP + ``capacity_eq6`` + one block of flight rows (module docstring).
 
     ``flight_block`` = (name, row_lo, row_hi) of the subclass' flight rows; the rows of
-    the block are ``self.rows[name]``."""
+    the block are ``self.rows[name]``.  ``share_pool``: None = every share column open;
+    q = only a pool (the q best zones per (a,k), then by pricing:
+    :mod:`pipeline.planning.share_pool`); "auto" = a pool of :data:`AUTO_POOL_ZONES`
+    above :data:`POOL_MIN_SHARES` shares, all open below (opt-in: see there)."""
 
     def __init__(
         self, instance: Instance, net: FlightNetwork, flight_block: tuple[str, np.ndarray, np.ndarray], *,
-        verbose: bool = False,
+        verbose: bool = False, share_pool: SharePoolArg = None,
     ) -> None:
         self.instance, self.net = instance, net
         self.useful = useful_capacity(instance, net)
@@ -94,7 +118,15 @@ class MasterLP:
         self.n_base_cols = n0
         self.h = highs.new_highs(verbose)
         highs._set_options(self.h, verbose=verbose, presolve=True, solver="simplex")
-        self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, model.col_hi))
+        q = pool_zones(share_pool, len(model.s_a))
+        col_hi = model.col_hi
+        self.pool: SharePool | None = None
+        self.share_q = None if q is None else int(q)
+        if q is not None:  # share columns by pricing (pipeline.planning.share_pool)
+            self.pool = SharePool(self.h, A[:, s_lo : s_lo + len(model.s_a)], s_lo, top_zones(model, int(q)))
+            col_hi = col_hi.copy()
+            col_hi[s_lo : s_lo + len(model.s_a)] = self.pool.closed_bounds()
+        self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, col_hi))
         self.solver = "simplex"
         self.worst: dict[str, int] = {}
 
@@ -119,6 +151,29 @@ class MasterLP:
                 np.concatenate([np.asarray(v, np.float64) for v in values]),
             )
         return first
+
+    def open_covered_shares(self, arcs: list[np.ndarray]) -> int:
+        """Open, per (a,k), the pool's q best shares on the useful (k,z) the paths ``arcs``
+        cover (:func:`~pipeline.planning.share_pool.open_covered`)."""
+        if self.pool is None or self.share_q is None or not arcs:
+            return 0
+        K, Z = self.instance.steps, self.instance.n_zones
+        covered = np.zeros((K, Z), dtype=bool)
+        for a in arcs:
+            cov = a[self.net.arc_kind[a] == COVER]
+            covered[self.net.arc_k[cov], self.net.arc_z[cov]] = True
+        return open_covered(self.pool, self.model, covered & self.useful, self.share_q)
+
+    def price_shares(self, row_dual: np.ndarray, tol: float) -> np.ndarray:
+        """The closed shares with a reduced cost > ``tol`` at the row duals (best first,
+        capped; :meth:`~pipeline.planning.share_pool.SharePool.price`); none without a pool."""
+        if self.pool is None:
+            return np.zeros(0, dtype=np.int64)
+        return self.pool.price(row_dual, tol)
+
+    def add_shares(self, shares: np.ndarray) -> int:
+        """Open the shares (indices into the share block); returns how many were closed."""
+        return 0 if self.pool is None or not len(shares) else self.pool.add(shares)
 
     # solving ------------------------------------------------------------------------
     def use_solver(self, name: str) -> None:
@@ -164,4 +219,5 @@ class MasterLP:
         return MasterDuals(alpha=alpha, pi=pi, w=w)
 
 
-__all__ = ["MASTER_SOLVERS", "ROW_PATH_CAPACITY", "MasterDuals", "MasterLP", "useful_capacity"]
+__all__ = ["AUTO_POOL_ZONES", "MASTER_SOLVERS", "POOL_MIN_SHARES", "ROW_PATH_CAPACITY", "MasterDuals", "MasterLP",
+           "SharePoolArg", "pool_zones", "useful_capacity"]
