@@ -70,11 +70,14 @@ def load(case: str, args):
 
 def run_one(case: str, args) -> dict:
     from pipeline.planning.exact import final_allocation
+    from pipeline.planning.objectives import Objective
     from pipeline.planning.optimized import plan_optimized
 
     inst = load(case, args)
+    pool = None if args.share_pool == "none" else args.share_pool if args.share_pool == "auto" else int(args.share_pool)
+    objective = Objective(args.objective) if args.objective != "none" else None
     t0 = time.perf_counter()
-    res = plan_optimized(inst, time_limit_s=args.time_limit, threads=1)
+    res = plan_optimized(inst, time_limit_s=args.time_limit, threads=1, objective=objective, share_pool=pool)
     secs = time.perf_counter() - t0
     rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     stay = final_allocation(inst, stay_plan(inst)).objective
@@ -97,6 +100,8 @@ def main() -> None:
     p.add_argument("--time-limit", type=float, default=600.0)
     p.add_argument("--steps", type=int, default=0)
     p.add_argument("--drones", type=int, default=0)
+    p.add_argument("--objective", default="none", help="none (the paper's allocation) | leximin | paper | alpha-fair")
+    p.add_argument("--share-pool", default="none", help="none (all shares open) | auto | q")
     p.add_argument("--child", default="")
     args = p.parse_args()
     if args.child:
@@ -104,7 +109,8 @@ def main() -> None:
         return
     for case in args.cases.split(","):
         cmd = [sys.executable, __file__, "--child", case, "--instance", args.instance, "--time-limit",
-               str(args.time_limit), "--steps", str(args.steps), "--drones", str(args.drones)]
+               str(args.time_limit), "--steps", str(args.steps), "--drones", str(args.drones),
+               "--objective", args.objective, "--share-pool", args.share_pool]
         out = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
         lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
         if out.returncode or not lines:

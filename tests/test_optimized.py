@@ -153,3 +153,17 @@ def test_a_milp_plan_that_leaves_a_pair_at_zero_loses_to_the_papers_rounding(mon
     assert res.objective > 0 and res.objective == pytest.approx(reference_objective(inst, res.allocation), rel=1e-6)
     assert "paper rounding" in res.report["method"] or "paper rounding" in str(res.report)
     assert any(h.get("stage") == "candidates" for h in res.report["history"])
+
+
+@pytest.mark.parametrize("case", ["seed0", "seed2"])
+def test_a_share_pool_keeps_the_bound_valid_and_the_integer_phase_over_every_share(case):
+    """With a pool of one zone per (a,k) the column generation prices the other shares
+    (share_pool.py); the bound stays ≥ the exact optimum, and since the integer phase opens
+    every share again, the restricted MILP still finds the optimum on these instances."""
+    inst = CASES[case]()
+    exact = plan_exact(inst, time_limit_s=60)
+    res = plan_optimized(inst, time_limit_s=10, share_pool=1)
+    tol = 1e-6 * max(1.0, exact.objective)
+    assert res.upper_bound >= exact.objective - tol
+    assert res.objective == pytest.approx(exact.objective, rel=1e-6, abs=1e-9)
+    assert contract_violations(inst, res.plan, res.allocation) == []

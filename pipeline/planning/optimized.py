@@ -58,6 +58,7 @@ from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
 from pipeline.planning.local_search import PlanScorer, Score, better, local_search, repair_cover
+from pipeline.planning.master_lp import SharePoolArg
 from pipeline.planning.network import build_network, plan_arcs
 from pipeline.planning.relaxation import (
     MasterDuals,
@@ -496,6 +497,7 @@ def plan_optimized(
     alloc_share: float = 0.2,
     search_share: float = 0.15,
     alpha_share: float = 0.0,
+    share_pool: SharePoolArg = None,
     threads: int | None = None,
     verbose: bool = False,
 ) -> PlanResult:
@@ -504,6 +506,10 @@ def plan_optimized(
     allocation included (``alloc_share`` of it is held back for the allocation: 134 s
     measured at full size on a loaded machine).  ``alpha_share`` (opt-in, default 0): that
     share of the budget after stage 1 for the best α at its w (:func:`_alpha_bound`).
+    ``share_pool`` (opt-in, default None: every share column open): the column
+    generation's master passes HiGHS only a pool of share columns and prices the rest
+    (:class:`~pipeline.planning.master_lp.MasterLP`); the integer phase opens every share
+    again, so its MILP and candidates are scored over the same LP as without a pool.
     ``threads``: HiGHS threads (benchmarks: 1)."""
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
@@ -517,16 +523,19 @@ def plan_optimized(
     secondary = "leximin" if getattr(objective, "name", None) == "leximin" else "throughput"
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
-    master = PathMaster(cut, net, verbose=verbose)
+    master = PathMaster(cut, net, verbose=verbose, share_pool=share_pool)
     _set_threads(master.h, threads)
     first_paths = _initial_paths(cut, net, master)
     master.add_paths(first_paths)
+    master.open_covered_shares([a for _, a in first_paths])
     first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
     st.mark("build", t0)
     r: Any = None
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
     if cut.servable().any():
         r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share)
+        if master.pool is not None:  # the integer phase over every share, as without a pool
+            master.add_shares(np.arange(master.pool.n_shares))
         lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
         t = time.perf_counter()
         first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
