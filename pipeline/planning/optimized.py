@@ -413,18 +413,15 @@ def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.nd
     return first, "greedy first columns"
 
 
-def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
+def _candidates(rounded: tuple[np.ndarray, str] | None, arcs: np.ndarray | None, how: str,
                 first: np.ndarray) -> list[tuple[np.ndarray, str]]:
     """The flights the integer phase compares, in scoring order: the paper's rounding of
-    the LP's path flows (always, when an LP was solved: the ``relaxed`` strategy's rule on
-    the same master), the restricted MILP's (if any), and the greedy first columns when
-    there is no MILP plan."""
+    the LP's path flows (``rounded``: always, when an LP was solved: the ``relaxed``
+    strategy's rule on the same master; :func:`_rounding_first`), the restricted MILP's (if
+    any), and the greedy first columns when there is no MILP plan."""
     out: list[tuple[np.ndarray, str]] = []
-    # the rounding first: its scoring LP is the one cut by the time limit when scored last
-    # (default city: 0.0790 kept; scored first, the rounding's 0.2574 won, both scored)
-    rounded, how_r = _fallback_plan(master, r, first)
-    if rounded is not first:
-        out.append((rounded, how_r))
+    if rounded is not None and rounded[0] is not first:
+        out.append(rounded)
     if arcs is not None:
         out.append((arcs, how))
     if arcs is None:
@@ -432,16 +429,40 @@ def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
     return out
 
 
-def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st: _State
-                    ) -> tuple[np.ndarray, str, Score]:
+def _rounding_first(scorer: PlanScorer, master: PathMaster, r: Any, first: np.ndarray, st: _State
+                    ) -> tuple[tuple[np.ndarray, str], dict[int, Score]]:
+    """The paper's rounding of the LP's path flows (:func:`_fallback_plan`) and its score,
+    computed before the restricted MILP: it depends on the LP only, and scored after the
+    MILP its allocation LP was the one cut by the time left under load (default city,
+    leximin, 600 s: the rounding's 0.2574 when scored in time, the MILP's 0.0790 kept when
+    not; sessions 4-5, loads 3-5).  Returns ((arcs, how), {id(arcs): score})."""
+    t = time.perf_counter()
+    rounded = _fallback_plan(master, r, first)
+    known: dict[int, Score] = {}
+    if rounded[0] is not first:
+        known[id(rounded[0])] = scorer.score(rounded[0], time_limit_s=max(1.0, st.left()))
+        st.history.append({"stage": "rounding-first", "t": known[id(rounded[0])].t,
+                           "seconds": time.perf_counter() - t})
+    st.mark("candidates", t)
+    return rounded, known
+
+
+def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st: _State,
+                    known: dict[int, Score] | None = None) -> tuple[np.ndarray, str, Score]:
     """The candidate with the best score (:func:`~pipeline.planning.local_search.better`:
     fewer structural zeros, then eq. (10), then the build's next criterion); a full tie:
-    the MILP's plan, else the earlier one.  Each candidate costs one allocation LP (the city: ~16 s)."""
+    the MILP's plan, else the earlier one.  Each candidate costs one allocation LP (the
+    city: 16-50 s) unless ``known`` has its score (by ``id`` of its arcs)."""
     t = time.perf_counter()
-    best_i, best = 0, scorer.score(cands[0][0], time_limit_s=max(1.0, st.left()))
+    known = known or {}
+
+    def score(arcs: np.ndarray) -> Score:
+        return known[id(arcs)] if id(arcs) in known else scorer.score(arcs, time_limit_s=max(1.0, st.left()))
+
+    best_i, best = 0, score(cands[0][0])
     row: dict[str, Any] = {"stage": "candidates", cands[0][1]: best.t}
     for i in range(1, len(cands)):
-        sc = scorer.score(cands[i][0], time_limit_s=max(1.0, st.left()))
+        sc = score(cands[i][0])
         if sc.ties(best):
             scorer.second(best, time_limit_s=max(1.0, st.left()))
             scorer.second(sc, time_limit_s=max(1.0, st.left()))
@@ -541,19 +562,21 @@ def plan_optimized(
         first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
         st.need_allocation(scorer.max_lp_seconds)
         st.mark("candidates", t)
+        rounded, known = _rounding_first(scorer, master, r, first, st)
         arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                           tie_break=tie_break if r is not None else "none",
                                           milp_share=milp_share, keep_s=search_share * budget, threads=threads,
                                           verbose=verbose)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
+        rounded, known = None, {}
     search: dict[str, Any] = {}
     if cut.servable().any():
         # the paper's rounding of the LP is always a candidate (measured on the default
         # city: the restricted MILP's plan scored 0.079 where relaxed's rounding scored 0.127;
         # on late-wave instances the MILP's plan left a servable pair at 0), then the
         # covering repair and the local search improve the best
-        arcs, how, start = _best_candidate(scorer, _candidates(master, r, arcs, how, first), st)
+        arcs, how, start = _best_candidate(scorer, _candidates(rounded, arcs, how, first), st, known)
         st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st)
     elif arcs is None:
