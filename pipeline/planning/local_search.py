@@ -49,6 +49,7 @@ from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, normalise_weights, path_cover
 from pipeline.planning.leximin import leximin_shares_warm
 from pipeline.planning.network import FlightNetwork
+from pipeline.planning.scorer_lp import WarmScorer
 
 #: relative tolerance of "better" on eq. (10) and on the secondary criterion
 REL_TOL = 1e-6
@@ -103,6 +104,7 @@ class Score:
     mubar: np.ndarray | None = field(default=None, repr=False)
     seconds: float = 0.0
     lp: object = field(default=None, repr=False)  # the allocation LP, kept for a later secondary
+    cap: np.ndarray | None = field(default=None, repr=False)  # min(1, c(k,z)): the LP is built from it when needed
     lex: np.ndarray | None = field(default=None, repr=False)  # ``leximin``: the certified sorted μ̄ prefix
 
     def ties(self, other: Score) -> bool:
@@ -157,8 +159,11 @@ class PlanScorer:
     allocation stage)."""
 
     def __init__(self, inst: Instance, net: FlightNetwork, *, secondary: str = "worst-share",
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, warm: bool = True) -> None:
         self.inst, self.net, self.secondary, self.threads = inst, net, secondary, threads
+        # eq. (10) by the warm-started scorer LP (same optimum; each move starts from the
+        # basis of the closest flights solved); ``warm=False``: a cold LP per flights
+        self.warm = WarmScorer(inst, threads=threads) if warm else None
         self.srv = inst.servable()
         self.evaluations = 0
         self.lp_seconds = 0.0
@@ -196,6 +201,8 @@ class PlanScorer:
         if not self.srv.any():
             return Score(zeros=0, t=0.0, second=0.0, seconds=time.perf_counter() - t0)
         cap = np.minimum(1.0, cover_of(self.net, arcs).astype(float))
+        if self.warm is not None:
+            return self._score_warm(cap, zeros, t0, time_limit_s)
         lp = build_allocation_lp(self.inst, cap)
         solver, kw = self._solver(lp)
         r = highs.solve(lp.c, lp.A, lp.row_lo, lp.row_hi, lp.col_lo, lp.col_hi, solver=solver,
@@ -214,8 +221,28 @@ class PlanScorer:
         self.max_lp_seconds = max(self.max_lp_seconds, sc.seconds)
         return sc
 
+    def _score_warm(self, cap: np.ndarray, zeros: int, t0: float, time_limit_s: float | None) -> Score:
+        """Eq. (10) by :class:`~pipeline.planning.scorer_lp.WarmScorer` (the allocation LP
+        of :meth:`second` is built only when a tie needs it)."""
+        assert self.warm is not None
+        sol = self.warm.solve(cap, time_limit_s=time_limit_s, warm=True)
+        self.evaluations += 1
+        if sol.mubar is None or sol.status != "Optimal":
+            self.lp_seconds += time.perf_counter() - t0
+            return Score(zeros=zeros, t=-np.inf, seconds=time.perf_counter() - t0)
+        w = np.zeros(self.inst.N.shape)
+        if sol.pair_dual is not None:
+            w[self.warm.pair_a, self.warm.pair_k] = sol.pair_dual
+        sc = Score(zeros=zeros, t=sol.t if zeros == 0 else 0.0, w=w, mubar=sol.mubar, cap=cap)
+        sc.seconds = time.perf_counter() - t0
+        self.lp_seconds += sc.seconds
+        self.max_lp_seconds = max(self.max_lp_seconds, sc.seconds)
+        return sc
+
     def second(self, sc: Score, *, time_limit_s: float | None = None) -> None:
         """Fill ``sc.second`` (once) by the secondary LP of its allocation LP."""
+        if sc.lp is None and sc.cap is not None:
+            sc.lp = build_allocation_lp(self.inst, sc.cap)
         if np.isfinite(sc.second) or sc.lp is None or self.secondary == "none" or not np.isfinite(sc.t):
             return
         t0 = time.perf_counter()
