@@ -101,3 +101,16 @@ def test_no_servable_pair_gives_zero() -> None:
                      window_steps=inst.window_steps)
     sol = WarmScorer(empty).solve(np.ones((empty.steps, empty.n_zones)))
     assert sol.status == "Optimal" and sol.t == 0.0
+
+
+def test_warm_from_flights_that_cover_nothing() -> None:
+    """A grounded fleet (no cell covered: every pair a structural zero, t = 0), then flights
+    that cover: the warm start maps an empty cell set."""
+    inst = small(0)
+    net, seq = flights(inst, seed=1, n=2)
+    ws = WarmScorer(inst)
+    assert ws.solve(np.zeros((inst.steps, inst.n_zones))).t == 0.0
+    for arcs in seq:
+        cap = np.minimum(1.0, cover_of(net, arcs).astype(float))
+        sol = ws.solve(cap)
+        assert sol.warm and sol.t == pytest.approx(plain_value(inst, cap), rel=REL, abs=1e-12)

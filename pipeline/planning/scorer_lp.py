@@ -292,15 +292,11 @@ class WarmScorer:
         fixed_rows = m - len(cells)
         col = np.full(n, lower, dtype=object)
         col[:s0] = base.col_status[:s0]
-        pos = np.searchsorted(base.share_key, key)
-        pos = np.minimum(pos, max(len(base.share_key) - 1, 0))
-        found = (base.share_key[pos] == key) if len(base.share_key) else np.zeros(len(key), bool)
+        found, pos = _lookup(base.share_key, key)
         col[s0:][found] = base.col_status[s0:][pos[found]]
         row = np.full(m, basic, dtype=object)
         row[:fixed_rows] = base.row_status[:fixed_rows]
-        cpos = np.searchsorted(base.cells, cells)
-        cpos = np.minimum(cpos, max(len(base.cells) - 1, 0))
-        cfound = base.cells[cpos] == cells
+        cfound, cpos = _lookup(base.cells, cells)
         row[fixed_rows:][cfound] = base.row_status[fixed_rows:][cpos[cfound]]
         if int(np.sum(col == basic) + np.sum(row == basic)) != m:
             return False  # not a square basis (should not happen): solve cold
@@ -317,6 +313,14 @@ class WarmScorer:
                                  col_status=np.array(b.col_status, dtype=object),
                                  row_status=np.array(b.row_status, dtype=object)))
         del self._bases[:-KEEP_BASES]
+
+
+def _lookup(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(found, position): where each of ``keys`` sits in ``sorted_keys`` (found: present)."""
+    if not len(sorted_keys):
+        return np.zeros(len(keys), dtype=bool), np.zeros(len(keys), dtype=np.int64)
+    pos = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
+    return sorted_keys[pos] == keys, pos
 
 
 __all__ = ["ScorerSolution", "WarmScorer"]
