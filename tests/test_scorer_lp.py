@@ -60,6 +60,7 @@ def instances() -> list[tuple[str, Instance]]:
 def test_value_equals_plain_lp_cold_and_warm(name: str, inst: Instance, form: str) -> None:
     net, seq = flights(inst, seed=7, n=6)
     ws = WarmScorer(inst, form=form)
+    ws.warm_max_change = np.inf  # warm from any kept basis (small instances: one UAV is half the cover)
     warm_seen = 0
     for arcs in seq:
         cap = np.minimum(1.0, cover_of(net, arcs).astype(float))
@@ -91,7 +92,21 @@ def test_plan_scorer_warm_matches_cold() -> None:
         cold.second(b)
         assert a.second == pytest.approx(b.second, rel=1e-6, abs=1e-9)  # the secondary LP built on demand
         assert a.w is not None and a.mubar is not None
-    assert warm.warm is not None and warm.warm.warm_solves >= 1
+    assert warm.warm is not None and warm.warm.solves == len({a.tobytes() for a in seq})
+
+
+def test_far_flights_are_solved_cold() -> None:
+    """Flights that differ from every kept basis in more than ``warm_max_change`` of
+    their cells start cold (a far basis is no head start)."""
+    inst = small(1, n_areas=10, n_zones=8, steps=12, drones=3, battery_steps=5)
+    net, seq = flights(inst, seed=3, n=1)
+    cap0 = np.minimum(1.0, cover_of(net, seq[0]).astype(float))
+    ws = WarmScorer(inst)
+    ws.solve(cap0)
+    ws.warm_max_change = 0.0
+    assert not ws.solve(1.0 - cap0).warm  # every cell differs
+    ws.warm_max_change = np.inf
+    assert ws.solve(1.0 - cap0).warm
 
 
 def test_no_servable_pair_gives_zero() -> None:
@@ -109,6 +124,7 @@ def test_warm_from_flights_that_cover_nothing() -> None:
     inst = small(0)
     net, seq = flights(inst, seed=1, n=2)
     ws = WarmScorer(inst)
+    ws.warm_max_change = np.inf
     assert ws.solve(np.zeros((inst.steps, inst.n_zones))).t == 0.0
     for arcs in seq:
         cap = np.minimum(1.0, cover_of(net, arcs).astype(float))

@@ -55,6 +55,10 @@ TOLERANCES = {"primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance"
 #: ``window``: the max-min row sums μ of the window's events (up to H terms), Y = μ;
 #: ``running``: Y the running sum of μ, the max-min row a difference of two Y
 FORMS = ("window", "running")
+#: warm only when at most this share of the covered cells differ from the closest kept
+#: flights (a move re-routing one UAV of 20 changes 5-13 % on the default city and saves
+#: 2.5-4x the iterations; a far basis can cost more than a cold solve with presolve)
+WARM_MAX_CHANGE = 0.3
 #: bases kept for warm starts (the most recent flights solved)
 KEEP_BASES = 6
 
@@ -131,6 +135,7 @@ class WarmScorer:
         self._bases: list[_Base] = []
         self.solves = 0
         self.warm_solves = 0
+        self.warm_max_change = WARM_MAX_CHANGE
 
     @property
     def n_pairs(self) -> int:
@@ -224,10 +229,15 @@ class WarmScorer:
 
     # ------------------------------------------------------------------ solving
     def _closest(self, cap: np.ndarray) -> _Base | None:
+        """The kept basis whose flights' capacity differs from ``cap`` in the fewest cells,
+        if at most ``warm_max_change`` (default :data:`WARM_MAX_CHANGE`) of the cells covered now differ (else None)."""
         if not self._bases:
             return None
         diff = [int(np.count_nonzero(b.cap != cap)) for b in self._bases]
-        return self._bases[int(np.argmin(diff))]
+        i = int(np.argmin(diff))
+        if diff[i] > self.warm_max_change * max(int(np.count_nonzero(cap)), 1):
+            return None
+        return self._bases[i]
 
     def solve(self, cap: np.ndarray, *, time_limit_s: float | None = None, warm: bool = True) -> ScorerSolution:
         """Eq. (10) at capacity ``cap`` (module docstring); ``warm=False``: a cold solve."""
