@@ -130,3 +130,26 @@ def test_warm_from_flights_that_cover_nothing() -> None:
         cap = np.minimum(1.0, cover_of(net, arcs).astype(float))
         sol = ws.solve(cap)
         assert sol.warm and sol.t == pytest.approx(plain_value(inst, cap), rel=REL, abs=1e-12)
+
+
+def test_a_failed_tight_solve_is_solved_again_at_default_tolerances(monkeypatch) -> None:
+    """A status other than optimal / time limit at the tight tolerances (numerical trouble):
+    the same LP again, cold at HiGHS' defaults, and its value is the plain LP's."""
+    import pipeline.planning.scorer_lp as mod
+
+    inst = small(1, n_areas=10, n_zones=8, steps=12, drones=3, battery_steps=5)
+    net, seq = flights(inst, seed=3, n=0)
+    cap = np.minimum(1.0, cover_of(net, seq[0]).astype(float))
+    real, calls = highs.run, []
+
+    def flaky(h, *, is_mip, size=(0, 0, 0)):
+        r = real(h, is_mip=is_mip, size=size)
+        calls.append(r.status)
+        if len(calls) == 1:
+            r.status, r.x = "Unknown", None
+        return r
+
+    monkeypatch.setattr(mod.highs, "run", flaky)
+    sol = WarmScorer(inst).solve(cap)
+    assert len(calls) == 2 and sol.status == "Optimal"
+    assert sol.t == pytest.approx(plain_value(inst, cap), rel=1e-6)

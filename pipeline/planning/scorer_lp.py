@@ -269,6 +269,16 @@ class WarmScorer:
         if base is not None:
             used_warm = self._set_basis(h, base, key, cells, m, n, s0)
         r = highs.run(h, is_mip=False)
+        if r.status not in ("Optimal", "Time limit reached"):
+            # numerical trouble at TOLERANCES (the leximin levels met "Unknown" there):
+            # HiGHS' defaults, cold, in the time left
+            for name in TOLERANCES:
+                h.setOptionValue(name, 1e-7)
+            h.clearSolver()
+            h.setOptionValue("presolve", "choose")
+            left = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - t0), 0.01)
+            highs.set_time_limit(h, left)
+            r = highs.run(h, is_mip=False)
         self.solves += 1
         self.warm_solves += int(used_warm)
         sol = ScorerSolution(t=float("nan"), pair_dual=None, mubar=None, status=r.status,
