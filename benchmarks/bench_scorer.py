@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     print(json.dumps({"load": os.getloadavg(), "cpus": os.cpu_count(), "highspy_threads": 1}), flush=True)
     for case in args.cases.split(","):
-        inst = load_case(case, instance_dir=FOLDERS[case], size="full")
+        inst = load_case("city", instance_dir=FOLDERS[case], size="full")  # a published build
         for fname in args.flights.split(","):
             plan = flights(inst, fname, FOLDERS[case])
             if args.moves:
