@@ -139,10 +139,9 @@ def test_local_search_never_lowers_eq10_and_every_kept_move_is_a_feasible_plan(s
 #: seed -> the share of the exact optimum the local search alone reaches from a grounded
 #: fleet (measured: seed 1 reaches it; seeds 0 and 2 stop at a local optimum of one-UAV
 #: moves, 95.6 % and 96.2 % of it; ``optimized`` as a whole reaches the optimum on all
-#: three, test_optimized.py).  Seed 2 with the warm scorer LP (scorer_lp, same eq. (10)
-#: values, another optimal vertex, so other duals and μ̄ steer the moves): 93.2 % (10
-#: moves tried) against 96.2 % with ``PlanScorer(warm=False)`` (14 tried)
-LOCAL_SEARCH_REACHES_EXACT = {0: 0.95, 1: 1.0, 2: 0.93}
+#: three, test_optimized.py).  (Seed 2 with the opt-in warm scorer LP, scorer_lp, same
+#: eq. (10) values but another optimal vertex, so other duals steer the moves: 93.2 %.)
+LOCAL_SEARCH_REACHES_EXACT = {0: 0.95, 1: 1.0, 2: 0.95}
 
 
 @pytest.mark.parametrize("seed", sorted(LOCAL_SEARCH_REACHES_EXACT))

@@ -82,7 +82,7 @@ def test_value_equals_plain_lp_cold_and_warm(name: str, inst: Instance, form: st
 def test_plan_scorer_warm_matches_cold() -> None:
     inst = small(1, n_areas=10, n_zones=8, steps=12, drones=3, battery_steps=5)
     net, seq = flights(inst, seed=3, n=8)
-    warm = PlanScorer(inst, net, secondary="throughput")
+    warm = PlanScorer(inst, net, secondary="throughput", warm=True)
     cold = PlanScorer(inst, net, secondary="throughput", warm=False)
     for arcs in seq:
         a, b = warm.score(arcs), cold.score(arcs)

@@ -159,10 +159,12 @@ class PlanScorer:
     allocation stage)."""
 
     def __init__(self, inst: Instance, net: FlightNetwork, *, secondary: str = "worst-share",
-                 threads: int | None = None, warm: bool = True) -> None:
+                 threads: int | None = None, warm: bool = False) -> None:
         self.inst, self.net, self.secondary, self.threads = inst, net, secondary, threads
-        # eq. (10) by the warm-started scorer LP (same optimum; each move starts from the
-        # basis of the closest flights solved); ``warm=False``: a cold LP per flights
+        # ``warm=True`` (opt-in): eq. (10) by the warm-started scorer LP (same optimum; each
+        # move starts from the basis of the closest flights solved; 2-3x faster per move on
+        # the default city, no gain measured at 600 s: docs/benchmarks.md "The scorer LP");
+        # default: a cold LP per flights
         self.warm = WarmScorer(inst, threads=threads) if warm else None
         self.srv = inst.servable()
         self.evaluations = 0
