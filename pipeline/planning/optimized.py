@@ -58,6 +58,7 @@ from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
 from pipeline.planning.local_search import PlanScorer, Score, better, local_search, repair_cover
+from pipeline.planning.master_lp import SharePoolArg
 from pipeline.planning.network import build_network, plan_arcs
 from pipeline.planning.relaxation import (
     MasterDuals,
@@ -412,18 +413,15 @@ def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.nd
     return first, "greedy first columns"
 
 
-def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
+def _candidates(rounded: tuple[np.ndarray, str] | None, arcs: np.ndarray | None, how: str,
                 first: np.ndarray) -> list[tuple[np.ndarray, str]]:
     """The flights the integer phase compares, in scoring order: the paper's rounding of
-    the LP's path flows (always, when an LP was solved: the ``relaxed`` strategy's rule on
-    the same master), the restricted MILP's (if any), and the greedy first columns when
-    there is no MILP plan."""
+    the LP's path flows (``rounded``: always, when an LP was solved: the ``relaxed``
+    strategy's rule on the same master; :func:`_rounding_first`), the restricted MILP's (if
+    any), and the greedy first columns when there is no MILP plan."""
     out: list[tuple[np.ndarray, str]] = []
-    # the rounding first: its scoring LP is the one cut by the time limit when scored last
-    # (default city: 0.0790 kept; scored first, the rounding's 0.2574 won, both scored)
-    rounded, how_r = _fallback_plan(master, r, first)
-    if rounded is not first:
-        out.append((rounded, how_r))
+    if rounded is not None and rounded[0] is not first:
+        out.append(rounded)
     if arcs is not None:
         out.append((arcs, how))
     if arcs is None:
@@ -431,16 +429,40 @@ def _candidates(master: PathMaster, r: Any, arcs: np.ndarray | None, how: str,
     return out
 
 
-def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st: _State
-                    ) -> tuple[np.ndarray, str, Score]:
+def _rounding_first(scorer: PlanScorer, master: PathMaster, r: Any, first: np.ndarray, st: _State
+                    ) -> tuple[tuple[np.ndarray, str], dict[int, Score]]:
+    """The paper's rounding of the LP's path flows (:func:`_fallback_plan`) and its score,
+    computed before the restricted MILP: it depends on the LP only, and scored after the
+    MILP its allocation LP was the one cut by the time left under load (default city,
+    leximin, 600 s: the rounding's 0.2574 when scored in time, the MILP's 0.0790 kept when
+    not; sessions 4-5, loads 3-5).  Returns ((arcs, how), {id(arcs): score})."""
+    t = time.perf_counter()
+    rounded = _fallback_plan(master, r, first)
+    known: dict[int, Score] = {}
+    if rounded[0] is not first:
+        known[id(rounded[0])] = scorer.score(rounded[0], time_limit_s=max(1.0, st.left()))
+        st.history.append({"stage": "rounding-first", "t": known[id(rounded[0])].t,
+                           "seconds": time.perf_counter() - t})
+    st.mark("candidates", t)
+    return rounded, known
+
+
+def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st: _State,
+                    known: dict[int, Score] | None = None) -> tuple[np.ndarray, str, Score]:
     """The candidate with the best score (:func:`~pipeline.planning.local_search.better`:
     fewer structural zeros, then eq. (10), then the build's next criterion); a full tie:
-    the MILP's plan, else the earlier one.  Each candidate costs one allocation LP (the city: ~16 s)."""
+    the MILP's plan, else the earlier one.  Each candidate costs one allocation LP (the
+    city: 16-50 s) unless ``known`` has its score (by ``id`` of its arcs)."""
     t = time.perf_counter()
-    best_i, best = 0, scorer.score(cands[0][0], time_limit_s=max(1.0, st.left()))
+    known = known or {}
+
+    def score(arcs: np.ndarray) -> Score:
+        return known[id(arcs)] if id(arcs) in known else scorer.score(arcs, time_limit_s=max(1.0, st.left()))
+
+    best_i, best = 0, score(cands[0][0])
     row: dict[str, Any] = {"stage": "candidates", cands[0][1]: best.t}
     for i in range(1, len(cands)):
-        sc = scorer.score(cands[i][0], time_limit_s=max(1.0, st.left()))
+        sc = score(cands[i][0])
         if sc.ties(best):
             scorer.second(best, time_limit_s=max(1.0, st.left()))
             scorer.second(sc, time_limit_s=max(1.0, st.left()))
@@ -496,6 +518,7 @@ def plan_optimized(
     alloc_share: float = 0.2,
     search_share: float = 0.15,
     alpha_share: float = 0.0,
+    share_pool: SharePoolArg = None,
     threads: int | None = None,
     verbose: bool = False,
 ) -> PlanResult:
@@ -504,6 +527,10 @@ def plan_optimized(
     allocation included (``alloc_share`` of it is held back for the allocation: 134 s
     measured at full size on a loaded machine).  ``alpha_share`` (opt-in, default 0): that
     share of the budget after stage 1 for the best α at its w (:func:`_alpha_bound`).
+    ``share_pool`` (opt-in, default None: every share column open): the column
+    generation's master passes HiGHS only a pool of share columns and prices the rest
+    (:class:`~pipeline.planning.master_lp.MasterLP`); the integer phase opens every share
+    again, so its MILP and candidates are scored over the same LP as without a pool.
     ``threads``: HiGHS threads (benchmarks: 1)."""
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
@@ -517,34 +544,39 @@ def plan_optimized(
     secondary = "leximin" if getattr(objective, "name", None) == "leximin" else "throughput"
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
-    master = PathMaster(cut, net, verbose=verbose)
+    master = PathMaster(cut, net, verbose=verbose, share_pool=share_pool)
     _set_threads(master.h, threads)
     first_paths = _initial_paths(cut, net, master)
     master.add_paths(first_paths)
+    master.open_covered_shares([a for _, a in first_paths])
     first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
     st.mark("build", t0)
     r: Any = None
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
     if cut.servable().any():
         r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share)
+        if master.pool is not None:  # the integer phase over every share, as without a pool
+            master.add_shares(np.arange(master.pool.n_shares))
         lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
         t = time.perf_counter()
         first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
         st.need_allocation(scorer.max_lp_seconds)
         st.mark("candidates", t)
+        rounded, known = _rounding_first(scorer, master, r, first, st)
         arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                           tie_break=tie_break if r is not None else "none",
                                           milp_share=milp_share, keep_s=search_share * budget, threads=threads,
                                           verbose=verbose)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
+        rounded, known = None, {}
     search: dict[str, Any] = {}
     if cut.servable().any():
         # the paper's rounding of the LP is always a candidate (measured on the default
         # city: the restricted MILP's plan scored 0.079 where relaxed's rounding scored 0.127;
         # on late-wave instances the MILP's plan left a servable pair at 0), then the
         # covering repair and the local search improve the best
-        arcs, how, start = _best_candidate(scorer, _candidates(master, r, arcs, how, first), st)
+        arcs, how, start = _best_candidate(scorer, _candidates(rounded, arcs, how, first), st, known)
         st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st)
     elif arcs is None:
