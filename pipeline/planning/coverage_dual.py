@@ -408,7 +408,10 @@ def recent_weights(instance: Instance, w_rounds: list[np.ndarray], rounds: int =
     (``benchmarks/bench_wmix.py``, 5 path-master rounds in 170 s): U*(w_M) fell from
     0.450 (round 2) to 0.394 (round 4) and ≤ 0.399 (round 5); the average of rounds 4-5
     gave 0.386, the average of all five 0.449 (early rounds' w are far off), w built
-    from the pairs tight at the last x (μ̄ ≤ 1.01·t) 218."""
+    from the pairs tight at the last x (μ̄ ≤ 1.01·t) 218.  On San Francisco (10 rounds,
+    the master near its optimum) the last w_M alone was 0.05 % better (19.525 against
+    19.535): every U*(w) is a valid bound, so evaluate this and the last w_M, keep the
+    smaller."""
     if not w_rounds:
         raise InstanceError("recent_weights needs at least one master round's w", field="w_rounds")
     if rounds < 1:
