@@ -137,7 +137,7 @@ def test_free_start_network_and_unknown_step_are_refused_with_a_reason():
 def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeypatch):
     """``plan_optimized(alpha_share > 0)``: after a stage 1 cut short (one master round),
     the best α for its w gives a certified bound ≤ the master's U, ≥ the LP optimum and
-    ≥ the exact optimum; the default (alpha_share = 0) runs no coverage LP."""
+    ≥ the exact optimum; alpha_share = 0 runs no coverage LP."""
     from pipeline.planning import optimized
 
     inst = evacuation_waves(n_areas=6, n_zones=5, n_sites=2, steps=12, drones=2, battery_steps=4, window_steps=3,
@@ -159,5 +159,5 @@ def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeyp
     assert res.report["lp_bound"] == pytest.approx(min(master_bounds[0], rows[0]["bound"]))
     assert res.report["lp_bound"] >= flow_lp_value(inst) * (1 - 1e-9)
     assert res.report["lp_bound"] >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
-    default = optimized.plan_optimized(inst, time_limit_s=6)
-    assert not [h for h in default.report["history"] if h.get("stage") == "alpha"]
+    off = optimized.plan_optimized(inst, time_limit_s=6, alpha_share=0.0)
+    assert not [h for h in off.report["history"] if h.get("stage") == "alpha"]

@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.planning import highs
-from pipeline.planning.coverage_dual import alpha_for_weights
+from pipeline.planning.coverage_dual import alpha_for_weights, recent_weights
 from pipeline.planning.dual_search import Stabilizer
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
@@ -96,6 +96,7 @@ class _State:
     reserve: float = 0.0  # seconds held back for the allocation stage
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
+    w_rounds: list[np.ndarray] = field(default_factory=list)  # stage 1's pair duals w_M, per round
 
     def left(self) -> float:
         """Seconds left for planning (the allocation's reserve excluded)."""
@@ -160,22 +161,35 @@ def _column_generation(
     :func:`_fleet_columns` each round, until no path has a positive reduced cost, the
     certified gap ≤ ``gap_tol`` (stage 1) or the deadline.  Returns (the last master
     solved to optimality or None, best bound, converged)."""
+    def fleet_columns(m: PathMaster, d: MasterDuals) -> list[tuple[int, np.ndarray]]:
+        if stage == 1:  # stage 1's w_M per round, for the bound at their average (_alpha_bound)
+            st.w_rounds.append(d.w.copy())
+        return _fleet_columns(m, d)
+
     return relaxation_cg(
         master, stage=stage, deadline=deadline, gap_tol=gap_tol, rc_tol=rc_tol, history=st.history,
         best_bound=best_bound, stabilizer=Stabilizer(stabilization) if stage == 1 else None,
-        extra_columns=_fleet_columns,
+        extra_columns=fleet_columns,
     )
 
 
 def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float) -> float:
-    """The best α for the last stage-1 master's w (:func:`~pipeline.planning.coverage_dual.alpha_for_weights`:
+    """The best α for stage 1's pair duals (:func:`~pipeline.planning.coverage_dual.alpha_for_weights`:
     column generation on the small coverage LP, seeded with the master's paths) within
-    ``seconds``: a certified U(α, w) (inf without master duals)."""
+    ``seconds``: a certified U(α, w) (inf without master duals).  w = the average of the
+    last two rounds' w_M (:func:`~pipeline.planning.coverage_dual.recent_weights`; the
+    last master's w alone if it is the only one): measured on the default city, 0.386
+    against 0.399 at the last w_M and 0.547 at the master's own duals (docs/benchmarks.md
+    "Which w")."""
     if r is None or r.row_dual is None or seconds <= 0:
         return float("inf")
     t = time.perf_counter()
-    d = master.duals(r.row_dual)
-    res = alpha_for_weights(master.instance, master.net, d.w, paths=list(zip(master.path_site, master.path_arcs)),
+    w_last = master.duals(r.row_dual).w
+    ws = list(st.w_rounds)  # the rounds that priced columns; the last master's w may be one of them
+    if not ws or not np.array_equal(ws[-1], w_last):
+        ws.append(w_last)
+    w = recent_weights(master.instance, ws, 2)
+    res = alpha_for_weights(master.instance, master.net, w, paths=list(zip(master.path_site, master.path_arcs)),
                             time_limit_s=seconds)
     st.history.append({"stage": "alpha", "bound": res.bound, "coverage_lp": res.lp_value, "rounds": res.rounds,
                        "converged": res.converged, "columns": res.columns, "seconds": res.seconds})
@@ -191,7 +205,7 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last optimal
     master result or None, the best certified bound, stage 1 converged)."""
     t = time.perf_counter()
-    deadline = st.t0 + lp_share * st.budget
+    deadline = st.t0 + (lp_share - alpha_share) * st.budget  # the α bound's time comes out of stage 1's
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
     r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
                                              best_bound=float("inf"))
@@ -517,20 +531,24 @@ def plan_optimized(
     milp_share: float = 0.25,
     alloc_share: float = 0.2,
     search_share: float = 0.15,
-    alpha_share: float = 0.0,
-    share_pool: SharePoolArg = None,
+    alpha_share: float = 0.05,
+    share_pool: SharePoolArg = "auto",
     threads: int | None = None,
     verbose: bool = False,
 ) -> PlanResult:
     """Our planner (module docstring) for the build's ``objective`` (default: the
     paper's lexicographic allocation); ``time_limit_s`` covers everything, the
     allocation included (``alloc_share`` of it is held back for the allocation: 134 s
-    measured at full size on a loaded machine).  ``alpha_share`` (opt-in, default 0): that
-    share of the budget after stage 1 for the best α at its w (:func:`_alpha_bound`).
-    ``share_pool`` (opt-in, default None: every share column open): the column
-    generation's master passes HiGHS only a pool of share columns and prices the rest
+    measured at full size on a loaded machine).  ``alpha_share``: that share of the
+    budget, taken from stage 1's, for the best α at stage 1's w when stage 1 has not
+    converged (:func:`_alpha_bound`; 0: none).  ``share_pool`` (default ``"auto"``: a pool
+    above 60k share columns; None: every share open): the column generation's master
+    passes HiGHS only a pool of share columns and prices the rest
     (:class:`~pipeline.planning.master_lp.MasterLP`); the integer phase opens every share
     again, so its MILP and candidates are scored over the same LP as without a pool.
+    Measured at 600 s, leximin (docs/benchmarks.md, session 5): San Francisco with the
+    pool converged stage 1 (bound 19.2293, plan 19.1769, gap 0.27 %, was 1.2 %); the
+    default city 0.2843 (was 0.2574; LP value 0.314).
     ``threads``: HiGHS threads (benchmarks: 1)."""
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
