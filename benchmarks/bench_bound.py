@@ -50,17 +50,11 @@ def load(case: str, city: str, sf: str):
 
 def run_one(case: str, method: str, time_limit: float, city: str, sf: str, master: str = "path",
             pool: str = "default") -> dict:
-    from pipeline.planning import highs
+    from bench_planner import one_thread_highs
+
     from pipeline.planning.relaxation import solve_relaxation
 
-    _new = highs.new_highs
-
-    def one_thread(verbose: bool = False):  # HiGHS on 1 thread (a shared 2-core machine)
-        h = _new(verbose)
-        h.setOptionValue("threads", 1)
-        return h
-
-    highs.new_highs = one_thread
+    one_thread_highs()
     inst = load(case, city, sf)
     t0 = time.perf_counter()
     kw: dict = {} if method == "main" else dict(zip(("stabilization", "master_solver"), method.split("+")))

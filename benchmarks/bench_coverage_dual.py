@@ -35,31 +35,33 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
-def _one_thread() -> None:
-    from pipeline.planning import highs
+def cached(cache: str | None) -> dict | None:
+    """A master run pickled by an earlier run of this benchmark (or bench_wmix), if any."""
+    if cache and os.path.isfile(cache):
+        with open(cache, "rb") as f:
+            return pickle.load(f)
+    return None
 
-    _new = highs.new_highs
 
-    def one_thread(verbose: bool = False):  # HiGHS on 1 thread (a shared 2-core machine)
-        h = _new(verbose)
-        h.setOptionValue("threads", 1)
-        return h
+def stage1_master(cut, net):
+    """A fresh path master with its first columns, interior point as in stage 1."""
+    from pipeline.planning.relaxation import PathMaster, build_master
 
-    highs.new_highs = one_thread
+    mst, _ = build_master(cut, net, "path")
+    assert isinstance(mst, PathMaster)
+    mst.use_solver("auto")
+    return mst
 
 
 def master_duals(cut, net, master_time: float, cache: str | None) -> dict:
     """The path master's stage 1 for ``master_time`` s: its last duals, columns, bounds."""
-    if cache and os.path.isfile(cache):
-        with open(cache, "rb") as f:
-            return pickle.load(f)
+    if (hit := cached(cache)) is not None:
+        return hit
     from pipeline.planning.dual_search import evaluate
-    from pipeline.planning.relaxation import PathMaster, _column_generation, build_master
+    from pipeline.planning.relaxation import _column_generation
 
     t0 = time.perf_counter()
-    mst, _ = build_master(cut, net, "path")
-    assert isinstance(mst, PathMaster)
-    mst.use_solver("auto")
+    mst = stage1_master(cut, net)
     hist: list = []
     r, bound, conv = _column_generation(mst, stage=1, deadline=t0 + master_time, gap_tol=1e-6, rc_tol=1e-9,
                                         history=hist, best_bound=float("inf"))
@@ -78,13 +80,14 @@ def master_duals(cut, net, master_time: float, cache: str | None) -> dict:
 def run_one(case: str, master_time: float, outer_time: float, inner_time: float | None, city: str, sf: str,
             cache_dir: str) -> dict:
     from bench_bound import load
+    from bench_planner import one_thread_highs
 
     from pipeline.planning.coverage_dual import improve_weights
     from pipeline.planning.network import build_network
     from pipeline.planning.relaxation import cut_horizon
     from pipeline.planning.start import start_sites
 
-    _one_thread()
+    one_thread_highs()
     inst = load(case, city, sf)
     cut, _ = cut_horizon(inst)
     net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)

@@ -53,6 +53,21 @@ def radio_for(name: str):
     return radio.distance_throughput(radio.preset("paper-literal" if name == "paper" else name), h_bs_m=50.0)
 
 
+
+def one_thread_highs() -> None:
+    """Every HiGHS object ``pipeline.planning.highs.new_highs`` makes from now on runs on
+    1 thread (a shared 2-core machine)."""
+    from pipeline.planning import highs
+
+    new = highs.new_highs
+
+    def one_thread(verbose: bool = False):
+        h = new(verbose)
+        h.setOptionValue("threads", 1)
+        return h
+
+    highs.new_highs = one_thread
+
 def load_case(case: str, *, instance_dir: str, size: str, steps: int | None = None, n_areas: int | None = None):
     """``city`` or ``<radio>:<seed>`` → an Instance (optionally cut to ``steps`` / ``n_areas``)."""
     from pipeline.planning.instance import Instance

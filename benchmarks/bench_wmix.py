@@ -41,16 +41,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 def master_rounds(cut, net, master_time: float, cache: str | None) -> dict:
     """The path master for ``master_time`` s: per round w_M, μ̄ at x, t; its columns."""
-    if cache and os.path.isfile(cache):
-        with open(cache, "rb") as f:
-            return pickle.load(f)
-    from pipeline.planning.flow_model import ROW_MAXMIN
-    from pipeline.planning.relaxation import PathMaster, _column_generation, build_master
+    from bench_coverage_dual import cached, stage1_master
 
+    from pipeline.planning.flow_model import ROW_MAXMIN
+    from pipeline.planning.relaxation import _column_generation
+
+    if (hit := cached(cache)) is not None:
+        return hit
     t0 = time.perf_counter()
-    mst, _ = build_master(cut, net, "path")
-    assert isinstance(mst, PathMaster)
-    mst.use_solver("auto")
+    mst = stage1_master(cut, net)
     model = mst.model
     lo, hi = model.rows[ROW_MAXMIN]
     rows = model.A.tocsr()[lo:hi].tocsc()
@@ -126,7 +125,7 @@ def candidates(cut, md: dict) -> dict[str, np.ndarray]:
 
 def main() -> None:
     from bench_bound import load
-    from bench_coverage_dual import _one_thread
+    from bench_planner import one_thread_highs
 
     from pipeline.planning.coverage_dual import alpha_for_weights
     from pipeline.planning.network import build_network
@@ -142,7 +141,7 @@ def main() -> None:
     ap.add_argument("--sf", default="/work/main/out/san-francisco")
     ap.add_argument("--cache", default="/tmp/wmix")
     a = ap.parse_args()
-    _one_thread()
+    one_thread_highs()
     inst = load(a.case, a.instance, a.sf)
     cut, _ = cut_horizon(inst)
     net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
