@@ -77,7 +77,8 @@ def run_one(case: str, args) -> dict:
     pool = None if args.share_pool == "none" else args.share_pool if args.share_pool == "auto" else int(args.share_pool)
     objective = Objective(args.objective) if args.objective != "none" else None
     t0 = time.perf_counter()
-    res = plan_optimized(inst, time_limit_s=args.time_limit, threads=1, objective=objective, share_pool=pool)
+    extra = {} if args.alpha_share < 0 else {"alpha_share": args.alpha_share}
+    res = plan_optimized(inst, time_limit_s=args.time_limit, threads=1, objective=objective, share_pool=pool, **extra)
     secs = time.perf_counter() - t0
     rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     stay = final_allocation(inst, stay_plan(inst)).objective
@@ -101,7 +102,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=0)
     p.add_argument("--drones", type=int, default=0)
     p.add_argument("--objective", default="none", help="none (the paper's allocation) | leximin | paper | alpha-fair")
-    p.add_argument("--share-pool", default="none", help="none (all shares open) | auto | q")
+    p.add_argument("--share-pool", default="auto", help="auto (the default) | none (all shares open) | q")
+    p.add_argument("--alpha-share", type=float, default=-1.0, help="plan_optimized's alpha_share (<0: its default)")
     p.add_argument("--child", default="")
     args = p.parse_args()
     if args.child:
@@ -110,7 +112,8 @@ def main() -> None:
     for case in args.cases.split(","):
         cmd = [sys.executable, __file__, "--child", case, "--instance", args.instance, "--time-limit",
                str(args.time_limit), "--steps", str(args.steps), "--drones", str(args.drones),
-               "--objective", args.objective, "--share-pool", args.share_pool]
+               "--objective", args.objective, "--share-pool", args.share_pool,
+               "--alpha-share", str(args.alpha_share)]
         out = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
         lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
         if out.returncode or not lines:
