@@ -63,8 +63,8 @@ from pipeline.planning.network import build_network, plan_arcs
 from pipeline.planning.relaxation import (
     MasterDuals,
     PathMaster,
-    _initial_paths,
     _stage2_objective,
+    build_master,
     cut_horizon,
     price,
 )
@@ -200,8 +200,8 @@ def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float) -> floa
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
               alpha_share: float = 0.0) -> tuple[Any, float, bool]:
     """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget, then
-    (``alpha_share`` > 0, opt-in) the best α for its last w in ``alpha_share`` of the
-    budget (:func:`_alpha_bound`; the bound is the smaller), then stage 2
+    (``alpha_share`` > 0, unless stage 1 converged) the best α for its w in
+    ``alpha_share`` of the budget (:func:`_alpha_bound`; the bound is the smaller), then stage 2
     (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last optimal
     master result or None, the best certified bound, stage 1 converged)."""
     t = time.perf_counter()
@@ -562,11 +562,10 @@ def plan_optimized(
     secondary = "leximin" if getattr(objective, "name", None) == "leximin" else "throughput"
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
-    master = PathMaster(cut, net, verbose=verbose, share_pool=share_pool)
+    built, first_paths = build_master(cut, net, "path", verbose=verbose, share_pool=share_pool)
+    assert isinstance(built, PathMaster)
+    master = built
     _set_threads(master.h, threads)
-    first_paths = _initial_paths(cut, net, master)
-    master.add_paths(first_paths)
-    master.open_covered_shares([a for _, a in first_paths])
     first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
     st.mark("build", t0)
     r: Any = None
