@@ -57,7 +57,7 @@ from pipeline.planning.dual_search import Stabilizer
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
-from pipeline.planning.local_search import PlanScorer, Score, better, local_search, repair_cover
+from pipeline.planning.local_search import PlanScorer, Score, better, cover_of, local_search, repair_cover
 from pipeline.planning.master_lp import SharePoolArg
 from pipeline.planning.network import build_network, plan_arcs
 from pipeline.planning.relaxation import (
@@ -71,6 +71,7 @@ from pipeline.planning.relaxation import (
 from pipeline.planning.relaxation import _column_generation as relaxation_cg
 from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
 from pipeline.planning.start import start_sites
+from pipeline.planning.stay_floor import StayFloor, floor_bound, floor_is_better, stay_floor
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
@@ -82,6 +83,10 @@ ALLOC_LPS = 2.0
 ALLOC_OVERHEAD_S = 0.5
 ALLOC_OVERHEAD_SHARE = 0.01  # building the LPs and the tables: ~5 s at full size
 ALLOC_MAX_SHARE = 0.5
+#: the column generation, the rounding and the MILP (steps 1-3) run only when the planning
+#: time left after the stay floor's LP, the allocation's reserve excluded, holds this many
+#: LPs of the stay plan's size (a master solve, the greedy and the rounded flights' LPs)
+SEARCH_MIN_LPS = 4.0
 #: two LPs' eq. (10) values this close (relative) are equal: the master and the allocation
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
 LP_SAME = 1e-5
@@ -97,6 +102,7 @@ class _State:
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     w_rounds: list[np.ndarray] = field(default_factory=list)  # stage 1's pair duals w_M, per round
+    known: dict[int, Score] = field(default_factory=dict)  # candidates' scores by id of their arcs
 
     def left(self) -> float:
         """Seconds left for planning (the allocation's reserve excluded)."""
@@ -522,6 +528,61 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
     return arcs, how, info
 
 
+def _floor_candidate(scorer: PlanScorer, floor: StayFloor, st: _State) -> tuple[np.ndarray, str] | None:
+    """The stay flights as a candidate (:mod:`pipeline.planning.stay_floor`), their score
+    known from the floor's LP (no second LP; same eq. (10) value as the scorer's on the cut
+    horizon), or None if they leave the cut network."""
+    if floor.arcs is None:
+        return None
+    zeros = scorer.zeros(floor.arcs)
+    t = (floor.objective if zeros == 0 else 0.0) if floor.optimal else -np.inf
+    st.known[id(floor.arcs)] = Score(zeros=zeros, t=t, seconds=floor.seconds,
+                                     cap=np.minimum(1.0, cover_of(scorer.net, floor.arcs).astype(float)))
+    return floor.arcs, "stay plan"
+
+
+def _short_limit(st: _State, floor: StayFloor) -> bool:
+    """True when the planning time left (the allocation's reserve excluded) cannot hold
+    :data:`SEARCH_MIN_LPS` allocation LPs of the stay plan's size (its floor LP, measured
+    in this run): no room for a master solve, the candidates' LPs and the allocation."""
+    return st.left() < SEARCH_MIN_LPS * max(floor.seconds, 0.01)
+
+
+def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarray, *, lp_share: float,
+            milp_share: float, search_share: float, alpha_share: float, tie_break: str, threads: int | None,
+            verbose: bool) -> tuple[Any, float, bool, np.ndarray | None, float, str, tuple[np.ndarray, str] | None]:
+    """Steps 1-3 (module docstring): the bound, the rounding of the LP, the restricted
+    MILP.  Returns (stage 1's master result, bound, converged, the MILP's arcs, its value,
+    how, the rounding)."""
+    r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share)
+    if master.pool is not None:  # the integer phase over every share, as without a pool
+        master.add_shares(np.arange(master.pool.n_shares))
+    lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
+    t = time.perf_counter()
+    first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
+    st.need_allocation(scorer.max_lp_seconds)
+    st.mark("candidates", t)
+    rounded, known = _rounding_first(scorer, master, r, first, st)
+    st.known.update(known)
+    arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
+                                      tie_break=tie_break if r is not None else "none",
+                                      milp_share=milp_share, keep_s=search_share * st.budget, threads=threads,
+                                      verbose=verbose)
+    return r, bound, converged, arcs, milp_t, how, rounded
+
+
+def _keep_floor(instance: Instance, plan: Plan, alloc: Any, floor: StayFloor, how: str, secondary: str
+                ) -> tuple[Plan, Any, str]:
+    """The final allocation's result, or the stay floor's when that is strictly better
+    (:func:`~pipeline.planning.stay_floor.floor_is_better`: eq. (10), then the build's
+    next criterion), e.g. when the time limit cut the final allocation's first LP."""
+    if not floor_is_better(instance, floor, alloc, secondary):
+        return plan, alloc, how
+    how = (f"stay plan (the floor): the final allocation of {how} gave {float(alloc.objective):.6g} "
+           f"({alloc.status}), below the stay plan's {floor.objective:.6g} (eq. (10) LP)")
+    return floor.plan, floor.result, how
+
+
 def plan_optimized(
     instance: Instance,
     *,
@@ -549,6 +610,12 @@ def plan_optimized(
     Measured at 600 s, leximin (docs/benchmarks.md, session 5): San Francisco with the
     pool converged stage 1 (bound 19.2293, plan 19.1769, gap 0.27 %, was 1.2 %); the
     default city 0.2843 (was 0.2574; LP value 0.314).
+    The floor (issue 19, :mod:`pipeline.planning.stay_floor`): the stay plan's eq. (10)
+    LP is solved first; its flights are always a candidate, its LP's seconds size the
+    allocation's reserve, a limit that cannot hold :data:`SEARCH_MIN_LPS` such LPs skips
+    steps 1-3 (the bound is then :func:`~pipeline.planning.stay_floor.floor_bound`), and
+    the result is never below the stay plan's (``report["integer_plan"]`` says when the
+    stay plan was returned).
     ``threads``: HiGHS threads (benchmarks: 1)."""
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
@@ -567,51 +634,64 @@ def plan_optimized(
     master = built
     _set_threads(master.h, threads)
     first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
-    st.mark("build", t0)
+    t = st.mark("build", t0)
+    floor = stay_floor(instance, net, objective=objective, threads=threads,
+                       time_limit_s=max(1.0, st.total_left() - ALLOC_OVERHEAD_S))
+    st.history.append({"stage": "floor", "t": floor.objective, "status": floor.result.status, "seconds": floor.seconds,
+                       "shares": int(floor.result.size.get("share_vars", 0))})
+    st.mark("stay_floor", t)
+    st.need_allocation(floor.seconds)
     r: Any = None
+    rounded: tuple[np.ndarray, str] | None = None
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
-    if cut.servable().any():
-        r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share)
-        if master.pool is not None:  # the integer phase over every share, as without a pool
-            master.add_shares(np.arange(master.pool.n_shares))
-        lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
-        t = time.perf_counter()
-        first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
-        st.need_allocation(scorer.max_lp_seconds)
-        st.mark("candidates", t)
-        rounded, known = _rounding_first(scorer, master, r, first, st)
-        arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
-                                          tie_break=tie_break if r is not None else "none",
-                                          milp_share=milp_share, keep_s=search_share * budget, threads=threads,
-                                          verbose=verbose)
+    stay_cand = _floor_candidate(scorer, floor, st)
+    short = bool(cut.servable().any()) and _short_limit(st, floor)
+    if short:
+        bound, converged, arcs, milp_t = floor_bound(cut, net, floor.w), False, None, -1.0
+        how = (f"short limit: steps 1-3 skipped ({st.left():.1f} s left < {SEARCH_MIN_LPS} x the stay plan's "
+               f"{floor.seconds:.1f} s LP)")
+        st.history.append({"stage": "short-limit", "bound": bound, "left_s": st.left()})
+    elif cut.servable().any():
+        r, bound, converged, arcs, milp_t, how, rounded = _search(
+            master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
+            alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
-        rounded, known = None, {}
     search: dict[str, Any] = {}
     if cut.servable().any():
         # the paper's rounding of the LP is always a candidate (measured on the default
         # city: the restricted MILP's plan scored 0.079 where relaxed's rounding scored 0.127;
-        # on late-wave instances the MILP's plan left a servable pair at 0), then the
-        # covering repair and the local search improve the best
-        arcs, how, start = _best_candidate(scorer, _candidates(rounded, arcs, how, first), st, known)
-        st.need_allocation(scorer.max_lp_seconds)
-        arcs, how, search = _improve(scorer, arcs, how, start, st)
-    elif arcs is None:
+        # on late-wave instances the MILP's plan left a servable pair at 0), and so are the
+        # stay flights (the floor); then the covering repair and the local search improve the best
+        cands = _candidates(rounded, arcs, how, first)
+        if short and st.left() < SEARCH_MIN_LPS / 2 * floor.seconds:  # no time for the greedy flights' LP
+            cands = [c for c in cands if c[0] is not first]
+        cands += [stay_cand] if stay_cand is not None else []
+        if cands:
+            arcs, how, start = _best_candidate(scorer, cands, st, st.known)
+            st.need_allocation(scorer.max_lp_seconds)
+            arcs, how, search = _improve(scorer, arcs, how, start, st)
+    if arcs is None:
         arcs, how = _fallback_plan(master, r, first)
-    plan = tail_plan(instance, plan_from_arcs(net, arcs))
+    is_stay = stay_cand is not None and arcs is stay_cand[0]
+    plan = floor.plan if is_stay else tail_plan(instance, plan_from_arcs(net, arcs))
     t = time.perf_counter()
     alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()))
     st.mark("allocation", t)
+    plan, alloc, how = _keep_floor(instance, plan, alloc, floor, how, secondary)
     return _result(instance, plan, alloc, st, bound=bound, converged=converged, how=how, milp_t=milp_t,
                    search=search,
                    lp_value=float(r.objective) if r is not None and r.x is not None else float("nan"),
+                   floor={"objective": floor.objective, "optimal": floor.optimal, "seconds": floor.seconds,
+                          "short_limit": short, "returned": how.startswith("stay plan (the floor)")},
                    size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states,
                          "share_vars": int(len(master.model.s_a)), "servable_pairs": int(master.model.servable_pairs),
                          "path_columns": len(master.path_arcs)})
 
 
 def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: float, converged: bool, how: str,
-            milp_t: float, lp_value: float, size: dict[str, Any], search: dict[str, Any]) -> PlanResult:
+            milp_t: float, lp_value: float, size: dict[str, Any], search: dict[str, Any],
+            floor: dict[str, Any] | None = None) -> PlanResult:
     """The :class:`PlanResult`: bound, gap, levels, the method's history."""
     obj = float(alloc.objective)
     if np.isfinite(bound):
@@ -632,7 +712,8 @@ def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: fl
         total_throughput_mbps=float(getattr(alloc, "total_throughput_mbps", float("nan"))),
         levels=levels, bound_reason=reason,
         report={"method": "optimized-cg-milp", "integer_plan": how, "lp_value": lp_value, "lp_bound": bound,
-                "lp_converged": converged, "milp_value": milp_t, **search, "seconds": dict(st.seconds), "size": size,
+                "lp_converged": converged, "milp_value": milp_t, "floor": floor or {},
+                **search, "seconds": dict(st.seconds), "size": size,
                 "history": st.history, "allocation_seconds": float(getattr(alloc, "solve_seconds", 0.0))},
     )
 
