@@ -87,6 +87,10 @@ ALLOC_MAX_SHARE = 0.5
 #: time left after the stay floor's LP, the allocation's reserve excluded, holds this many
 #: LPs of the stay plan's size (a master solve, the greedy and the rounded flights' LPs)
 SEARCH_MIN_LPS = 4.0
+#: the stay floor's LP is given at least this many seconds, even past the limit: below a
+#: limit it cannot hold, a result is better late than below the trivial plan (a 30-area
+#: instance: 0.6 s; the default city: 13-46 s at loads 4.5-6.6)
+FLOOR_MIN_S = 10.0
 #: two LPs' eq. (10) values this close (relative) are equal: the master and the allocation
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
 LP_SAME = 1e-5
@@ -571,12 +575,12 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     return r, bound, converged, arcs, milp_t, how, rounded
 
 
-def _keep_floor(instance: Instance, plan: Plan, alloc: Any, floor: StayFloor, how: str, secondary: str
+def _keep_floor(instance: Instance, plan: Plan, alloc: Any, floor: StayFloor, how: str, objective: Any
                 ) -> tuple[Plan, Any, str]:
     """The final allocation's result, or the stay floor's when that is strictly better
     (:func:`~pipeline.planning.stay_floor.floor_is_better`: eq. (10), then the build's
     next criterion), e.g. when the time limit cut the final allocation's first LP."""
-    if not floor_is_better(instance, floor, alloc, secondary):
+    if not floor_is_better(instance, floor, alloc, getattr(objective, "name", "paper")):
         return plan, alloc, how
     how = (f"stay plan (the floor): the final allocation of {how} gave {float(alloc.objective):.6g} "
            f"({alloc.status}), below the stay plan's {floor.objective:.6g} (eq. (10) LP)")
@@ -629,64 +633,75 @@ def plan_optimized(
     secondary = "leximin" if getattr(objective, "name", None) == "leximin" else "throughput"
     cut, K_cut = cut_horizon(instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
-    built, first_paths = build_master(cut, net, "path", verbose=verbose, share_pool=share_pool)
-    assert isinstance(built, PathMaster)
-    master = built
-    _set_threads(master.h, threads)
-    first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
-    t = st.mark("build", t0)
+    t = st.mark("network", t0)
+    # the floor first (before the master: at a short limit the master is not built)
     floor = stay_floor(instance, net, objective=objective, threads=threads,
-                       time_limit_s=max(1.0, st.total_left() - ALLOC_OVERHEAD_S))
+                       time_limit_s=max(FLOOR_MIN_S, st.total_left() - ALLOC_OVERHEAD_S))
     st.history.append({"stage": "floor", "t": floor.objective, "status": floor.result.status, "seconds": floor.seconds,
                        "shares": int(floor.result.size.get("share_vars", 0))})
     st.mark("stay_floor", t)
     st.need_allocation(floor.seconds)
-    r: Any = None
-    rounded: tuple[np.ndarray, str] | None = None
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
     stay_cand = _floor_candidate(scorer, floor, st)
-    short = bool(cut.servable().any()) and _short_limit(st, floor)
+    short = bool(cut.servable().any()) and stay_cand is not None and _short_limit(st, floor)
+    master: PathMaster | None = None
+    first: np.ndarray | None = None
+    if not short:
+        t = time.perf_counter()
+        built, first_paths = build_master(cut, net, "path", verbose=verbose, share_pool=share_pool)
+        assert isinstance(built, PathMaster)
+        master = built
+        _set_threads(master.h, threads)
+        first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
+        st.mark("build", t)
+    r: Any = None
+    rounded: tuple[np.ndarray, str] | None = None
+    arcs: np.ndarray | None = None
     if short:
-        bound, converged, arcs, milp_t = floor_bound(cut, net, floor.w), False, None, -1.0
-        how = (f"short limit: steps 1-3 skipped ({st.left():.1f} s left < {SEARCH_MIN_LPS} x the stay plan's "
-               f"{floor.seconds:.1f} s LP)")
+        bound, converged, milp_t = floor_bound(cut, net, floor.w), False, -1.0
+        how = (f"short limit: the master is not built, steps 1-3 skipped ({st.left():.1f} s left < "
+               f"{SEARCH_MIN_LPS:g} x the stay plan's {floor.seconds:.1f} s LP)")
         st.history.append({"stage": "short-limit", "bound": bound, "left_s": st.left()})
     elif cut.servable().any():
+        assert master is not None and first is not None
         r, bound, converged, arcs, milp_t, how, rounded = _search(
             master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
             alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
-        r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
+        bound, converged, milp_t, how = 0.0, True, 0.0, "nothing servable"
     search: dict[str, Any] = {}
     if cut.servable().any():
         # the paper's rounding of the LP is always a candidate (measured on the default
         # city: the restricted MILP's plan scored 0.079 where relaxed's rounding scored 0.127;
         # on late-wave instances the MILP's plan left a servable pair at 0), and so are the
         # stay flights (the floor); then the covering repair and the local search improve the best
-        cands = _candidates(rounded, arcs, how, first)
-        if short and st.left() < SEARCH_MIN_LPS / 2 * floor.seconds:  # no time for the greedy flights' LP
-            cands = [c for c in cands if c[0] is not first]
+        cands = [] if first is None else _candidates(rounded, arcs, how, first)
         cands += [stay_cand] if stay_cand is not None else []
-        if cands:
-            arcs, how, start = _best_candidate(scorer, cands, st, st.known)
-            st.need_allocation(scorer.max_lp_seconds)
-            arcs, how, search = _improve(scorer, arcs, how, start, st)
+        arcs, how_best, start = _best_candidate(scorer, cands, st, st.known)
+        how = f"{how_best} ({how})" if short else how_best
+        st.need_allocation(scorer.max_lp_seconds)
+        arcs, how, search = _improve(scorer, arcs, how, start, st)
     if arcs is None:
+        assert master is not None and first is not None  # not short: nothing servable
         arcs, how = _fallback_plan(master, r, first)
     is_stay = stay_cand is not None and arcs is stay_cand[0]
     plan = floor.plan if is_stay else tail_plan(instance, plan_from_arcs(net, arcs))
     t = time.perf_counter()
     alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()))
     st.mark("allocation", t)
-    plan, alloc, how = _keep_floor(instance, plan, alloc, floor, how, secondary)
+    plan, alloc, how = _keep_floor(instance, plan, alloc, floor, how, objective)
+    size: dict[str, Any] = {"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states,
+                            "share_vars": int(floor.result.size.get("share_vars", 0)),
+                            "servable_pairs": int(cut.servable().sum()), "path_columns": 0}  # no master built
+    if master is not None:
+        size.update({"share_vars": int(len(master.model.s_a)), "servable_pairs": int(master.model.servable_pairs),
+                     "path_columns": len(master.path_arcs)})
     return _result(instance, plan, alloc, st, bound=bound, converged=converged, how=how, milp_t=milp_t,
                    search=search,
                    lp_value=float(r.objective) if r is not None and r.x is not None else float("nan"),
                    floor={"objective": floor.objective, "optimal": floor.optimal, "seconds": floor.seconds,
                           "short_limit": short, "returned": how.startswith("stay plan (the floor)")},
-                   size={"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states,
-                         "share_vars": int(len(master.model.s_a)), "servable_pairs": int(master.model.servable_pairs),
-                         "path_columns": len(master.path_arcs)})
+                   size=size)
 
 
 def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: float, converged: bool, how: str,

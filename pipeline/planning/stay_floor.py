@@ -99,14 +99,18 @@ def stay_floor(instance: Instance, net: FlightNetwork, *, objective: object = No
     levels = [{"level": 1, "value": value, "bound": value, "pairs": None, "rule": "stay floor (eq. 10 LP)"}] \
         if optimal else []
     name = getattr(objective, "name", "paper")
+    own = value  # the objective's own scalar: eq. (10) for paper and leximin, Σ utility for alpha-fair
+    if name == "alpha-fair" and hasattr(objective, "utility"):
+        mubar = instance.mubar_mbps(alloc.throughput_mbps(instance))
+        own = float(objective.utility(mubar[instance.servable()]))
     seconds = time.perf_counter() - t0
     alloc.info = {**(objective.manifest() if hasattr(objective, "manifest") else {}),
-                  "levels": levels, "objective_value": value, "status": status, "seconds": seconds}
+                  "levels": levels, "objective_value": own, "status": status, "seconds": seconds}
     res = AllocationResult(
         allocation=alloc, objective=value,
         total_throughput_mbps=float(np.sum(instance.T_mbps[alloc.area, alloc.zone] * alloc.share)),
         solve_seconds=seconds, size=lp.size, status=status, stage1_objective=value, info=alloc.info,
-        levels=levels, objective_value=value, objective_name=str(name),
+        levels=levels, objective_value=own, objective_name=str(name),
     )
     return StayFloor(plan=plan, arcs=arcs, result=res, optimal=optimal, seconds=seconds, w=w)
 
@@ -140,18 +144,22 @@ def fell_back(res: AllocationResult) -> bool:
     return "equal split" in status or "not solved" in status or status.startswith("eq. (10) LP:")
 
 
-def floor_is_better(instance: Instance, floor: StayFloor, res: AllocationResult, secondary: str) -> bool:
-    """The stay floor to be returned in place of ``res``: eq. (10) higher by more than
-    :data:`SAME` (relative); or, eq. (10) tied and ``res`` a fallback (:func:`fell_back`),
-    the build's next criterion higher: ``leximin`` the sorted μ̄ vector (at the first
-    rank differing by more than :data:`SAME`), otherwise the total throughput."""
+def floor_is_better(instance: Instance, floor: StayFloor, res: AllocationResult, objective: str) -> bool:
+    """The stay floor to be returned in place of ``res`` (``objective``: the build's
+    objective's name): eq. (10) higher by more than :data:`SAME` (relative); or, eq. (10)
+    tied and ``res`` a fallback (:func:`fell_back`), the build's next criterion higher:
+    ``leximin`` the sorted μ̄ vector (at the first rank differing by more than
+    :data:`SAME`), ``paper`` the total throughput.  ``alpha-fair`` (whose shares trade
+    eq. (10) for the utility): only a fallback, and only for a higher utility."""
+    if objective == "alpha-fair":
+        return fell_back(res) and floor.optimal and floor.result.objective_value > float(res.objective_value)
     a, b = floor.objective, float(res.objective)
     tol = SAME * max(abs(a), abs(b), 1e-12)
     if abs(a - b) > tol:
         return a > b
     if not fell_back(res) or not floor.optimal:
         return False
-    if secondary == "leximin":
+    if objective == "leximin":
         x, y = _sorted_mubar(instance, floor.result), _sorted_mubar(instance, res)
         diff = np.abs(x - y) > SAME * np.maximum(np.maximum(np.abs(x), np.abs(y)), 1e-12)
         return bool(diff.any() and x[int(np.argmax(diff))] > y[int(np.argmax(diff))])
