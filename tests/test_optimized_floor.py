@@ -38,7 +38,7 @@ def mid():
 
 
 @pytest.mark.parametrize("name", ["leximin", "paper"])
-@pytest.mark.parametrize("limit_s", [0.5, 1.0, 2.0, 5.0])
+@pytest.mark.parametrize("limit_s", [0.5, 1.0, 2.0, pytest.param(5.0, marks=pytest.mark.slow)])
 def test_never_below_stay_at_any_limit(mid, name, limit_s):
     inst, stay = mid
     res = plan_optimized(inst, objective=Objective(name), time_limit_s=limit_s)
@@ -107,7 +107,7 @@ def test_a_completed_final_allocation_is_kept():
     assert res.objective > stay_value(inst, "leximin") * (1 + 1e-3)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [1, pytest.param(0, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_floor_bound_is_never_below_the_exact_optimum(seed):
     inst = small(seed)
     net = build_network(inst, start_zone=start_sites(inst))
