@@ -71,7 +71,7 @@ from pipeline.planning.relaxation import (
 from pipeline.planning.relaxation import _column_generation as relaxation_cg
 from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
 from pipeline.planning.start import start_sites
-from pipeline.planning.stay_floor import StayFloor, floor_bound, floor_is_better, stay_floor
+from pipeline.planning.stay_floor import StayFloor, floor_bound, floor_is_better, stay_arcs, stay_floor
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
@@ -631,15 +631,16 @@ def plan_optimized(
     # the paper-objective plan; measured on SF, a worst-share search lost at rank 0)
     tie_break = "throughput"
     secondary = "leximin" if getattr(objective, "name", None) == "leximin" else "throughput"
-    cut, K_cut = cut_horizon(instance)
-    net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
-    t = st.mark("network", t0)
-    # the floor first (before the master: at a short limit the master is not built)
-    floor = stay_floor(instance, net, objective=objective, threads=threads,
+    # the floor first (before the network and the master: at a short limit no master is built)
+    floor = stay_floor(instance, objective=objective, threads=threads,
                        time_limit_s=max(FLOOR_MIN_S, st.total_left() - ALLOC_OVERHEAD_S))
     st.history.append({"stage": "floor", "t": floor.objective, "status": floor.result.status, "seconds": floor.seconds,
                        "shares": int(floor.result.size.get("share_vars", 0))})
-    st.mark("stay_floor", t)
+    t = st.mark("stay_floor", t0)
+    cut, K_cut = cut_horizon(instance)
+    net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
+    floor.arcs = stay_arcs(floor.plan, net)
+    st.mark("network", t)
     st.need_allocation(floor.seconds)
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
     stay_cand = _floor_candidate(scorer, floor, st)

@@ -66,8 +66,16 @@ def _prefix(plan: Plan, steps: int) -> Plan:
                 battery_after=plan.battery_after[:, :steps])
 
 
-def stay_floor(instance: Instance, net: FlightNetwork, *, objective: object = None, time_limit_s: float,
-               threads: int | None = None) -> StayFloor:
+def stay_arcs(plan: Plan, net: FlightNetwork) -> np.ndarray | None:
+    """The stay flights' arcs on ``net`` (its first ``net.steps`` steps), None if they leave it."""
+    try:
+        return plan_arcs(net, _prefix(plan, net.steps))
+    except SolverError:
+        return None
+
+
+def stay_floor(instance: Instance, net: FlightNetwork | None = None, *, objective: object = None,
+               time_limit_s: float, threads: int | None = None) -> StayFloor:
     """The stay plan's eq. (10) allocation LP by the interior point with crossover (a
     vertex: exact shares), within ``time_limit_s``; without an optimal solution, the
     equal split.  Measured on the default city at load 6: 12.7 s (10.0 s without
@@ -77,10 +85,7 @@ def stay_floor(instance: Instance, net: FlightNetwork, *, objective: object = No
     :func:`pipeline.planning.run.run_strategy` does not re-allocate them)."""
     t0 = time.perf_counter()
     plan = stay_plan(instance)
-    try:
-        arcs: np.ndarray | None = plan_arcs(net, _prefix(plan, net.steps))
-    except SolverError:
-        arcs = None
+    arcs = None if net is None else stay_arcs(plan, net)
     lp = build_allocation_lp(instance, plan_capacity(instance, plan))
     w = None
     optimal, lp_status = False, "no share column"
@@ -172,4 +177,4 @@ def floor_is_better(instance: Instance, floor: StayFloor, res: AllocationResult,
     return ta > tb + SAME * max(abs(ta), abs(tb), 1e-12)
 
 
-__all__ = ["StayFloor", "fell_back", "floor_bound", "floor_is_better", "stay_floor"]
+__all__ = ["StayFloor", "fell_back", "floor_bound", "floor_is_better", "stay_arcs", "stay_floor"]
