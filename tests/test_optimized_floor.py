@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from instances import checker_problems, contract_violations, reference_objective, small
 
+from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.network import build_network
 from pipeline.planning.objectives import Objective
@@ -30,10 +31,11 @@ def stay_value(inst, name: str) -> float:
 
 @pytest.fixture(scope="module")
 def mid():
-    """The instance and stay's eq. (10) value (one LP value: leximin's first level and
-    the paper's first stage are the same LP; the paper's allocation is the faster)."""
+    """The instance and the stay flights' eq. (10) optimum (leximin's first level and the
+    paper allocation's first stage are this one LP: ``allocate_spectrum`` with
+    ``lexicographic=False`` solves it alone)."""
     inst = small(0, **MID)
-    value = stay_value(inst, "paper")
+    value = reference_objective(inst, allocate_spectrum(inst, stay_plan(inst), lexicographic=False).allocation)
     return inst, {"leximin": value, "paper": value}
 
 
