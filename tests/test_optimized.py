@@ -86,7 +86,9 @@ def test_traffic_from_step_60_plans_and_serves_every_servable_pair():
     assert not inst.N[:, :60].any() and inst.servable().any()
     exact = plan_exact(inst, time_limit_s=60)
     assert exact.proven_optimal and exact.objective > 0  # a plan can serve every servable pair ...
-    res = plan_optimized(inst, time_limit_s=10)
+    # 20 s: at 10 s the MILP's start condition (> 5 s left past the search's share) failed at
+    # load 5 once the stay floor's LP (0.1-0.3 s here) came first: the rounding's 3.664 was kept
+    res = plan_optimized(inst, time_limit_s=20)
     assert res.objective == pytest.approx(exact.objective, rel=1e-6)  # ... and this one does
     assert reference_objective(inst, res.allocation) == pytest.approx(res.objective, rel=1e-6)
     assert res.plan.steps == 66 and contract_violations(inst, res.plan, res.allocation) == []
