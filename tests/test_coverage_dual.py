@@ -16,13 +16,19 @@ from instances import RADIOS, flow_lp_value, late, small
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
-from pipeline.planning.coverage_dual import WEIGHT_STEPS, CoverageMaster, alpha_for_weights, improve_weights
-from pipeline.planning.dual_search import evaluate
+from pipeline.planning.coverage_dual import (
+    WEIGHT_STEPS,
+    CoverageMaster,
+    LayeredPricer,
+    alpha_for_weights,
+    improve_weights,
+)
+from pipeline.planning.dual_search import evaluate, trace_paths
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.flow_model import build_model, dual_multipliers
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, lagrangian_bound, normalise_weights
-from pipeline.planning.network import build_network, network_rows
+from pipeline.planning.network import build_network, longest_path, network_rows
 from pipeline.planning.random_instance import evacuation_waves
 
 CASES = {
@@ -161,3 +167,30 @@ def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeyp
     assert res.report["lp_bound"] >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
     off = optimized.plan_optimized(inst, time_limit_s=6, alpha_share=0.0)
     assert not [h for h in off.report["history"] if h.get("stage") == "alpha"]
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_layered_pricer_gives_the_longest_paths_of_the_per_arc_pass(case):
+    """The vectorised pricing (:class:`LayeredPricer`) = network.longest_path's V and
+    dual_search.trace_paths' paths, bit for bit (ties to the lowest arc: α = 0 and α
+    on a coarse grid make many), and CoverageMaster.price = evaluate's U, P_r, paths."""
+    inst = CASES[case]()
+    net = build_network(inst)
+    cm = CoverageMaster(inst, net)
+    w = normalise_weights(inst, np.random.default_rng(3).random(inst.N.shape))
+    m, _ = capacity_value(inst, w, net.coverable())
+    rng = np.random.default_rng(11)
+    cover = net.arc_kind == COVER
+    for alpha in (np.zeros_like(m), m, np.round(4 * rng.random(m.shape)) / 4, m * rng.random(m.shape)):
+        weight = np.where(cover, alpha[net.arc_k, net.arc_z], 0.0)
+        _, V_old = longest_path(net, weight)
+        V, arcs = LayeredPricer(net, cm.sites).solve(alpha)
+        assert np.array_equal(V, V_old)
+        old_paths = trace_paths(cm, weight, V_old)
+        assert [i for i, _ in old_paths] == list(range(len(cm.sites)))
+        assert all(np.array_equal(arcs[i], p) for i, p in old_paths)
+        ev, pr = evaluate(cm, alpha, w), cm.price(alpha, m)
+        # (evaluate re-normalises w: its m_w may differ from m in the last bit)
+        assert pr.bound == pytest.approx(ev.bound, rel=1e-12) and np.array_equal(pr.path_value, ev.path_value)
+        assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(pr.paths, ev.paths, strict=True))
+        assert pr.bound == pytest.approx(lagrangian_bound(inst, net, alpha, w)["bound"], rel=1e-12)

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import highspy
@@ -58,13 +59,85 @@ import numpy as np
 
 from pipeline.errors import InstanceError
 from pipeline.planning import highs
-from pipeline.planning.dual_search import evaluate
 from pipeline.planning.instance import COVER, Instance, window_counts
 from pipeline.planning.lagrangian import _project_simplex_masked, capacity_value, greedy_fleet, normalise_weights
-from pipeline.planning.network import FlightNetwork, plan_arcs
+from pipeline.planning.network import FlightNetwork, fleet_value, plan_arcs
 
 ROW_COVER = "cover_eq6"
 ROW_SITES = "convexity_eq1_5"
+
+
+class LayeredPricer:
+    """The coverage master's pricing: P_r(α), the best single-UAV path value from each
+    start site r with weight α(k,z) on cover arcs, and one best path per site, by the
+    backward pass of :func:`~pipeline.planning.network.longest_path` vectorised per layer
+    (over the (zone, battery) states of a step at once).
+
+    The same values and the same paths as ``longest_path`` + ``dual_search.trace_paths``
+    (the same float operations; ties to the lowest arc index), without their per-arc
+    scatter (``np.maximum.at``) and per-step Python trace: arcs are sorted by step and by
+    from-state, so each state's max over its out-arcs is one ``np.maximum.reduceat`` and
+    its best arc (the first maximiser) one ``np.minimum.reduceat``; a path is then K
+    look-ups of the best arc, all sites at once.  Measured on the default city (259 k
+    states, 2.77 M arcs, K = 150): 0.45 s an ``evaluate`` → see docs/benchmarks.md
+    "The in-run bound (session 6)"."""
+
+    def __init__(self, net: FlightNetwork, sites: np.ndarray) -> None:
+        self.net = net
+        cover = net.arc_kind == COVER
+        self.cover_arcs = np.flatnonzero(cover)
+        self.cover_cell = net.arc_k[cover] * net.n_zones + net.arc_z[cover]  # (k,z) flat of each cover arc
+        af = net.arc_from
+        seg_start = np.flatnonzero(np.r_[True, af[1:] != af[:-1]]) if len(af) else np.zeros(0, np.int64)
+        seg_of_arc = np.cumsum(np.r_[False, af[1:] != af[:-1]]) if len(af) else np.zeros(0, np.int64)
+        bounds = np.searchsorted(net.arc_k, np.arange(net.steps + 1))  # layer k's arcs: bounds[k]:bounds[k+1]
+        layer_seg = np.searchsorted(seg_start, bounds)  # its from-states' segments
+        # per layer (last first): arcs lo:hi, segment starts (relative), from-states, each arc's segment
+        self.layers = []
+        for k in range(net.steps - 1, -1, -1):
+            lo, hi = int(bounds[k]), int(bounds[k + 1])
+            if hi > lo:
+                s0, s1 = int(layer_seg[k]), int(layer_seg[k + 1])
+                self.layers.append((lo, hi, seg_start[s0:s1] - lo, af[seg_start[s0:s1]], seg_of_arc[lo:hi] - s0,
+                                    net.arc_to[lo:hi], np.arange(lo, hi)))
+        self.start = net.state_id[0, np.asarray(sites, dtype=np.int64), net.battery_steps]
+        self.terminal = net.state_k == net.steps
+
+    def arc_weight(self, alpha_kz: np.ndarray) -> np.ndarray:
+        """α(k,z) on every cover arc at (k,z), 0 on the others, float (arcs,)."""
+        weight = np.zeros(self.net.n_arcs)
+        weight[self.cover_arcs] = np.asarray(alpha_kz, dtype=float).ravel()[self.cover_cell]
+        return weight
+
+    def solve(self, alpha_kz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(V value to go per state, −inf where no path; the arcs (sites, K) of a best
+        path from every start site)."""
+        net = self.net
+        weight = self.arc_weight(alpha_kz)
+        V = np.full(net.n_states, -np.inf)
+        V[self.terminal] = 0.0
+        best = np.zeros(net.n_states, dtype=np.int64)
+        for lo, hi, rel, states, seg, to, idx in self.layers:
+            val = weight[lo:hi] + V.take(to)
+            top = np.maximum.reduceat(val, rel)
+            V[states] = top
+            best[states] = np.minimum.reduceat(np.where(val == top.take(seg), idx, hi), rel)
+        arcs = np.empty((len(self.start), net.steps), dtype=np.int64)
+        s = self.start.copy()
+        for k in range(net.steps):
+            arcs[:, k] = best[s]
+            s = net.arc_to[arcs[:, k]]
+        return V, arcs
+
+
+@dataclass
+class Priced:
+    """U(α, w) at one α (w fixed: m_w given), P_r(α) per site and one best path per site."""
+
+    alpha: np.ndarray
+    bound: float
+    paths: list[tuple[int, np.ndarray]]
+    path_value: np.ndarray
 
 
 class CoverageMaster:
@@ -151,6 +224,24 @@ class CoverageMaster:
         u[self.kz_k, self.kz_z] = np.clip(r.x[: self.n_kz], 0.0, 1.0)
         return alpha, r.row_dual[self.n_kz:].copy(), u
 
+    @cached_property
+    def pricer(self) -> LayeredPricer:
+        return LayeredPricer(self.net, self.sites)
+
+    def price(self, alpha_kz: np.ndarray, m_kz: np.ndarray) -> Priced:
+        """U(α, w) = Σ_r n_r·P_r(α) + Σ_{k,z} (m_w(k,z) − α(k,z))⁺ exactly (any α ≥ 0; the
+        fleet term summed per UAV as :func:`~pipeline.planning.network.fleet_value`), and
+        one best path per site (:class:`LayeredPricer`): what
+        :func:`~pipeline.planning.dual_search.evaluate` gives, without its subgradient.
+        Non-finite α (a solver failure) gives inf and no paths."""
+        alpha = np.maximum(np.asarray(alpha_kz, dtype=float), 0.0)
+        if not np.isfinite(alpha).all():
+            return Priced(alpha, float("inf"), [], np.full(len(self.sites), np.nan))
+        V, arcs = self.pricer.solve(alpha)
+        bound = fleet_value(self.net, V) + float(np.sum(np.maximum(m_kz - alpha, 0.0)))
+        return Priced(alpha, float(bound), [(i, arcs[i]) for i in range(len(self.sites))],
+                      V[self.pricer.start])
+
     def site_paths(self, plan_arcs_dk: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """(site index, arcs) of each UAV's row of ``plan_arcs_dk`` (D, K)."""
         site_index = {int(z): i for i, z in enumerate(self.sites)}
@@ -186,7 +277,7 @@ def _initial_columns(cm: CoverageMaster, m: np.ndarray, w: np.ndarray, alpha0: n
     if paths:
         cm.add_paths(paths)
     a0 = m if alpha0 is None else np.maximum(alpha0, 0.0)
-    ev = evaluate(cm, a0, w)
+    ev = cm.price(a0, m)
     cm.add_paths(ev.paths)
     if not paths:
         plan = greedy_fleet(cm.instance, cm.net, m)
@@ -241,14 +332,14 @@ def alpha_for_weights(
         alpha, pi, u = cm.duals(r)
         lp_value = float(r.objective)
         t1 = time.perf_counter()
-        ev = evaluate(cm, alpha, w_n)
+        ev = cm.price(alpha, m)
         rc = ev.path_value - pi
         # converged: no path prices out at the master's duals (or only paths it has already)
         converged = float(rc.max(initial=0.0)) <= rc_tol * max(abs(lp_value), 1e-12) or cm.add_paths(ev.paths) == 0
         U_sep = float("nan")
         if smoothing > 0 and np.isfinite(best) and not converged:
             # Wentges: price at β·α_best + (1 − β)·α_M too (a bound as well; its paths are columns)
-            ev_s = evaluate(cm, smoothing * best_alpha + (1 - smoothing) * alpha, w_n)
+            ev_s = cm.price(smoothing * best_alpha + (1 - smoothing) * alpha, m)
             U_sep = ev_s.bound
             if ev_s.bound < best:
                 best, best_alpha = ev_s.bound, ev_s.alpha
