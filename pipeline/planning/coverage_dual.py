@@ -511,5 +511,47 @@ def recent_weights(instance: Instance, w_rounds: list[np.ndarray], rounds: int =
     return normalise_weights(instance, np.sum(tail, axis=0))
 
 
-__all__ = ["WEIGHT_STEPS", "CoverageDual", "CoverageMaster", "WeightSearch", "alpha_for_weights", "improve_weights",
-           "recent_weights", "weighted_weight_gradient"]
+def effective_support(w: np.ndarray) -> float:
+    """exp(entropy) of w normalised to Σ w = 1 (the number of pairs it is spread over:
+    1 on a vertex dual that puts all weight on one pair, n when uniform over n)."""
+    x = np.maximum(np.asarray(w, dtype=float), 0.0).ravel()
+    tot = x.sum()
+    if tot <= 0:
+        return 0.0
+    p = x[x > 0] / tot
+    return float(np.exp(-np.sum(p * np.log(p))))
+
+
+#: :func:`candidate_weights`: a round's w_M counts as spread when its effective support
+#: is at least this share of the most spread round's
+SPREAD_SHARE = 0.1
+
+
+def candidate_weights(instance: Instance, w_rounds: list[np.ndarray]) -> list[tuple[str, np.ndarray]]:
+    """The w at which to evaluate U*(w), best guess first: ``"last2"``
+    (:func:`recent_weights` of the last two rounds), then ``"spread"``: the average of
+    the rounds whose w_M is spread (:func:`effective_support` ≥ :data:`SPREAD_SHARE` of
+    the most spread round's), when it differs.
+
+    Why: with the share pool the stage-1 master's w_M is often a vertex dual on 1-3 pairs
+    (the bottleneck pair of the restricted LP, moving from round to round); U* there is
+    far above the LP optimum.  Measured on one 600 s default-city run (load 5-6, 6
+    rounds, effective supports 18, 3, 3, 3, 154, 1): U*(last2) ≥ 2.26, U* at the average
+    of the two spread rounds ≤ 0.74; on the 170 s bench master (5 rounds, supports
+    21-88, all spread) last2 0.386, the average of all 0.449 (docs/benchmarks.md).
+    Every U*(w) is a valid bound: evaluate both, keep the smaller."""
+    if not w_rounds:
+        raise InstanceError("candidate_weights needs at least one master round's w", field="w_rounds")
+    out = [("last2", recent_weights(instance, w_rounds, 2))]
+    ws = [normalise_weights(instance, w) for w in w_rounds]
+    eff = np.array([effective_support(w) for w in ws])
+    spread = [w for w, e in zip(ws, eff, strict=True) if e >= SPREAD_SHARE * eff.max()]
+    w_s = normalise_weights(instance, np.sum(spread, axis=0))
+    if not np.allclose(w_s, out[0][1], rtol=0.0, atol=1e-12):
+        out.append(("spread", w_s))
+    return out
+
+
+__all__ = ["WEIGHT_STEPS", "CoverageDual", "CoverageMaster", "LayeredPricer", "Priced", "WeightSearch",
+           "alpha_for_weights", "candidate_weights", "effective_support", "improve_weights", "recent_weights",
+           "weighted_weight_gradient"]

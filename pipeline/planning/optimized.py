@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.planning import highs
-from pipeline.planning.coverage_dual import alpha_for_weights, recent_weights
+from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights, candidate_weights
 from pipeline.planning.dual_search import Stabilizer
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
@@ -173,14 +173,24 @@ def _column_generation(
     )
 
 
+#: :func:`_alpha_bound` seeds the coverage master with the path master's last this many
+#: columns: measured on a 600 s default-city run (300 columns), the first coverage master
+#: took 15.7 s seeded with all of them, 0.27 s with none, 0.41 s with the last 20
+ALPHA_SEED_PATHS = 60
+#: :func:`_alpha_bound` with several candidate w: each is first run for this share of the
+#: time, then the one with the smallest bound gets the rest
+ALPHA_SCREEN_SHARE = 0.2
+
+
 def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float) -> float:
     """The best α for stage 1's pair duals (:func:`~pipeline.planning.coverage_dual.alpha_for_weights`:
-    column generation on the small coverage LP, seeded with the master's paths) within
-    ``seconds``: a certified U(α, w) (inf without master duals).  w = the average of the
-    last two rounds' w_M (:func:`~pipeline.planning.coverage_dual.recent_weights`; the
-    last master's w alone if it is the only one): measured on the default city, 0.386
-    against 0.399 at the last w_M and 0.547 at the master's own duals (docs/benchmarks.md
-    "Which w")."""
+    column generation on the small coverage LP) within ``seconds``: a certified U(α, w)
+    (inf without master duals).  w: :func:`~pipeline.planning.coverage_dual.candidate_weights`
+    of the rounds' w_M (the average of the last two, then that of the spread ones), all on
+    one coverage master (only its costs change with w: columns and basis carry over)
+    seeded with the path master's last :data:`ALPHA_SEED_PATHS` columns.  Each candidate
+    runs for :data:`ALPHA_SCREEN_SHARE` of ``seconds``, then the one with the smallest
+    bound continues for the rest; the smallest bound of all is kept."""
     if r is None or r.row_dual is None or seconds <= 0:
         return float("inf")
     t = time.perf_counter()
@@ -188,13 +198,35 @@ def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float) -> floa
     ws = list(st.w_rounds)  # the rounds that priced columns; the last master's w may be one of them
     if not ws or not np.array_equal(ws[-1], w_last):
         ws.append(w_last)
-    w = recent_weights(master.instance, ws, 2)
-    res = alpha_for_weights(master.instance, master.net, w, paths=list(zip(master.path_site, master.path_arcs)),
-                            time_limit_s=seconds)
-    st.history.append({"stage": "alpha", "bound": res.bound, "coverage_lp": res.lp_value, "rounds": res.rounds,
-                       "converged": res.converged, "columns": res.columns, "seconds": res.seconds})
+    cands = candidate_weights(master.instance, ws)
+    cm = CoverageMaster(master.instance, master.net)
+    seed: list[tuple[int, np.ndarray]] | None = list(zip(master.path_site, master.path_arcs))[-ALPHA_SEED_PATHS:]
+    bounds: list[float] = []
+
+    def run(name: str, w: np.ndarray, limit: float) -> None:
+        nonlocal seed
+        res = alpha_for_weights(master.instance, master.net, w, paths=seed, master=cm, time_limit_s=limit)
+        seed = None
+        bounds.append(res.bound)
+        st.history.append({"stage": "alpha", "w": name, "bound": res.bound, "coverage_lp": res.lp_value,
+                           "rounds": res.rounds, "converged": res.converged, "columns": res.columns,
+                           "seconds": res.seconds})
+
+    def left() -> float:
+        return seconds - (time.perf_counter() - t)
+
+    screen = ALPHA_SCREEN_SHARE * seconds if len(cands) > 1 else seconds
+    converged = []
+    for name, w in cands:
+        if left() > 0:
+            run(name, w, min(screen, left()))
+            converged.append(bool(st.history[-1]["converged"]))
+    if len(bounds) > 1 and left() > 0:
+        i = int(np.argmin(bounds))
+        if not converged[i]:
+            run(*cands[i], left())
     st.mark("alpha_bound", t)
-    return res.bound
+    return min(bounds, default=float("inf"))
 
 
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
