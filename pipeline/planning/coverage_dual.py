@@ -79,8 +79,9 @@ class LayeredPricer:
     from-state, so each state's max over its out-arcs is one ``np.maximum.reduceat`` and
     its best arc (the first maximiser) one ``np.minimum.reduceat``; a path is then K
     look-ups of the best arc, all sites at once.  Measured on the default city (259 k
-    states, 2.77 M arcs, K = 150): 0.45 s an ``evaluate`` → see docs/benchmarks.md
-    "The in-run bound (session 6)"."""
+    states, 2.77 M arcs, K = 150, load 6-7): 0.12-0.18 s a pricing against 0.29-0.39 s
+    for ``evaluate`` (docs/benchmarks.md, "The in-run bound (session 6, branch
+    ``bound2``)")."""
 
     def __init__(self, net: FlightNetwork, sites: np.ndarray) -> None:
         self.net = net
