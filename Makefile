@@ -20,7 +20,7 @@ run: $(STAMP)
 	$(BIN)/uavcover build scenarios/default.toml
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -q --durations=25
 
 lint: $(STAMP)
 	$(BIN)/ruff check pipeline flows schemas tests benchmarks scripts notebooks
