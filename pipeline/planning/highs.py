@@ -242,14 +242,28 @@ def set_time_limit(h: highspy.Highs, seconds: float | None) -> None:
     h.setOptionValue("time_limit", float(limit))
 
 
+def _option(h: highspy.Highs, name: str) -> Any:
+    """An option's value (highspy 1.16 returns ``(status, value)``, older ones the value)."""
+    v = h.getOptionValue(name)
+    return v[1] if isinstance(v, tuple) else v
+
+
 def run(h: highspy.Highs, *, is_mip: bool, size: tuple[int, int, int] = (0, 0, 0)) -> HighsResult:
     """Run a loaded ``highspy.Highs`` and read its status, solution, duals and bound
     (``size``: rows, columns, nonzeros, reported as they are)."""
     m, n, nnz = size
     t0 = time.perf_counter()
     h.run()
-    seconds = time.perf_counter() - t0
     status = h.modelStatusToString(h.getModelStatus())
+    if status == "Not Set" and _option(h, "threads") != 0:
+        # HiGHS' thread scheduler is global and sized by the process's first run: an
+        # object asking another ``threads`` afterwards solves nothing ("Not Set",
+        # instantly; measured with highspy 1.x: a default run, then threads=1).  Run it
+        # on the scheduler there is (the default 0) rather than lose the solve.
+        h.setOptionValue("threads", 0)
+        h.run()
+        status = h.modelStatusToString(h.getModelStatus())
+    seconds = time.perf_counter() - t0
     info = h.getInfo()
     sol = h.getSolution()
     algorithm, iters = _algorithm(info, is_mip)

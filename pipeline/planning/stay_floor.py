@@ -93,11 +93,6 @@ def stay_floor(instance: Instance, net: FlightNetwork | None = None, *, objectiv
     if lp.n_pairs and len(lp.s_a):
         r = highs.solve(lp.c, lp.A, lp.row_lo, lp.row_hi, lp.col_lo, lp.col_hi, solver="ipm",
                         time_limit_s=max(time_limit_s, 0.01), threads=threads)
-        if r.status == "Not Set" and threads is not None:
-            # HiGHS refuses a ``threads`` other than its global scheduler's (set by the
-            # process's first default-threaded run) and solves nothing: once more without
-            r = highs.solve(lp.c, lp.A, lp.row_lo, lp.row_hi, lp.col_lo, lp.col_hi, solver="ipm",
-                            time_limit_s=max(time_limit_s - (time.perf_counter() - t0), 0.01))
         lp_status = str(r.status)
         if r.x is not None and r.optimal:
             alloc, optimal = lp.shares(r.x), True
