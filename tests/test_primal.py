@@ -1,0 +1,95 @@
+"""Integer plans from the path master's LP (:mod:`pipeline.planning.primal`): the
+largest-remainder rounding by hand; the LP dive's plans are feasible, never above the
+exact optimum, never below the paper's rounding of the same LP on these instances, and
+strictly above it where the paper's rule loses value (values measured, then checked
+against plan_exact)."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from instances import contract_violations, small
+
+from pipeline.planning import primal
+from pipeline.planning.exact import final_allocation, plan_exact
+from pipeline.planning.local_search import PlanScorer
+from pipeline.planning.network import build_network
+from pipeline.planning.optimized import _fallback_plan
+from pipeline.planning.relaxation import _column_generation, build_master, cut_horizon
+from pipeline.planning.rounding import plan_from_arcs, tail_plan
+from pipeline.planning.start import start_sites
+
+MID = dict(n_areas=10, n_zones=8, n_sites=2, steps=12, drones=4, battery_steps=5)
+
+
+def test_largest_remainder_places_floors_then_the_largest_remainders_per_site():
+    # site 0 has 2 UAVs on paths 0-2, site 1 has 1 UAV on paths 3-4
+    m = SimpleNamespace(path_site=[0, 0, 0, 1, 1], site_uavs=np.array([2, 1]))
+    # site 0: ⌊1.4⌋ = 1 on path 0, then the largest remainder (0.4 > 0.35 > 0.25) is path 0 again
+    assert primal.largest_remainder(m, np.array([1.4, 0.35, 0.25, 0.6, 0.4])).tolist() == [2, 0, 0, 1, 0]
+    # every λ < 1: the n_r paths of largest λ (site 0: 0.9 and 0.6; site 1: 0.55)
+    assert primal.largest_remainder(m, np.array([0.9, 0.6, 0.5, 0.45, 0.55])).tolist() == [1, 1, 0, 0, 1]
+    # a base (the dive's bounds) is kept: path 2 fixed, one UAV left for site 0
+    assert primal.largest_remainder(m, np.array([0.9, 0.1, 1.0, 1.0, 0.0]),
+                                    base=np.array([0, 0, 1, 0, 0])).tolist() == [1, 0, 1, 1, 0]
+
+
+def _solved_master(inst):
+    cut, _ = cut_horizon(inst)
+    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
+    master, first = build_master(cut, net, "path")
+    r, _, converged = _column_generation(master, stage=1, deadline=time.perf_counter() + 60, gap_tol=1e-7,
+                                         rc_tol=1e-9, history=[], best_bound=np.inf)
+    assert converged and r.x is not None
+    return cut, net, master, r, np.asarray([a for _, a in first])
+
+
+# (instance, the paper rounding's eq. (10) below the dive's: measured)
+CASES = {
+    "small1": (lambda: small(1), False),
+    "small7": (lambda: small(7), True),
+    "mid1": (lambda: small(1, **MID), True),
+    "mid3": (lambda: small(3, **MID), True),
+    "mid4": (lambda: small(4, **MID), False),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_dive_gives_a_feasible_plan_between_the_paper_rounding_and_the_optimum(case):
+    make, strictly = CASES[case]
+    inst = make()
+    cut, net, master, r, first = _solved_master(inst)
+    lam = master.path_flows(r.x)
+    scorer = PlanScorer(cut, net, secondary="none")
+    paper, _ = _fallback_plan(master, r, first)
+    res = primal.dive(master, lam, probe=3, price_rounds=2, time_limit_s=30)
+    assert res.arcs is not None
+    assert np.bincount(primal.site_of_paths(master), weights=res.counts).tolist() == master.site_uavs.tolist()
+    value = scorer.score(res.arcs).t
+    assert res.lp_value == pytest.approx(value, rel=1e-6, abs=1e-9)  # the last LP is over the fixed flights
+    exact = plan_exact(inst, time_limit_s=60)
+    assert exact.proven_optimal
+    tol = 1e-6 * max(1.0, exact.objective)
+    assert value <= exact.objective + tol
+    paper_t = scorer.score(paper).t
+    assert value >= paper_t - tol
+    assert (value > paper_t + tol) == strictly
+    plan = tail_plan(inst, plan_from_arcs(net, res.arcs))
+    alloc = final_allocation(inst, plan, None, time_limit_s=30)
+    assert contract_violations(inst, plan, alloc.allocation) == []
+    assert alloc.objective == pytest.approx(value, rel=1e-6, abs=1e-9)
+
+
+def test_the_dive_restores_the_master():
+    inst = small(3, **MID)
+    _, _, master, r, _ = _solved_master(inst)
+    lp = master.h.getLp()
+    lo, cost = np.asarray(lp.col_lower_).copy(), np.asarray(lp.col_cost_).copy()
+    primal.dive(master, master.path_flows(r.x), probe=3, time_limit_s=30)
+    lp = master.h.getLp()
+    n = len(lo)
+    assert np.array_equal(np.asarray(lp.col_lower_)[:n], lo) and np.array_equal(np.asarray(lp.col_cost_)[:n], cost)
+    assert master.solve().objective == pytest.approx(r.objective, rel=1e-9)
