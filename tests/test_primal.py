@@ -66,7 +66,7 @@ def test_the_dive_gives_a_feasible_plan_between_the_paper_rounding_and_the_optim
     scorer = PlanScorer(cut, net, secondary="none")
     paper, _ = _fallback_plan(master, r, first)
     res = primal.dive(master, lam, probe=3, price_rounds=2, time_limit_s=30)
-    assert res.arcs is not None
+    assert res.arcs is not None and res.complete
     assert np.bincount(primal.site_of_paths(master), weights=res.counts).tolist() == master.site_uavs.tolist()
     value = scorer.score(res.arcs).t
     assert res.lp_value == pytest.approx(value, rel=1e-6, abs=1e-9)  # the last LP is over the fixed flights

@@ -51,14 +51,14 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.planning import highs
+from pipeline.planning import highs, primal
 from pipeline.planning.coverage_dual import alpha_for_weights, recent_weights
 from pipeline.planning.dual_search import Stabilizer
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
 from pipeline.planning.local_search import PlanScorer, Score, better, local_search, repair_cover
-from pipeline.planning.master_lp import SharePoolArg
+from pipeline.planning.master_lp import MASTER_IPM_MIN_SHARES, SharePoolArg
 from pipeline.planning.network import build_network, plan_arcs
 from pipeline.planning.relaxation import (
     MasterDuals,
@@ -85,6 +85,14 @@ ALLOC_MAX_SHARE = 0.5
 #: two LPs' eq. (10) values this close (relative) are equal: the master and the allocation
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
 LP_SAME = 1e-5
+#: the LP dive (:func:`~pipeline.planning.primal.dive`) on a master below / above
+#: MASTER_IPM_MIN_SHARES shares (measured: docs/benchmarks.md "Integer plans near the LP")
+DIVE_SMALL = {"probe": 3, "price_rounds": 2, "solver": "simplex"}
+DIVE_LARGE = {"per_site": True, "solver": "auto"}
+#: the share of ``keep_s`` (the local search's time) the LP dive leaves untouched: on the
+#: default city the dive's plan scored 0.2876 where the paper rounding's 0.2509 (same
+#: LP), and the local search tries one or two moves of 10-50 s
+DIVE_KEEP = 0.5
 
 
 @dataclass
@@ -355,16 +363,33 @@ def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int
 # ---------------------------------------------------------------------------------------
 # the strategy
 # ---------------------------------------------------------------------------------------
+def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) -> primal.DiveResult:
+    """The LP dive of :func:`~pipeline.planning.primal.dive` from the LP's λ within
+    ``limit_s``: below :data:`~pipeline.planning.master_lp.MASTER_IPM_MIN_SHARES` shares
+    by simplex with probing and pricing (:data:`DIVE_SMALL`), above by the interior point
+    one path per site a dive (:data:`DIVE_LARGE`)."""
+    t = time.perf_counter()
+    large = len(master.model.s_a) > MASTER_IPM_MIN_SHARES
+    dv = primal.dive(master, lam, time_limit_s=limit_s, **(DIVE_LARGE if large else DIVE_SMALL))  # type: ignore[arg-type]
+    st.mark("lp_dive", t)
+    st.history.append({"stage": "lp-dive", "t": dv.lp_value, "complete": dv.complete, "lps": dv.info["dives"],
+                       "paths_added": dv.info["paths_added"], "seconds": dv.info["dive_seconds"]})
+    return dv
+
+
 def _integer_plan(
     master: PathMaster, st: _State, first: np.ndarray, *, lp_value: float, tie_break: str, milp_share: float,
-    keep_s: float, first_t: float, threads: int | None, verbose: bool,
+    keep_s: float, first_t: float, threads: int | None, verbose: bool, lam: np.ndarray | None = None,
 ) -> tuple[np.ndarray | None, float, str]:
     """Steps 2-3: (arcs (D, K_cut) or None, the MILP's eq. (10) value, how it ended);
     ``keep_s`` seconds of the planning time are left for the candidates and the local
-    search (steps 4-5).  ``first_t``: eq. (10) of the greedy first columns; when it
-    already equals the restricted LP's value, no max-t MILP can beat it (MILP ≤ LP) and
-    only the tie-break MILP runs (measured on the default city: 215 s of MILP for the
-    greedy's own 0.0790)."""
+    search (steps 4-5).  With the LP's path flows ``lam``, first the LP dive
+    (:func:`_lp_dive`, :func:`~pipeline.planning.primal.dive`) within ``milp_share`` of
+    the budget (less :data:`DIVE_KEEP` of ``keep_s``); its plan is the incumbent and the
+    MILP's start, and the MILP gets what the dive left of ``milp_share``.  ``first_t``:
+    eq. (10) of the greedy first columns; when it already equals the restricted LP's
+    value, no max-t MILP can beat it (MILP ≤ LP) and only the tie-break MILP runs
+    (measured on the default city: 215 s of MILP for the greedy's own 0.0790)."""
     milp = RestrictedMILP(master, threads=threads, verbose=verbose)
     tb_cost = _tie_break_cost(master, tie_break)
     best: np.ndarray | None = None
@@ -376,9 +401,22 @@ def _integer_plan(
     elif first_t >= lp_value * (1 - LP_SAME):
         best, best_t, how = first, first_t, "greedy first columns (= the restricted LP's value)"
     run_milp = best is None
+    tie_ok = True
+    milp_s = milp_share * st.budget  # the dive's and the first MILP's time
+    dive_s = min(st.left() - DIVE_KEEP * keep_s - 2.0, milp_s)  # the dive may take from the local search's time
+    if run_milp and lam is not None and dive_s > 5.0:
+        dv = _lp_dive(master, st, lam, dive_s)
+        milp_s -= dv.info["dive_seconds"]
+        if dv.arcs is not None:
+            best, how = dv.arcs, f"LP dive ({dv.info['dives']} LPs{'' if dv.complete else ', cut: largest remainder'})"
+            best_t = dv.lp_value if dv.complete else 0.0  # cut: its eq. (10) is the scorer's to tell
+            start = dv.counts
+            tie_ok = dv.complete  # the tie-break MILP keeps t ≥ best_t: only with the plan's own t
+    # the MILP only when the dive left it time (on the default city the dive takes it all)
+    run_milp = run_milp and milp_s > 0.05 * milp_share * st.budget
     while run_milp and st.left() - keep_s > 5.0:
         t = time.perf_counter()
-        limit = min(st.left() - keep_s - 2.0, milp_share * st.budget if rounds == 0 else 0.1 * st.budget)
+        limit = min(st.left() - keep_s - 2.0, milp_s if rounds == 0 else 0.1 * st.budget)
         r = milp.solve(limit, start=start)
         t = st.mark("milp", t)
         st.history.append({"stage": "milp", "round": rounds, "status": r.status, "objective": r.objective,
@@ -400,7 +438,7 @@ def _integer_plan(
         st.history.append({"stage": "dive", "round": rounds, "columns_added": added})
         if added == 0:
             break
-    if best is not None and tb_cost is not None and st.left() - keep_s > 10.0:
+    if best is not None and tb_cost is not None and tie_ok and st.left() - keep_s > 10.0:
         t = time.perf_counter()
         r = milp.solve(min(st.left() - keep_s - 5.0, 0.1 * st.budget), start=_counts_from_arcs(master, best),
                        tie_break_cost=tb_cost, t_min=max(0.0, best_t * (1 - T_KEEP)))
@@ -583,7 +621,8 @@ def plan_optimized(
         arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                           tie_break=tie_break if r is not None else "none",
                                           milp_share=milp_share, keep_s=search_share * budget, threads=threads,
-                                          verbose=verbose)
+                                          verbose=verbose,
+                                          lam=master.path_flows(r.x) if r is not None and r.x is not None else None)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         r, bound, converged, arcs, milp_t, how = None, 0.0, True, None, 0.0, "nothing servable"
         rounded, known = None, {}

@@ -85,12 +85,14 @@ def arcs_from_counts(master: PathMaster, lam: np.ndarray) -> np.ndarray | None:
 
 @dataclass
 class DiveResult:
-    """The dive's plan: counts per path, arcs (D, K), the last LP's eq. (10) value over
-    the fixed flights (the pool's shares: a lower estimate of the plan's) and a log."""
+    """The dive's plan: counts per path, arcs (D, K), the last LP's eq. (10) value
+    (``complete``: with every UAV fixed, so the plan's value over the open shares: with
+    a share pool a lower estimate of it; else an upper estimate of the dive's) and a log."""
 
     counts: np.ndarray
     arcs: np.ndarray | None
     lp_value: float
+    complete: bool = False  # the last LP had every UAV fixed: lp_value is the plan's (over the open shares)
     info: dict[str, Any] = field(default_factory=dict)
 
 
@@ -180,6 +182,7 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
     lam = np.asarray(lam, dtype=float)[: len(fixed)].copy()
     log: list[dict[str, Any]] = []
     value = float("nan")
+    complete = False
     try:
         h.changeColsCost(n, np.arange(n, dtype=np.int32), c1)
         h.changeColBounds(model.t_col, 0.0, highs._INF)
@@ -201,6 +204,7 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
                 break
             value = float(r.objective)
             lam = master.path_flows(r.x)
+            complete = bool((np.bincount(site_of_paths(master), weights=fixed, minlength=len(n_r)) >= n_r).all())
         fixed = np.r_[fixed, np.zeros(len(master.path_cols) - len(fixed), dtype=np.int64)]
         lam = np.r_[lam, np.zeros(len(fixed) - len(lam))]
         counts = largest_remainder(master, np.maximum(lam, fixed), base=fixed)
@@ -210,7 +214,7 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
         h.changeColBounds(model.t_col, t_lo, highs._INF)
         h.changeColsCost(n, np.arange(n, dtype=np.int32), cost_saved)
         master.use_solver(solver)
-    return DiveResult(counts=counts, arcs=arcs_from_counts(master, counts), lp_value=value,
+    return DiveResult(counts=counts, arcs=arcs_from_counts(master, counts), lp_value=value, complete=complete,
                       info={"dives": len(log), "dive_log": log, "dive_seconds": time.perf_counter() - t0,
                             "paths_added": int(sum(row["paths_added"] for row in log))})
 
