@@ -15,7 +15,9 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    Then stage 2 (the tie-break among the LP's optima: ``"throughput"`` for every
    objective, so that a leximin run has the paper run's candidates, issue 18) keeps
    generating columns that look past the bottleneck (step 0 or wherever it is).
-2. **Integer plan** (:func:`_restricted_milp`): the same master with λ integer over the
+2. **Integer plan**: first the LP dive from the LP's λ (:func:`_lp_dive`,
+   :mod:`pipeline.planning.primal`: fix paths by their λ, re-solve, until every UAV is
+   placed), the incumbent; then (:class:`RestrictedMILP`) the same master with λ integer over the
    generated columns (HiGHS branch-and-cut, time-limited): max t (eq. 10); then, with t
    kept within 1e-6 of that value, the tie-break objective from that incumbent.  Any
    integer solution is a plan: λ_p UAVs of site r fly path p.
@@ -285,23 +287,8 @@ class RestrictedMILP:
 
 
 def _arcs_from_counts(master: PathMaster, lam: np.ndarray) -> np.ndarray | None:
-    """(D, K) arcs: λ_p UAVs of site r on path p, UAVs of a site in index order; None when
-    the counts do not match the UAVs per site."""
-    net = master.net
-    D = len(net.start_zone)
-    arcs = np.empty((D, net.steps), dtype=np.int64)
-    for i, z0 in enumerate(master.sites):
-        uavs = list(np.flatnonzero(net.start_zone == z0))
-        for p in np.flatnonzero(lam > 0):
-            if master.path_site[p] != i:
-                continue
-            for _ in range(int(lam[p])):
-                if not uavs:
-                    return None
-                arcs[uavs.pop(0)] = master.path_arcs[p]
-        if uavs:
-            return None
-    return arcs
+    """(D, K) arcs of integer counts per path (:func:`~pipeline.planning.primal.arcs_from_counts`)."""
+    return primal.arcs_from_counts(master, lam)
 
 
 def _counts_from_arcs(master: PathMaster, arcs: np.ndarray) -> np.ndarray:
