@@ -364,6 +364,12 @@ def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) ->
     return dv
 
 
+def _open_every_share(master: PathMaster) -> None:
+    """Open every share column of the master's pool (none: nothing to do)."""
+    if master.pool is not None:
+        master.add_shares(np.arange(master.pool.n_shares))
+
+
 def _integer_plan(
     master: PathMaster, st: _State, first: np.ndarray, *, lp_value: float, tie_break: str, milp_share: float,
     keep_s: float, first_t: float, threads: int | None, verbose: bool, lam: np.ndarray | None = None,
@@ -372,8 +378,11 @@ def _integer_plan(
     ``keep_s`` seconds of the planning time are left for the candidates and the local
     search (steps 4-5).  With the LP's path flows ``lam``, first the LP dive
     (:func:`_lp_dive`, :func:`~pipeline.planning.primal.dive`) within ``milp_share`` of
-    the budget (less :data:`DIVE_KEEP` of ``keep_s``); its plan is the incumbent and the
-    MILP's start, and the MILP gets what the dive left of ``milp_share``.  ``first_t``:
+    the budget (less :data:`DIVE_KEEP` of ``keep_s``), over the master's share pool if it
+    has one (measured on the default city: an interior-point LP of the pooled master
+    57-61 s at load 5, of the master with every share open > 150 s); its plan is the
+    incumbent and the MILP's start.  Then every share is opened and the MILP gets what
+    the dive left of ``milp_share``.  ``first_t``:
     eq. (10) of the greedy first columns; when it already equals the restricted LP's
     value, no max-t MILP can beat it (MILP ≤ LP) and only the tie-break MILP runs
     (measured on the default city: 215 s of MILP for the greedy's own 0.0790)."""
@@ -399,6 +408,7 @@ def _integer_plan(
             best_t = dv.lp_value if dv.complete else 0.0  # cut: its eq. (10) is the scorer's to tell
             start = dv.counts
             tie_ok = dv.complete  # the tie-break MILP keeps t ≥ best_t: only with the plan's own t
+    _open_every_share(master)  # the MILP over every share, as without a pool (the dive ran over the pool)
     # the MILP only when the dive left it time (on the default city the dive takes it all)
     run_milp = run_milp and milp_s > 0.05 * milp_share * st.budget
     while run_milp and st.left() - keep_s > 5.0:
@@ -597,8 +607,6 @@ def plan_optimized(
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
     if cut.servable().any():
         r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share)
-        if master.pool is not None:  # the integer phase over every share, as without a pool
-            master.add_shares(np.arange(master.pool.n_shares))
         lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
         t = time.perf_counter()
         first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
