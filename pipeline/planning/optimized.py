@@ -435,7 +435,7 @@ def _integer_plan(
     if run_milp and lam is not None and dive_s > 5.0:
         dv = _lp_dive(master, st, lam, dive_s)
         milp_s -= dv.info["dive_seconds"]
-        if dv.arcs is not None:
+        if dv.arcs is not None and np.isfinite(dv.lp_value):  # no LP solved: no better than the rounding
             best, how = dv.arcs, f"LP dive ({dv.info['dives']} LPs{'' if dv.complete else ', cut: largest remainder'})"
             best_t = dv.lp_value if dv.complete else 0.0  # cut: its eq. (10) is the scorer's to tell
             start = dv.counts
