@@ -627,10 +627,17 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     how, the rounding)."""
     r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share)
     lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
-    t = time.perf_counter()
-    first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
-    st.need_allocation(scorer.max_lp_seconds)
-    st.mark("candidates", t)
+    first_t = -np.inf  # unscored: the MILP is not skipped on the greedy's account
+    if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
+        t = time.perf_counter()
+        first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
+        st.need_allocation(scorer.max_lp_seconds)
+        st.mark("candidates", t)
+    # with a share pool (above 60k shares) the greedy first columns are not scored here:
+    # on the default city their LP took 75 s of the 600 s for 0.079 (the LP's 0.33), the
+    # time the LP dive needed (docs/benchmarks.md "Integer plans near the LP"); they stay
+    # a candidate when there is no dive or MILP plan, and the stay floor's LP has sized
+    # the allocation's reserve already
     rounded, known = _rounding_first(scorer, master, r, first, st)
     st.known.update(known)
     arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
