@@ -200,6 +200,7 @@ def test_lex_prefix_and_lex_better_by_hand():
     assert better(a, b) and not better(b, a)
 
 
+@pytest.mark.slow  # 113 s on 2 cores (session 6's suite at 21 min under load): leximin_check over ~40 plans
 def test_leximin_secondary_breaks_a_tie_only_where_the_leximin_vector_is_higher():
     """Among flights tied on eq. (10), ``better`` under the ``leximin`` secondary prefers
     one only when its leximin-optimal μ̄ vector on those flights (tests/leximin_check.py's
