@@ -328,11 +328,6 @@ class RestrictedMILP:
         return np.rint(x[np.asarray(self.master.path_cols, dtype=np.int64)]).astype(np.int64)
 
 
-def _arcs_from_counts(master: PathMaster, lam: np.ndarray) -> np.ndarray | None:
-    """(D, K) arcs of integer counts per path (:func:`~pipeline.planning.primal.arcs_from_counts`)."""
-    return primal.arcs_from_counts(master, lam)
-
-
 def _counts_from_arcs(master: PathMaster, arcs: np.ndarray) -> np.ndarray:
     """λ per path column of a plan whose every UAV flies a column of the master."""
     index = {a.tobytes(): j for j, a in enumerate(master.path_arcs)}
@@ -465,7 +460,7 @@ def _integer_plan(
             break
         lam = milp.counts(r.x)
         if r.objective > best_t + 1e-9 * max(1.0, abs(best_t)):
-            arcs = _arcs_from_counts(master, lam)
+            arcs = primal.arcs_from_counts(master, lam)
             if arcs is not None:
                 best, best_t, how = arcs, float(r.objective), f"restricted MILP ({r.status})"
         start = _counts_from_arcs(master, best) if best is not None else lam
@@ -485,7 +480,7 @@ def _integer_plan(
         st.history.append({"stage": "milp-tie-break", "status": r.status, "objective": r.objective,
                            "columns": len(master.path_cols), "seconds": r.solve_seconds})
         if r.x is not None:
-            arcs = _arcs_from_counts(master, milp.counts(r.x))
+            arcs = primal.arcs_from_counts(master, milp.counts(r.x))
             if arcs is not None:
                 best, how = arcs, how + f" + tie-break {tie_break} ({r.status})"
     return best, best_t, how
