@@ -22,6 +22,10 @@ import textwrap
 import pytest
 from conftest_prefect import PROJECT_ROOT, VENV_BIN, prefect_env, write_small_scenario
 
+#: one worker runs the module: its module-scoped builds are made once (under
+#: ``--dist loadgroup`` a module split over both workers built them twice)
+pytestmark = pytest.mark.xdist_group("build-log")
+
 DRIVER = textwrap.dedent(
     """
     import json, os, sys

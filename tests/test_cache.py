@@ -26,6 +26,10 @@ from pipeline.config import load_scenario
 from pipeline.errors import ConfigError, InputError
 from pipeline.ingest.synthetic import generate_city
 
+#: one worker runs the module: its module-scoped build is made once (under
+#: ``--dist loadgroup`` a module split over both workers built it twice)
+pytestmark = pytest.mark.xdist_group("cache")
+
 COMPUTED = ["hazard", "people", "roads", "traffic", "areas", "zones", "radio", "plan"]
 
 

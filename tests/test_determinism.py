@@ -32,6 +32,11 @@ UAVCOVER = Path(sys.executable).with_name("uavcover")
 TIMING_METRICS = {"solve_seconds"}
 
 
+#: one worker runs the module: its module-scoped builds are made once (under
+#: ``--dist loadgroup`` a module split over both workers built them twice)
+pytestmark = pytest.mark.xdist_group("determinism")
+
+
 @pytest.fixture(scope="module")
 def two_builds(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     from pipeline.ingest.synthetic import generate_city

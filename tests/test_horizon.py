@@ -19,6 +19,10 @@ from pipeline.config import load_scenario
 from pipeline.coverage.areas import clearance_steps
 from pipeline.errors import ConfigError
 
+#: one worker runs the module: its module-scoped build is made once (under
+#: ``--dist loadgroup`` a module split over both workers built it twice)
+pytestmark = pytest.mark.xdist_group("horizon")
+
 
 def _vehicles(n_by_step: dict[int, float], steps: int, n_areas: int = 3) -> pd.DataFrame:
     rows = [(a, k, n_by_step.get(k, 0.0) if a == 1 else 0.0) for a in range(n_areas) for k in range(steps)]

@@ -42,6 +42,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bad_inputs as bi  # noqa: E402
 import plan_checker  # noqa: E402
 
+#: one worker runs the module: its module-scoped build is made once (under
+#: ``--dist loadgroup`` a module split over both workers built it twice)
+pytestmark = pytest.mark.xdist_group("kill-resume")
+
 UAVCOVER = Path(sys.executable).with_name("uavcover")
 NAME = bi.NAME
 SEED = 20260214

@@ -21,6 +21,10 @@ from nbclient import NotebookClient
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report_fixture import make_small_dataset  # noqa: E402
 
+#: one worker runs the module: its module-scoped build is made once (under
+#: ``--dist loadgroup`` a module split over both workers built it twice)
+pytestmark = pytest.mark.xdist_group("notebooks")
+
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 #: the figures each notebook must save into figures_dir

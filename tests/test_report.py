@@ -23,6 +23,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import reference  # noqa: E402
 from report_fixture import STRATEGIES, make_small_dataset  # noqa: E402
 
+#: one worker runs the module: its module-scoped build is made once (under
+#: ``--dist loadgroup`` a module split over both workers built it twice)
+pytestmark = pytest.mark.xdist_group("report")
+
 
 @pytest.fixture(scope="module")
 def build_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
