@@ -74,6 +74,7 @@ from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise
 from pipeline.planning.master_lp import MasterDuals, MasterLP, SharePoolArg, useful_capacity
 from pipeline.planning.mission_master import MissionMaster
 from pipeline.planning.network import FlightNetwork, build_network, longest_path, plan_arcs
+from pipeline.planning.phase1 import covering_paths
 from pipeline.planning.rounding import fractional_paths
 from pipeline.planning.start import start_sites
 
@@ -475,11 +476,12 @@ def build_master(
                                          max_new=MISSION_TOP_PER_SITE * len(cut.recharge_zones)
                                          if master == "mission-top" else None))
     initial = _initial_paths(cut, net, mst)
+    first = initial + covering_paths(mst, [arcs for _, arcs in initial])  # phase 1: every coverable pair
     if isinstance(mst, PathMaster):
-        mst.add_paths(initial)
+        mst.add_paths(first)
     else:
-        mst.add_missions([m for _, arcs in initial for m in mst.split(arcs)])
-    mst.open_covered_shares([arcs for _, arcs in initial])
+        mst.add_missions([m for _, arcs in first for m in mst.split(arcs)])
+    mst.open_covered_shares([arcs for _, arcs in first])
     return mst, initial
 
 
