@@ -465,9 +465,15 @@ def build_master(
     share_pool: SharePoolArg = None,
 ) -> tuple[AnyMaster, list[tuple[int, np.ndarray]]]:
     """The restricted master ``master`` ("path" | "mission") with its first columns: the
-    greedy paths of :func:`_initial_paths` (the mission master: cut at their recharges)
-    and, with a ``share_pool`` (:class:`~pipeline.planning.master_lp.MasterLP`), every
-    share on a (k,z) they cover.  Returns (master, the initial paths)."""
+    greedy paths of :func:`_initial_paths`, then phase 1
+    (:func:`~pipeline.planning.phase1.covering_paths`: paths until every coverable
+    servable pair is covered by a column, so the first LP is > 0 wherever the LP
+    relaxation is; the greedy alone left 14,627 of late-decay:0's 43,144 pairs uncovered
+    and its master at LP 0 for a whole stage 1), the mission master's cut at their
+    recharges, and, with a ``share_pool`` (:class:`~pipeline.planning.master_lp.MasterLP`),
+    every share on a (k,z) they cover (a column on a (k,z) whose shares are closed serves
+    no pair: on main the CG's columns covered every pair after one round, the LP stayed
+    0).  Returns (master, the greedy paths: one per UAV)."""
     if master not in MASTERS:
         raise InstanceError(f"master={master!r}; expected one of {MASTERS}", field="master")
     mst: AnyMaster = (PathMaster(cut, net, verbose=verbose, share_pool=share_pool) if master == "path"
