@@ -50,9 +50,13 @@ def main() -> None:
     cut, _ = relaxation.cut_horizon(inst)
     net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
     if args.no_phase1:
-        relaxation.covering_paths = lambda master, paths: []  # type: ignore[attr-defined]
+        def no_cover(master, paths, *, max_paths=0):  # main: the greedy first columns only
+            return []
+
+        relaxation.covering_paths = no_cover
     t = time.perf_counter()
     mst, initial = relaxation.build_master(cut, net, "path", share_pool="auto")
+    assert isinstance(mst, relaxation.PathMaster)
     mst.h.setOptionValue("threads", 1)
     srv = cut.servable()
     not_coverable = int((srv & ~phase1.coverable_pairs(cut, net)).sum())
