@@ -74,6 +74,7 @@ from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise
 from pipeline.planning.master_lp import MasterDuals, MasterLP, SharePoolArg, useful_capacity
 from pipeline.planning.mission_master import MissionMaster
 from pipeline.planning.network import FlightNetwork, build_network, longest_path, plan_arcs
+from pipeline.planning.phase1 import covering_paths
 from pipeline.planning.rounding import fractional_paths
 from pipeline.planning.start import start_sites
 
@@ -464,9 +465,15 @@ def build_master(
     share_pool: SharePoolArg = None,
 ) -> tuple[AnyMaster, list[tuple[int, np.ndarray]]]:
     """The restricted master ``master`` ("path" | "mission") with its first columns: the
-    greedy paths of :func:`_initial_paths` (the mission master: cut at their recharges)
-    and, with a ``share_pool`` (:class:`~pipeline.planning.master_lp.MasterLP`), every
-    share on a (k,z) they cover.  Returns (master, the initial paths)."""
+    greedy paths of :func:`_initial_paths`, then phase 1
+    (:func:`~pipeline.planning.phase1.covering_paths`: paths until every coverable
+    servable pair is covered by a column, so the first LP is > 0 wherever the LP
+    relaxation is; the greedy alone left 14,627 of late-decay:0's 43,144 pairs uncovered
+    and its master at LP 0 for a whole stage 1), the mission master's cut at their
+    recharges, and, with a ``share_pool`` (:class:`~pipeline.planning.master_lp.MasterLP`),
+    every share on a (k,z) they cover (a column on a (k,z) whose shares are closed serves
+    no pair: on main the CG's columns covered every pair after one round, the LP stayed
+    0).  Returns (master, the greedy paths: one per UAV)."""
     if master not in MASTERS:
         raise InstanceError(f"master={master!r}; expected one of {MASTERS}", field="master")
     mst: AnyMaster = (PathMaster(cut, net, verbose=verbose, share_pool=share_pool) if master == "path"
@@ -475,11 +482,12 @@ def build_master(
                                          max_new=MISSION_TOP_PER_SITE * len(cut.recharge_zones)
                                          if master == "mission-top" else None))
     initial = _initial_paths(cut, net, mst)
+    first = initial + covering_paths(mst, [arcs for _, arcs in initial])  # phase 1: every coverable pair
     if isinstance(mst, PathMaster):
-        mst.add_paths(initial)
+        mst.add_paths(first)
     else:
-        mst.add_missions([m for _, arcs in initial for m in mst.split(arcs)])
-    mst.open_covered_shares([arcs for _, arcs in initial])
+        mst.add_missions([m for _, arcs in first for m in mst.split(arcs)])
+    mst.open_covered_shares([arcs for _, arcs in first])
     return mst, initial
 
 
