@@ -72,6 +72,7 @@ from pipeline.planning.relaxation import (
 )
 from pipeline.planning.relaxation import _column_generation as relaxation_cg
 from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
+from pipeline.planning.spread_duals import spread_weights
 from pipeline.planning.start import start_sites
 from pipeline.planning.stay_floor import StayFloor, floor_bound, floor_is_better, stay_arcs, stay_floor
 
@@ -174,7 +175,7 @@ def _fleet_columns(master: PathMaster, d: MasterDuals) -> list[tuple[int, np.nda
 
 def _column_generation(
     master: PathMaster, st: _State, *, stage: int, deadline: float, rc_tol: float, best_bound: float,
-    gap_tol: float = 1e-7, stabilization: str = "none",
+    gap_tol: float = 1e-7, stabilization: str = "none", stop: Any = None,
 ) -> tuple[highs.HighsResult | None, float, bool]:
     """Relaxation's column generation (:func:`~pipeline.planning.relaxation._column_generation`:
     stage 1 stabilised by :mod:`pipeline.planning.dual_search`), plus
@@ -189,7 +190,7 @@ def _column_generation(
     return relaxation_cg(
         master, stage=stage, deadline=deadline, gap_tol=gap_tol, rc_tol=rc_tol, history=st.history,
         best_bound=best_bound, stabilizer=Stabilizer(stabilization) if stage == 1 else None,
-        extra_columns=fleet_columns,
+        extra_columns=fleet_columns, stop=stop,
     )
 
 
@@ -202,10 +203,12 @@ ALPHA_SEED_PATHS = 60
 ALPHA_SCREEN_SHARE = 0.2
 
 
-def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float) -> float:
+def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float,
+                 first: list[tuple[str, np.ndarray]] | None = None) -> float:
     """The best α for stage 1's pair duals (:func:`~pipeline.planning.coverage_dual.alpha_for_weights`:
     column generation on the small coverage LP) within ``seconds``: a certified U(α, w)
-    (inf without master duals).  w: :func:`~pipeline.planning.coverage_dual.candidate_weights`
+    (inf without master duals).  w: ``first`` (named w tried before the others, e.g.
+    :func:`_spread_bound`'s), then :func:`~pipeline.planning.coverage_dual.candidate_weights`
     of the rounds' w_M (the average of the last two, then that of the spread ones), all on
     one coverage master (only its costs change with w: columns and basis carry over)
     seeded with the path master's last :data:`ALPHA_SEED_PATHS` columns.  Each candidate
@@ -218,7 +221,7 @@ def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float) -> floa
     ws = list(st.w_rounds)  # the rounds that priced columns; the last master's w may be one of them
     if not ws or not np.array_equal(ws[-1], w_last):
         ws.append(w_last)
-    cands = candidate_weights(master.instance, ws)
+    cands = list(first or []) + candidate_weights(master.instance, ws)
     cm = CoverageMaster(master.instance, master.net)
     seed: list[tuple[int, np.ndarray]] | None = list(zip(master.path_site, master.path_arcs))[-ALPHA_SEED_PATHS:]
     bounds: list[float] = []
@@ -249,25 +252,68 @@ def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float) -> floa
     return min(bounds, default=float("inf"))
 
 
+def _spread_bound(master: PathMaster, st: _State, seconds: float) -> list[tuple[str, np.ndarray]]:
+    """Spread pair duals for :func:`_alpha_bound` (:func:`~pipeline.planning.spread_duals.spread_weights`:
+    stage 1's paths with more shares open, interior point without crossover) within
+    ``seconds``: [("spread-lp", w)], or [] when that LP does not solve in time."""
+    if seconds <= 0:
+        return []
+    t = time.perf_counter()
+    sd = spread_weights(master, seconds)
+    st.history.append({"stage": "spread-lp", "status": sd.status, "lp_value": sd.lp_value, "support": sd.support,
+                       "open_shares": sd.open_shares, "seconds": sd.seconds})
+    st.mark("spread_lp", t)
+    return [] if sd.w is None else [("spread-lp", sd.w)]
+
+
+#: :func:`stage1_stalled`: stage 1 stops when over the last :data:`STALL_ROUNDS` rounds its
+#: LP value rose and its bound fell each by less than :data:`STALL_REL` (relative)
+STALL_REL = 0.01
+STALL_ROUNDS = 2
+
+
+def stage1_stalled(history: list[dict[str, Any]], rel: float = STALL_REL, rounds: int = STALL_ROUNDS) -> bool:
+    """Whether stage 1's column generation has stalled (the stop rule of
+    :func:`_lp_bound`): its last ``rounds`` + 1 solved rounds (history rows of stage 1
+    with an ``objective``) raised the restricted LP's value by ≤ ``rel``·|value| and
+    lowered the certified bound by ≤ ``rel``·bound.  An infinite bound never stalls."""
+    rows = [h for h in history if h.get("stage") == 1 and "objective" in h]
+    if len(rows) <= rounds:
+        return False
+    old, new = rows[-1 - rounds], rows[-1]
+    lp_old, lp_new = float(old["objective"]), float(new["objective"])
+    b_old, b_new = float(old["bound"]), float(new["bound"])
+    if not (np.isfinite(b_old) and np.isfinite(b_new)):
+        return False
+    return lp_new - lp_old <= rel * abs(lp_new) and b_old - b_new <= rel * abs(b_new)
+
+
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
-              alpha_share: float = 0.0) -> tuple[Any, float, bool]:
-    """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget, then
-    (``alpha_share`` > 0, unless stage 1 converged) the best α for its w in
-    ``alpha_share`` of the budget (:func:`_alpha_bound`; the bound is the smaller), then stage 2
+              alpha_share: float = 0.0, spread_share: float = 0.0) -> tuple[Any, float, bool]:
+    """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget (stopped
+    early when it stalls: :func:`stage1_stalled`), then (``alpha_share`` > 0, unless
+    stage 1 converged) spread pair duals in ``spread_share`` of the budget
+    (:func:`_spread_bound`) and the best α for them and for stage 1's w in
+    ``alpha_share`` (:func:`_alpha_bound`; the bound is the smaller), then stage 2
     (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last optimal
     master result or None, the best certified bound, stage 1 converged)."""
     t = time.perf_counter()
-    deadline = st.t0 + (lp_share - alpha_share) * st.budget  # the α bound's time comes out of stage 1's
+    extra = spread_share if alpha_share > 0 and master.pool is not None else 0.0
+    deadline = st.t0 + (lp_share - alpha_share - extra) * st.budget  # the bound's time comes out of stage 1's
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
     r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
-                                             best_bound=float("inf"))
-    master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
+                                             best_bound=float("inf"), stop=stage1_stalled)
     t = st.mark("lp_stage1", t)
     if alpha_share > 0 and not converged:
-        bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left())))
+        # the time stage 1 did not use (it stalled) goes to the spread LP
+        first = _spread_bound(master, st, min(max(extra * st.budget, deadline - t), st.left()))
+        master.use_solver("simplex")
+        bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left()), first))
         t = time.perf_counter()
+    master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
     if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any():
-        stage2_end = t + max(1.0, 0.5 * (deadline - t) + 0.05 * st.budget)
+        # (the spread LP's share counted as stage 1's: stage 2 keeps the time it had without it)
+        stage2_end = t + max(1.0, 0.5 * (deadline + extra * st.budget - t) + 0.05 * st.budget)
         _stage2_objective(master, float(r.objective), tie_break, 0.1)
         _column_generation(master, st, stage=2, deadline=min(stage2_end, st.t0 + st.budget), rc_tol=1e-7,
                            best_bound=bound)
@@ -616,11 +662,13 @@ def _short_limit(st: _State, floor: StayFloor) -> bool:
 
 def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarray, *, lp_share: float,
             milp_share: float, search_share: float, alpha_share: float, tie_break: str, threads: int | None,
-            verbose: bool) -> tuple[Any, float, bool, np.ndarray | None, float, str, tuple[np.ndarray, str] | None]:
+            verbose: bool, spread_share: float = 0.0
+            ) -> tuple[Any, float, bool, np.ndarray | None, float, str, tuple[np.ndarray, str] | None]:
     """Steps 1-3 (module docstring): the bound, the rounding of the LP, the restricted
     MILP.  Returns (stage 1's master result, bound, converged, the MILP's arcs, its value,
     how, the rounding)."""
-    r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share)
+    r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share,
+                                    spread_share=spread_share)
     lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
     first_t = -np.inf  # unscored: the MILP is not skipped on the greedy's account
     if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
@@ -665,6 +713,7 @@ def plan_optimized(
     alloc_share: float = 0.2,
     search_share: float = 0.15,
     alpha_share: float = 0.05,
+    spread_share: float = 0.2,
     share_pool: SharePoolArg = "auto",
     threads: int | None = None,
     verbose: bool = False,
@@ -674,7 +723,11 @@ def plan_optimized(
     allocation included (``alloc_share`` of it is held back for the allocation: 134 s
     measured at full size on a loaded machine).  ``alpha_share``: that share of the
     budget, taken from stage 1's, for the best α at stage 1's w when stage 1 has not
-    converged (:func:`_alpha_bound`; 0: none).  ``share_pool`` (default ``"auto"``: a pool
+    converged (:func:`_alpha_bound`; 0: none).  ``spread_share``: with a share pool, that
+    share of the budget, also taken from stage 1's, for one solve of stage 1's paths with
+    every share open, whose spread pair duals are the α bound's first w
+    (:func:`_spread_bound`; measured on the default city: U* 0.36 where stage 1's own w
+    gave 0.74).  ``share_pool`` (default ``"auto"``: a pool
     above 60k share columns; None: every share open): the column generation's master
     passes HiGHS only a pool of share columns and prices the rest
     (:class:`~pipeline.planning.master_lp.MasterLP`); the integer phase opens every share
@@ -735,7 +788,8 @@ def plan_optimized(
         assert master is not None and first is not None
         r, bound, converged, arcs, milp_t, how, rounded = _search(
             master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
-            alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose)
+            alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose,
+            spread_share=spread_share)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         bound, converged, milp_t, how = 0.0, True, 0.0, "nothing servable"
     search: dict[str, Any] = {}

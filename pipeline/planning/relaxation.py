@@ -330,10 +330,11 @@ def _price_round(
 def _column_generation(
     master: AnyMaster, *, stage: int, deadline: float, gap_tol: float, rc_tol: float,
     history: list[dict[str, Any]], best_bound: float, stabilizer: Stabilizer | None = None,
-    extra_columns: ExtraColumns | None = None,
+    extra_columns: ExtraColumns | None = None, stop: Callable[[list[dict[str, Any]]], bool] | None = None,
 ) -> tuple[highs.HighsResult | None, float, bool]:
     """Re-solve and price until no path improves at the master's duals (stage 2: reduced
-    costs ≤ rc_tol·|obj|), the certified gap ≤ gap_tol (stage 1), or the deadline.
+    costs ≤ rc_tol·|obj|), the certified gap ≤ gap_tol (stage 1), the deadline, or
+    ``stop(history)`` is true after a round's row (e.g. the values stall: not converged).
 
     Stage 1 prices with ``stabilizer`` (:mod:`pipeline.planning.dual_search`: Wentges
     smoothing and dual steps; every path it priced becomes a column);
@@ -373,7 +374,7 @@ def _column_generation(
         if not len(shares) and not any(not master.has_column(p) for p in improving):
             return r, best_bound, True  # no path (or only paths already in the master: optimal
             # within the master's dual tolerance) and no share prices out
-        if time.perf_counter() >= deadline:
+        if time.perf_counter() >= deadline or (stop is not None and stop(history)):
             return r, best_bound, False
         master.add_columns(paths + (extra_columns(master, d) if extra_columns is not None else []))
         master.add_shares(shares)
