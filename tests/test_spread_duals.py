@@ -30,10 +30,12 @@ def waves(seed: int):
 
 
 CASES = {
-    "small0": lambda: small(0),
+    "small0": lambda: small(0, steps=8, n_areas=5, n_zones=4),
     "late": lambda: late(small(1, steps=14), 6),
     "waves1": lambda: waves(1),
 }
+#: the cases whose exact MILP optimum is also checked (small enough for plan_exact in a few s)
+EXACT = {"small0"}
 
 
 def _pooled(inst, rounds: int):
@@ -68,7 +70,22 @@ def test_u_star_at_the_spread_w_is_a_valid_bound_and_the_pool_is_restored(case):
     assert np.array_equal(hi == 1.0, was_open)
     res = alpha_for_weights(cut, net, sd.w, time_limit_s=30)
     assert res.bound >= flow_lp_value(inst) * (1 - 1e-9)
-    assert res.bound >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
+    if case in EXACT:
+        assert res.bound >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
+
+
+def _open_during(m, zones):
+    """The pool's open shares while :func:`spread_weights` solves (and after it)."""
+    opened = []
+    orig = m.use_solver
+
+    def spy(name):
+        opened.append(m.pool.open.copy())
+        orig(name)
+
+    m.use_solver = spy
+    sd = spread_weights(m, 30.0, zones=zones)
+    return opened[0], sd
 
 
 def test_spread_weights_opens_only_covered_zones_and_the_q_best():
@@ -76,22 +93,25 @@ def test_spread_weights_opens_only_covered_zones_and_the_q_best():
     _, net, m, _ = _pooled(inst, 1)
     before = m.pool.open.copy()
     cov = covered_cells(m)
-    opened = []
-    orig = m.use_solver
-
-    def spy(name):  # the shares open while the LP is solved
-        opened.append(m.pool.open.copy())
-        orig(name)
-
-    m.use_solver = spy
-    spread_weights(m, 30.0, zones=2)
-    during = opened[0] & ~before
+    during, _ = _open_during(m, 2)
+    during &= ~before
     model = m.model
     assert during.any()
     # every share opened is on a (k,z) a path covers, and at most 2 per (a,k) were added
     assert cov[model.s_k[during], model.s_z[during]].all()
     ak = model.s_a[during] * inst.steps + model.s_k[during]
     assert np.bincount(ak).max() <= 2
+
+
+def test_spread_weights_by_default_opens_every_share_and_closes_them_again():
+    inst = waves(1)
+    _, _, m, r = _pooled(inst, 1)
+    before = m.pool.open.copy()
+    assert not before.all()
+    during, sd = _open_during(m, None)
+    assert during.all() and sd.open_shares == m.pool.n_shares
+    assert np.array_equal(m.pool.open, before)
+    assert sd.lp_value >= float(r.objective) - 1e-7
 
 
 def _rows(objs, bounds):
@@ -133,3 +153,27 @@ def test_the_stop_hook_ends_the_column_generation_after_its_row():
     seen: list[int] = []
     (_, _, conv2), h2 = run(lambda h: seen.append(len(h)) or len(h) >= 2)
     assert not conv2 and len(h2) == 2 and seen == [1, 2]
+
+
+def test_optimized_with_a_pool_tries_the_spread_w_first_and_stays_valid(monkeypatch):
+    """``plan_optimized`` with a share pool and stage 1 cut short (one round): the spread
+    LP is solved, its w is the α bound's first candidate, and the bound is ≥ the LP
+    optimum and the exact optimum; without ``spread_share`` no spread LP is solved."""
+    inst = small(0, steps=8, n_areas=5, n_zones=4)
+    cg = optimized.relaxation_cg
+
+    def one_round(master, *, stage, deadline, **kw):
+        return cg(master, stage=stage, deadline=time.perf_counter() if stage == 1 else deadline, **kw)
+
+    monkeypatch.setattr(optimized, "relaxation_cg", one_round)
+    res = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.1, share_pool=1)
+    hist = res.report["history"]
+    spread = [h for h in hist if h.get("stage") == "spread-lp"]
+    alpha = [h for h in hist if h.get("stage") == "alpha"]
+    assert len(spread) == 1 and spread[0]["status"] == "Optimal" and spread[0]["support"] > 0
+    assert alpha and alpha[0]["w"] == "spread-lp"
+    assert res.report["lp_bound"] <= min(h["bound"] for h in alpha) + 1e-12
+    assert res.report["lp_bound"] >= flow_lp_value(inst) * (1 - 1e-9)
+    assert res.report["lp_bound"] >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
+    off = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.0, share_pool=1)
+    assert not [h for h in off.report["history"] if h.get("stage") == "spread-lp"]

@@ -306,7 +306,7 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     t = st.mark("lp_stage1", t)
     if alpha_share > 0 and not converged:
         # the time stage 1 did not use (it stalled) goes to the spread LP
-        first = _spread_bound(master, st, min(max(extra * st.budget, deadline - t), st.left()))
+        first = _spread_bound(master, st, min(max(extra * st.budget, deadline - t), st.left())) if extra > 0 else []
         master.use_solver("simplex")
         bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left()), first))
         t = time.perf_counter()
