@@ -713,7 +713,7 @@ def plan_optimized(
     alloc_share: float = 0.2,
     search_share: float = 0.15,
     alpha_share: float = 0.05,
-    spread_share: float = 0.2,
+    spread_share: float = 0.25,
     share_pool: SharePoolArg = "auto",
     threads: int | None = None,
     verbose: bool = False,
@@ -725,9 +725,9 @@ def plan_optimized(
     budget, taken from stage 1's, for the best α at stage 1's w when stage 1 has not
     converged (:func:`_alpha_bound`; 0: none).  ``spread_share``: with a share pool, that
     share of the budget, also taken from stage 1's, for one solve of stage 1's paths with
-    every share open, whose spread pair duals are the α bound's first w
-    (:func:`_spread_bound`; measured on the default city: U* 0.36 where stage 1's own w
-    gave 0.74).  ``share_pool`` (default ``"auto"``: a pool
+    more shares open (:data:`~pipeline.planning.spread_duals.SPREAD_ZONES`), whose spread
+    pair duals are the α bound's first w (:func:`_spread_bound`; measured on the default
+    city's columns: U* 0.36-0.39 where stage 1's own w gave 0.74).  ``share_pool`` (default ``"auto"``: a pool
     above 60k share columns; None: every share open): the column generation's master
     passes HiGHS only a pool of share columns and prices the rest
     (:class:`~pipeline.planning.master_lp.MasterLP`); the integer phase opens every share

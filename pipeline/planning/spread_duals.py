@@ -35,8 +35,9 @@ from pipeline.planning.share_pool import open_covered
 #: those the master's paths cover at k; None: every share.  Measured on the default city
 #: (a 600 s run's 347 columns, docs/benchmarks.md "A spread w (session 7, branch
 #: ``bound3``)"): every share 165 s (load 3), U* 0.3632; 8 zones 102 s (load 6), U* ≤ 0.386;
-#: 3 zones 34 s, U* ≤ 0.680 (the pooled master's own w: ≤ 0.681)
-SPREAD_ZONES: int | None = None
+#: 3 zones 34 s, U* ≤ 0.680 (the pooled master's own w: ≤ 0.681); in a 600 s run (load
+#: 5-6) every share did not solve in 122 s
+SPREAD_ZONES: int | None = 8
 
 
 @dataclass
