@@ -713,7 +713,7 @@ def plan_optimized(
     alloc_share: float = 0.2,
     search_share: float = 0.15,
     alpha_share: float = 0.05,
-    spread_share: float = 0.25,
+    spread_share: float = 0.15,
     share_pool: SharePoolArg = "auto",
     threads: int | None = None,
     verbose: bool = False,
