@@ -25,15 +25,28 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
-def _setup(instance_dir: str, share_pool="auto"):
-    from bench_planner import load_case, one_thread_highs
+def _load(case: str, instance_dir: str):
+    """``city`` (from ``instance_dir``) or ``waves:<seed>`` / ``waves60:<seed>``
+    (:func:`~pipeline.planning.random_instance.evacuation_waves`)."""
+    from bench_planner import load_case
+
+    from pipeline.planning.random_instance import evacuation_waves
+
+    if case.startswith("waves"):
+        kind, seed = case.split(":")
+        return evacuation_waves(seed=int(seed), first_step=60 if kind == "waves60" else 0)
+    return load_case(case, instance_dir=instance_dir, size="full")
+
+
+def _setup(instance_dir: str, share_pool="auto", case: str = "city"):
+    from bench_planner import one_thread_highs
 
     from pipeline.planning.network import build_network
     from pipeline.planning.relaxation import build_master, cut_horizon
     from pipeline.planning.start import start_sites
 
     one_thread_highs()
-    inst = load_case("city", instance_dir=instance_dir, size="full")
+    inst = _load(case, instance_dir)
     cut, _ = cut_horizon(inst)
     net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
     master, first = build_master(cut, net, "path", share_pool=share_pool)
@@ -45,7 +58,7 @@ def save(args) -> None:
     from pipeline.planning.optimized import _column_generation, _State
 
     t0 = time.perf_counter()
-    _, _, _, master, _ = _setup(args.instance)
+    _, _, _, master, _ = _setup(args.instance, case=args.case)
     st = _State(t0=t0, budget=args.seconds)
     master.use_solver("auto")
     r, bound, conv = _column_generation(master, st, stage=1, deadline=t0 + args.seconds, rc_tol=1e-9,
@@ -66,13 +79,16 @@ def main() -> None:
     sub = ap.add_subparsers(dest="cmd", required=True)
     s = sub.add_parser("save")
     s.add_argument("--instance", default="/work/main/out/default")
+    s.add_argument("--case", default="city")
     s.add_argument("--seconds", type=float, default=250.0)
     s.add_argument("--out", default="/tmp/primal2/city.npz")
     m = sub.add_parser("measure")
     m.add_argument("--instance", default="/work/main/out/default")
+    m.add_argument("--case", default="city")
     m.add_argument("--state", default="/tmp/primal2/city.npz")
     m.add_argument("--methods", default="paper")
     m.add_argument("--seconds", type=float, default=120.0)
+    m.add_argument("--save-arcs", default="", help="a folder: each method's arcs as METHOD.npy")
     args = ap.parse_args()
     if args.cmd == "save":
         save(args)
@@ -83,7 +99,7 @@ def main() -> None:
 def _rebuild(args):
     t0 = time.perf_counter()
     z = np.load(args.state)
-    inst, cut, net, master, first_paths = _setup(args.instance)
+    inst, cut, net, master, first_paths = _setup(args.instance, case=args.case)
     master.add_paths([(int(s), np.asarray(a)) for s, a in zip(z["path_site"], z["path_arcs"], strict=True)])
     if len(z["pool_open"]):
         master.add_shares(np.flatnonzero(z["pool_open"]))
@@ -114,9 +130,16 @@ def measure(args) -> None:
         elif method == "top":
             arcs = primal.arcs_from_counts(master, primal.largest_remainder(master, lam))
         elif method.startswith("dive"):
-            parts = method.split("-")[1:]  # dive[-site][-ipm][-probeN][-priceN]
-            kw = {"per_site": "site" in parts, "solver": "auto" if "ipm" in parts else "simplex"}
+            parts = method.split("-")[1:]  # dive[-site][-ipm|-warm][-batchN][-probeN][-priceN]
+            kw = {"per_site": "site" in parts,
+                  "solver": "auto" if "ipm" in parts else "warm" if "warm" in parts else "simplex"}
             for p in parts:
+                if p.startswith("lps"):
+                    kw["max_lps"] = int(p[3:])
+                if p.startswith("tol"):
+                    kw["ipm_tol"] = float("1e-" + p[3:])
+                if p.startswith("batch"):
+                    kw["batch"] = int(p[5:])
                 if p.startswith("probe"):
                     kw["probe"] = int(p[5:])
                 if p.startswith("price"):
@@ -135,6 +158,8 @@ def measure(args) -> None:
         else:
             raise SystemExit(f"unknown method {method}")
         seconds = time.perf_counter() - t
+        if args.save_arcs and arcs is not None:
+            np.save(os.path.join(args.save_arcs, f"{method}.npy"), arcs)
         sc = scorer.score(arcs, time_limit_s=300.0) if arcs is not None else None
         out = {"method": method, "seconds": round(seconds, 1), "value": None if sc is None else sc.t,
                "zeros": None if sc is None else sc.zeros, "ratio_to_lp": None if sc is None else sc.t / lp_value,

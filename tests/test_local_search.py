@@ -239,3 +239,23 @@ def test_leximin_secondary_breaks_a_tie_only_where_the_leximin_vector_is_higher(
                 diff = np.abs(vx - vy) > 1e-6 * np.maximum(np.maximum(np.abs(vx), np.abs(vy)), 1e-12)
                 assert diff.any() and vx[int(np.argmax(diff))] > vy[int(np.argmax(diff))]
     assert decided > 0  # the instance has ties the leximin levels tell apart
+
+
+def test_the_scorer_solves_eq10_by_the_interior_point_from_many_servable_pairs(monkeypatch):
+    # the same flights scored by dual simplex (few pairs) and, with the threshold at one
+    # pair, by the interior point: the same eq. (10) (measured 3x-16x faster at 4.7k-20k pairs)
+    import pipeline.planning.local_search as ls
+
+    inst = small(3)
+    cut, _ = cut_horizon(inst)
+    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
+    arcs = np.asarray([a for _, a in _initial_paths(cut, net, PathMaster(cut, net))])
+    simplex = PlanScorer(cut, net, secondary="none")
+    lp = ls.build_allocation_lp(cut, np.minimum(1.0, cover_of(net, arcs).astype(float)))
+    assert simplex._solver(lp)[0] == "simplex"
+    t_simplex = simplex.score(arcs).t
+    monkeypatch.setattr(ls, "SCORER_IPM_MIN_PAIRS", 1)
+    ipm = PlanScorer(cut, net, secondary="none")
+    assert ipm._solver(lp)[0] == "ipm"
+    assert t_simplex > 0
+    assert ipm.score(arcs).t == pytest.approx(t_simplex, rel=1e-6)

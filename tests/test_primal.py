@@ -93,3 +93,54 @@ def test_the_dive_restores_the_master():
     n = len(lo)
     assert np.array_equal(np.asarray(lp.col_lower_)[:n], lo) and np.array_equal(np.asarray(lp.col_cost_)[:n], cost)
     assert master.solve().objective == pytest.approx(r.objective, rel=1e-9)
+
+
+@pytest.mark.parametrize("case", ["small7", "mid1", "mid3"])
+def test_a_dive_of_one_lp_ends_by_the_largest_remainder_of_that_lp(case):
+    # max_lps=1 (optimized's cap when few master LPs fit): one LP (⌊λ⌋ and one path per
+    # site fixed), then the largest remainder of its λ above those bounds; a feasible plan
+    # with every site's UAVs, never above the exact optimum, here never below the paper
+    # rounding of the same LP
+    make, _ = CASES[case]
+    inst = make()
+    cut, net, master, r, first = _solved_master(inst)
+    scorer = PlanScorer(cut, net, secondary="none")
+    res = primal.dive(master, master.path_flows(r.x), per_site=True, max_lps=1, time_limit_s=30)
+    assert res.info["dives"] == 1 and res.arcs is not None
+    assert np.bincount(primal.site_of_paths(master), weights=res.counts).tolist() == master.site_uavs.tolist()
+    value = scorer.score(res.arcs).t
+    exact = plan_exact(inst, time_limit_s=60)
+    tol = 1e-6 * max(1.0, exact.objective)
+    assert value <= exact.objective + tol
+    assert value >= scorer.score(_fallback_plan(master, r, first)[0]).t - tol
+    plan = tail_plan(inst, plan_from_arcs(net, res.arcs))
+    alloc = final_allocation(inst, plan, None, time_limit_s=30)
+    assert contract_violations(inst, plan, alloc.allocation) == []
+    assert alloc.objective == pytest.approx(value, rel=1e-6, abs=1e-9)
+
+
+def test_a_per_site_batch_fixes_that_many_uavs_of_each_site_per_lp():
+    # site 0 has 3 UAVs (paths 0-2), site 1 has 1 (paths 3-4); nothing fixed yet
+    m = SimpleNamespace(path_site=[0, 0, 0, 1, 1], site_uavs=np.array([3, 1]))
+    lam = np.array([1.6, 0.9, 0.5, 0.3, 0.7])
+    # ⌊λ⌋: path 0 once; batch 2: site 0 gets path 1 (0.9) then path 0 again (0.6 > 0.5),
+    # site 1 (room 1) only its largest, path 4
+    (opt,) = primal._next_fixes(m, lam, np.zeros(5, dtype=np.int64), True, batch=2)
+    assert opt.tolist() == [2, 1, 0, 0, 1]
+    (one,) = primal._next_fixes(m, lam, np.zeros(5, dtype=np.int64), True)
+    assert one.tolist() == [1, 1, 0, 0, 1]
+
+
+def test_optimized_caps_the_large_dive_at_the_master_lps_that_fit():
+    from pipeline.planning.master_lp import MASTER_IPM_MIN_SHARES
+    from pipeline.planning.optimized import DIVE_LP_MARGIN, _dive_lps, _lp_dive, _State
+
+    st = _State(t0=time.perf_counter(), budget=600.0)
+    st.history = [{"stage": 1, "master_seconds": 50.0}, {"stage": 1, "master_seconds": 100.0}, {"stage": "alpha"}]
+    # stage 1's last master LP took 100 s: a dive LP is taken as DIVE_LP_MARGIN x that
+    assert _dive_lps(st, 300.0) == int(300.0 // (DIVE_LP_MARGIN * 100.0)) == 2
+    assert _dive_lps(_State(t0=0.0, budget=1.0), 5.0) == 1  # no stage-1 LP measured: one
+    # not one fits (the 600 s waves run: 145 s of dive cut in its first ~70 s LP): no dive
+    big = SimpleNamespace(model=SimpleNamespace(s_a=np.zeros(MASTER_IPM_MIN_SHARES + 1)))
+    assert _lp_dive(big, st, np.zeros(3), 120.0) is None  # type: ignore[arg-type]
+    assert st.history[-1]["skipped"] == "no master LP fits"

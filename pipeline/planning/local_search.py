@@ -59,6 +59,12 @@ SECONDARY = ("none", "worst-share", "throughput", "leximin")
 #: ``leximin`` secondary: the leximin levels of each plan computed to compare ties (the
 #: first is eq. (10) itself, so 2 tell tied plans apart; more cost a warm LP each)
 LEX_LEVELS = 3
+#: the scorer's eq. (10) LP by the interior point (no crossover) from this many servable
+#: pairs (its max-min rows) on, whatever the shares: the max-min LP is highly degenerate.
+#: Measured (one thread, load 4-5, session 7): the default city's repaired largest-remainder
+#: flights (47,806 shares, 4,673 pairs) 15.5 s by ipm vs 49.2 s by dual simplex, same t to
+#: 1e-6; waves:0's repaired paper rounding (39,348 shares, 19,871 pairs) 18.3 s vs > 298 s
+SCORER_IPM_MIN_PAIRS = 2_000
 
 
 # ---------------------------------------------------------------------------------------
@@ -155,8 +161,8 @@ def lex_prefix(levels: list[dict]) -> np.ndarray:
 class PlanScorer:
     """Scores flights of one (cut) instance and network (module docstring).  The LPs are
     built per plan (their share columns are the plan's covered (k,z)); dual simplex up to
-    :data:`~pipeline.planning.allocation.SIMPLEX_MAX_SHARES` shares, IPM above (as the
-    allocation stage)."""
+    :data:`~pipeline.planning.allocation.SIMPLEX_MAX_SHARES` shares and below
+    :data:`SCORER_IPM_MIN_PAIRS` servable pairs, IPM otherwise."""
 
     def __init__(self, inst: Instance, net: FlightNetwork, *, secondary: str = "worst-share",
                  threads: int | None = None, warm: bool = False) -> None:
@@ -176,7 +182,7 @@ class PlanScorer:
         return int(structural_zeros(self.inst, cover_of(self.net, arcs)).sum())
 
     def _solver(self, lp) -> tuple[str, dict]:
-        if len(lp.s_a) <= SIMPLEX_MAX_SHARES:
+        if len(lp.s_a) <= SIMPLEX_MAX_SHARES and len(lp.pair_a) < SCORER_IPM_MIN_PAIRS:
             return "simplex", {}
         return "ipm", {"run_crossover": False}
 

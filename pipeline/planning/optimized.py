@@ -104,6 +104,10 @@ DIVE_LARGE = {"per_site": True, "solver": "auto"}
 #: default city the dive's plan scored 0.2876 where the paper rounding's 0.2509 (same
 #: LP), and the local search tries one or two moves of 10-50 s
 DIVE_KEEP = 0.5
+#: :func:`_dive_lps`: a dive LP is taken to cost this many times stage 1's last master LP
+#: (the dive's LPs have bounds on λ and more open shares; measured on the default city:
+#: 57 and 61 s against stage 1's 40-45 s)
+DIVE_LP_MARGIN = 1.3
 
 
 @dataclass
@@ -387,14 +391,30 @@ def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int
 # ---------------------------------------------------------------------------------------
 # the strategy
 # ---------------------------------------------------------------------------------------
-def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) -> primal.DiveResult:
+def _dive_lps(st: _State, limit_s: float) -> int:
+    """How many interior-point master LPs fit in ``limit_s``: each is taken to cost
+    :data:`DIVE_LP_MARGIN` x stage 1's last master solve (measured this run)."""
+    secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "master_seconds" in h]
+    return int(limit_s // (DIVE_LP_MARGIN * secs[-1])) if secs and secs[-1] > 0 else 1
+
+
+def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) -> primal.DiveResult | None:
     """The LP dive of :func:`~pipeline.planning.primal.dive` from the LP's λ within
     ``limit_s``: below :data:`~pipeline.planning.master_lp.MASTER_IPM_MIN_SHARES` shares
     by simplex with probing and pricing (:data:`DIVE_SMALL`), above by the interior point
-    one path per site a dive (:data:`DIVE_LARGE`)."""
+    one path per site a dive (:data:`DIVE_LARGE`), at most the LPs that fit
+    (:func:`_dive_lps`; the dive ends by the largest remainder of its last λ), none (None)
+    when not one fits: a dive cut in its first LP gives no plan (waves:0, 600 s: 145 s
+    spent that way, the local search's time)."""
     t = time.perf_counter()
     large = len(master.model.s_a) > MASTER_IPM_MIN_SHARES
-    dv = primal.dive(master, lam, time_limit_s=limit_s, **(DIVE_LARGE if large else DIVE_SMALL))  # type: ignore[arg-type]
+    kw: dict[str, Any] = dict(DIVE_LARGE if large else DIVE_SMALL)
+    if large:
+        kw["max_lps"] = _dive_lps(st, limit_s)
+        if kw["max_lps"] < 1:
+            st.history.append({"stage": "lp-dive", "skipped": "no master LP fits", "limit_s": limit_s})
+            return None
+    dv = primal.dive(master, lam, time_limit_s=limit_s, **kw)
     st.mark("lp_dive", t)
     st.history.append({"stage": "lp-dive", "t": dv.lp_value, "complete": dv.complete, "lps": dv.info["dives"],
                        "paths_added": dv.info["paths_added"], "seconds": dv.info["dive_seconds"]})
@@ -439,8 +459,9 @@ def _integer_plan(
     dive_s = min(st.left() - DIVE_KEEP * keep_s - 2.0, milp_s)  # the dive may take from the local search's time
     if run_milp and lam is not None and dive_s > 5.0:
         dv = _lp_dive(master, st, lam, dive_s)
-        milp_s -= dv.info["dive_seconds"]
-        if dv.arcs is not None and np.isfinite(dv.lp_value):  # no LP solved: no better than the rounding
+        milp_s -= 0.0 if dv is None else dv.info["dive_seconds"]
+        # no LP solved: no better than the rounding
+        if dv is not None and dv.arcs is not None and np.isfinite(dv.lp_value):
             best, how = dv.arcs, f"LP dive ({dv.info['dives']} LPs{'' if dv.complete else ', cut: largest remainder'})"
             best_t = dv.lp_value if dv.complete else 0.0  # cut: its eq. (10) is the scorer's to tell
             start = dv.counts

@@ -97,7 +97,7 @@ class DiveResult:
 
 
 def _next_fixes(master: PathMaster, lam: np.ndarray, fixed: np.ndarray, per_site: bool,
-                probe: int = 1) -> list[np.ndarray]:
+                probe: int = 1, batch: int = 1) -> list[np.ndarray]:
     """The bounds to try after one dive: ⌊λ⌋ everywhere, then +1 on the path of largest
     fractional part (per site with room when ``per_site``; else one option per path among
     the ``probe`` largest fractional parts).  Returns the options (new lower bounds)."""
@@ -109,7 +109,10 @@ def _next_fixes(master: PathMaster, lam: np.ndarray, fixed: np.ndarray, per_site
     if per_site:
         for i in np.flatnonzero(room > 0):
             mine = np.flatnonzero(site == i)
-            new[mine[int(np.argmax(frac[mine]))]] += 1
+            for _ in range(min(int(batch), int(room[i]))):  # ``batch`` UAVs of the site, largest fractions first
+                j = mine[int(np.argmax(frac[mine]))]
+                new[j] += 1
+                frac[j] = lam[j] - new[j]  # its next UAV competes by λ − count
         return [new]
     order = np.lexsort((np.arange(len(frac)), -frac))
     cand = [int(j) for j in order[:max(probe, 1)] if frac[j] > INT_TOL] or [int(order[0])]
@@ -157,14 +160,21 @@ def _solve_fixed(master: PathMaster, fixed: np.ndarray, deadline: float, *, pric
 
 def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_limit_s: float = 120.0,
          price_rounds: int = 0, price_shares: bool = True, probe: int = 1,
-         solver: str = "simplex") -> DiveResult:
+         solver: str = "simplex", batch: int = 1, max_lps: int | None = None,
+         ipm_tol: float | None = None) -> DiveResult:
     """LP-guided diving from the master LP's λ (module docstring) within ``time_limit_s``;
     ``price_rounds`` > 0: after each bound change, that many rounds of pricing new paths
     for the UAVs not yet fixed (dive-and-price); ``probe`` > 1: each bound change tries
     the ``probe`` paths of largest fractional part and keeps the best LP.  ``solver``:
     the master LP's algorithm in the dive (:meth:`~pipeline.planning.master_lp.MasterLP.use_solver`;
     "auto" = the interior point at full size: measured on the default city, a simplex
-    solve of the pooled master from no basis did not end in 200 s).  On time out, :func:`largest_remainder`
+    solve of the pooled master from no basis did not end in 200 s; "warm": the first LP by
+    the interior point with crossover, the next ones by dual simplex from its basis:
+    measured on waves:0, the second LP did not end in 78 s, where the interior point's take
+    ~70 s).  ``batch``: with ``per_site``, that many UAVs of each site fixed per LP
+    (largest fractions first).  ``max_lps``: at most that many LPs, then the largest
+    remainder of the last λ (as on time out).  ``ipm_tol``: the interior point's
+    optimality tolerance during the dive.  On time out, :func:`largest_remainder`
     of the last λ above the bounds so far.  The master's bounds, costs and solver are
     restored (the paths added stay columns)."""
     t0 = time.perf_counter()
@@ -174,7 +184,7 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
     lp = h.getLp()
     cost_saved = np.asarray(lp.col_cost_, dtype=float)[:n].copy()
     t_lo = float(np.asarray(lp.col_lower_, dtype=float)[model.t_col])
-    solver = master.solver
+    saved_solver = master.solver
     c1 = np.zeros(n)
     c1[model.t_col] = 1.0
     n_r = np.asarray(master.site_uavs, dtype=np.int64)
@@ -183,16 +193,24 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
     log: list[dict[str, Any]] = []
     value = float("nan")
     complete = False
+    tol_saved = float(highs._option(h, "ipm_optimality_tolerance"))
     try:
+        if ipm_tol is not None:
+            h.setOptionValue("ipm_optimality_tolerance", float(ipm_tol))
         h.changeColsCost(n, np.arange(n, dtype=np.int32), c1)
         h.changeColBounds(model.t_col, 0.0, highs._INF)
-        master.use_solver(solver)
-        while time.perf_counter() < deadline:
+        warm = solver == "warm"
+        if warm:  # the first LP by the interior point with crossover: a basis for the dual simplex after
+            master.use_solver("ipm")
+            h.setOptionValue("run_crossover", "on")
+        else:
+            master.use_solver(solver)
+        while time.perf_counter() < deadline and (max_lps is None or len(log) < max_lps):
             fixed = np.r_[fixed, np.zeros(len(master.path_cols) - len(fixed), dtype=np.int64)]
             lam = np.r_[lam, np.zeros(len(fixed) - len(lam))]
             if (np.bincount(site_of_paths(master), weights=fixed, minlength=len(n_r)) >= n_r).all():
                 break
-            options = _next_fixes(master, lam, fixed, per_site, probe)
+            options = _next_fixes(master, lam, fixed, per_site, probe, batch)
             if len(options) > 1:  # probing: keep the option of the best LP value (no pricing)
                 vals = [_solve_fixed(master, o, deadline, price_rounds=0, price_shares=False, log=log)[0]
                         for o in options]
@@ -200,6 +218,8 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
                 options = [options[best]]
             r, fixed = _solve_fixed(master, options[0], deadline, price_rounds=price_rounds,
                                     price_shares=price_shares, log=log)
+            if warm and master.solver != "simplex":  # later bound changes: dual simplex from this basis
+                master.use_solver("simplex")
             if r.x is None or not r.optimal:
                 break
             value = float(r.objective)
@@ -213,7 +233,8 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
         h.changeColsBounds(len(cols), cols, np.zeros(len(cols)), np.full(len(cols), highs._INF))
         h.changeColBounds(model.t_col, t_lo, highs._INF)
         h.changeColsCost(n, np.arange(n, dtype=np.int32), cost_saved)
-        master.use_solver(solver)
+        master.use_solver(saved_solver)
+        h.setOptionValue("ipm_optimality_tolerance", tol_saved)
     return DiveResult(counts=counts, arcs=arcs_from_counts(master, counts), lp_value=value, complete=complete,
                       info={"dives": len(log), "dive_log": log, "dive_seconds": time.perf_counter() - t0,
                             "paths_added": int(sum(row["paths_added"] for row in log))})
