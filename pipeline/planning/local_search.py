@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -92,6 +93,23 @@ def structural_zeros(inst: Instance, covered: np.ndarray) -> np.ndarray:
     and a covered zone z has T(a,z) > 0: μ̄(a,k) = 0 for every allocation (eqs. 8-9)."""
     served = ((inst.T_mbps > 0).astype(float) @ (covered > 0).T.astype(float) > 0) & (inst.N > 0)  # (A, K)
     return inst.servable() & ~_window_any(served, inst.window_steps)
+
+
+def window_cover_steps(inst: Instance, covered: np.ndarray) -> np.ndarray:
+    """int (A, K): the steps h of pair (a,k)'s window with N(a,h) > 0 and some covered zone
+    z with T(a,z) > 0 (0 on a servable pair: a structural zero)."""
+    served = ((inst.T_mbps > 0).astype(float) @ (covered > 0).T.astype(float) > 0) & (inst.N > 0)
+    c = np.cumsum(served.astype(np.int64), axis=1)
+    sh = np.zeros_like(c)
+    H = inst.window_steps
+    sh[:, H:] = c[:, :-H]
+    return c - sh
+
+
+def thin_pairs(inst: Instance, covered: np.ndarray, m: int) -> np.ndarray:
+    """bool (A, K): servable pairs served on fewer than ``m`` steps of their window
+    (:func:`window_cover_steps`; m = 1: the structural zeros)."""
+    return inst.servable() & (window_cover_steps(inst, covered) < m)
 
 
 # ---------------------------------------------------------------------------------------
@@ -349,31 +367,61 @@ def zero_pair_value(inst: Instance, net: FlightNetwork, zero: np.ndarray) -> np.
     return (recv.T @ Tpos) * cov
 
 
-def repair_cover(inst: Instance, net: FlightNetwork, arcs: np.ndarray, *, deadline: float,
-                 max_passes: int = 5) -> tuple[np.ndarray, dict]:
-    """Covering repair (module docstring).  Returns (arcs, report: zeros before/after,
-    moves)."""
-    arcs = arcs.copy()
-    zero = structural_zeros(inst, cover_of(net, arcs))
-    before, moves = int(zero.sum()), 0
+def _thin_counts(inst: Instance, net: FlightNetwork, arcs: np.ndarray, m: int) -> list[int]:
+    """(pairs served on < 1 step of their window, ..., on < m steps): compared in this
+    order (lexicographically), fewer first."""
+    steps = window_cover_steps(inst, cover_of(net, arcs))[inst.servable()]
+    return [int((steps < j).sum()) for j in range(1, m + 1)]
+
+
+def _repair_level(inst: Instance, net: FlightNetwork, arcs: np.ndarray, m: int, deadline: float,
+                  max_passes: int) -> tuple[np.ndarray, int]:
+    """One level of the repair: re-route one UAV at a time for the pairs served on fewer
+    than ``m`` steps (given the others); a move is kept when :func:`_thin_counts` falls
+    (lexicographically: a level's gain never costs a lower level).  Returns (arcs, moves)."""
+    moves = 0
+    counts = _thin_counts(inst, net, arcs, m)
     for _ in range(max_passes):
         changed = False
         for d in range(arcs.shape[0]):
-            if not zero.any() or time.perf_counter() >= deadline:
+            if not counts[-1] or time.perf_counter() >= deadline:
                 break
-            # the pairs left at zero without UAV d: d's current service counts too
-            zero_wo = structural_zeros(inst, cover_of(net, np.delete(arcs, d, axis=0)))
-            path = reroute(net, arcs, d, zero_pair_value(inst, net, zero_wo))
+            # the pairs left thin without UAV d: d's current service counts too
+            thin_wo = thin_pairs(inst, cover_of(net, np.delete(arcs, d, axis=0)), m)
+            path = reroute(net, arcs, d, zero_pair_value(inst, net, thin_wo))
             if np.array_equal(path, arcs[d]):
                 continue
             trial = arcs.copy()
             trial[d] = path
-            z_new = structural_zeros(inst, cover_of(net, trial))
-            if z_new.sum() < zero.sum():
-                arcs, zero, moves, changed = trial, z_new, moves + 1, True
-        if not changed or not zero.any():
+            c_new = _thin_counts(inst, net, trial, m)
+            if c_new < counts:
+                arcs, counts, moves, changed = trial, c_new, moves + 1, True
+        if not changed or not counts[-1]:
             break
-    return arcs, {"zeros_before": before, "zeros_after": int(zero.sum()), "moves": moves}
+    return arcs, moves
+
+
+def repair_cover(inst: Instance, net: FlightNetwork, arcs: np.ndarray, *, deadline: float,
+                 max_passes: int = 5, thin_steps: int = 1) -> tuple[np.ndarray, dict]:
+    """Covering repair (module docstring); ``thin_steps`` > 1: then, level by level
+    m = 2..``thin_steps``, the same repair for the pairs served on fewer than m steps of
+    their window (:func:`thin_pairs`; μ̄ is a window average: a pair served on one step
+    of 30 is at ~1/30 of its rate; measured on waves:0, the repaired roundings' minimum
+    pair had 1 such step, as had 232 servable pairs).  No LP.  Returns (arcs, report:
+    zeros before/after, moves, thin pairs per level after)."""
+    arcs = arcs.copy()
+    before = int(structural_zeros(inst, cover_of(net, arcs)).sum())
+    moves = 0
+    for m in range(1, max(int(thin_steps), 1) + 1):
+        if time.perf_counter() >= deadline:
+            break
+        arcs, k = _repair_level(inst, net, arcs, m, deadline, max_passes)
+        moves += k
+    after = int(structural_zeros(inst, cover_of(net, arcs)).sum())
+    rep: dict[str, Any] = {"zeros_before": before, "zeros_after": after, "moves": moves}
+    if thin_steps > 1:
+        rep["thin_after"] = _thin_counts(inst, net, arcs, int(thin_steps))
+    return arcs, rep
 
 
 # ---------------------------------------------------------------------------------------
@@ -495,4 +543,5 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
     return best_arcs, rep
 
 
-__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "structural_zeros"]
+__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "structural_zeros",
+           "thin_pairs", "window_cover_steps"]

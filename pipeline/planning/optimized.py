@@ -97,9 +97,11 @@ FLOOR_MIN_S = 10.0
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
 LP_SAME = 1e-5
 #: the LP dive (:func:`~pipeline.planning.primal.dive`) on a master below / above
-#: MASTER_IPM_MIN_SHARES shares (measured: docs/benchmarks.md "Integer plans near the LP")
+#: MASTER_IPM_MIN_SHARES shares (measured: docs/benchmarks.md "Integer plans near the LP";
+#: above, at most 2 LPs, session 7 on the saved city master at load 4.4-5: 2 LPs 42 s for
+#: 0.2910, 1 LP 18 s for 0.2510, session 6's 3 LPs 129 s for 0.2876; paper rounding 0.2509)
 DIVE_SMALL = {"probe": 3, "price_rounds": 2, "solver": "simplex"}
-DIVE_LARGE = {"per_site": True, "solver": "auto"}
+DIVE_LARGE = {"per_site": True, "solver": "auto", "max_lps": 2}
 #: the share of ``keep_s`` (the local search's time) the LP dive leaves untouched: on the
 #: default city the dive's plan scored 0.2876 where the paper rounding's 0.2509 (same
 #: LP), and the local search tries one or two moves of 10-50 s
@@ -410,7 +412,7 @@ def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) ->
     large = len(master.model.s_a) > MASTER_IPM_MIN_SHARES
     kw: dict[str, Any] = dict(DIVE_LARGE if large else DIVE_SMALL)
     if large:
-        kw["max_lps"] = _dive_lps(st, limit_s)
+        kw["max_lps"] = min(int(kw["max_lps"]), _dive_lps(st, limit_s))
         if kw["max_lps"] < 1:
             st.history.append({"stage": "lp-dive", "skipped": "no master LP fits", "limit_s": limit_s})
             return None
@@ -603,6 +605,7 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
             if better(sc, best):
                 arcs, best, how = fixed, sc, how + f" + cover repair ({rep['zeros_before']} -> {rep['zeros_after']} "\
                     "unserved pairs)"
+        arcs, best, how = _thin_repair(scorer, arcs, best, how, st)
     t = time.perf_counter()
     deadline = st.t0 + st.budget - st.reserve
     if deadline - t > 2.0 * max(best.seconds, 0.5):
@@ -613,6 +616,32 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
             how += f" + local search ({srep.accepted} of {srep.tried} moves kept)"
     st.mark("local_search", t)
     return arcs, how, info
+
+
+#: :func:`_thin_repair`: the covering repair's levels (pairs served on < m steps of their
+#: window, m ≤ THIN_STEPS).  Measured on waves:0's saved master (one thread, load 3): the
+#: paper rounding, repaired to no unserved pair, 0.0530; with 3 levels 0.2902 (11.6 s of
+#: repair), 6 levels 0.2787, 10 levels 0.2583
+THIN_STEPS = 3
+
+
+def _thin_repair(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, st: _State
+                 ) -> tuple[np.ndarray, Score, str]:
+    """The covering repair's thin levels (:data:`THIN_STEPS`) after the zeros are gone:
+    a candidate scored by one LP, kept only when better (:func:`~pipeline.planning.local_search.better`)."""
+    if best.zeros > 0 or st.left() < 2.0 * max(best.seconds, 0.5):
+        return arcs, best, how
+    t = time.perf_counter()
+    fixed, rep = repair_cover(scorer.inst, scorer.net, arcs, deadline=t + max(5.0, 0.2 * st.left()),
+                              thin_steps=THIN_STEPS)
+    st.history.append({"stage": "thin-repair", **rep})
+    if rep["moves"]:
+        sc = scorer.score(fixed, time_limit_s=max(1.0, st.left()))
+        st.history[-1].update({"t": sc.t, "before_t": best.t})
+        if better(sc, best):
+            arcs, best, how = fixed, sc, how + f" + thin-cover repair ({rep['moves']} moves)"
+    st.mark("repair", t)
+    return arcs, best, how
 
 
 def _floor_candidate(scorer: PlanScorer, floor: StayFloor, st: _State) -> tuple[np.ndarray, str] | None:
