@@ -10,7 +10,7 @@ import time
 import leximin_check as lc
 import numpy as np
 import pytest
-from instances import checker_problems, reference_objective, small
+from instances import checker_problems, contract_violations, reference_objective, small
 
 from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.exact import plan_exact
@@ -26,6 +26,8 @@ from pipeline.planning.local_search import (
     repair_cover,
     reroute,
     structural_zeros,
+    thin_pairs,
+    window_cover_steps,
 )
 from pipeline.planning.network import FlightNetwork, build_network, plan_arcs
 from pipeline.planning.optimized import plan_optimized
@@ -259,3 +261,58 @@ def test_the_scorer_solves_eq10_by_the_interior_point_from_many_servable_pairs(m
     assert ipm._solver(lp)[0] == "ipm"
     assert t_simplex > 0
     assert ipm.score(arcs).t == pytest.approx(t_simplex, rel=1e-6)
+
+
+def test_window_cover_steps_counts_the_served_steps_of_each_window_in_plain_loops():
+    inst = evacuation_waves(**dict(WAVES_SMALL, seed=6))
+    cut, net, first = setup(inst)
+    got = window_cover_steps(cut, cover_of(net, first))
+    cov = cover_of(net, first) > 0
+    H = cut.window_steps
+    for a in range(cut.n_areas):
+        for k in range(cut.steps):
+            want = sum(1 for h in range(max(0, k - H + 1), k + 1)
+                       if cut.N[a, h] > 0 and any(cov[h, z] and cut.T_mbps[a, z] > 0 for z in range(cut.n_zones)))
+            assert got[a, k] == want
+    assert np.array_equal(thin_pairs(cut, cover_of(net, first), 1), structural_zeros(cut, cover_of(net, first)))
+
+
+# (seed, window H): eq. (10) after the covering repair, then with the thin levels m ≤ 3
+# (measured; the exact optimum bounds both)
+THIN_CASES = {(6, 3): (0.1294, 0.3857), (6, 4): (0.5567, 0.6784), (4, 3): (0.2198, 0.1903)}
+
+
+@pytest.mark.parametrize("case", list(THIN_CASES))
+def test_the_thin_cover_repair_and_optimized_keeping_the_better(case):
+    from pipeline.planning.optimized import THIN_STEPS, _State, _thin_repair
+
+    seed, H = case
+    plain_t, thin_t = THIN_CASES[case]
+    inst = evacuation_waves(**dict(WAVES_SMALL, seed=seed, window_steps=H))
+    cut, net, first = setup(inst)
+    plain, rep1 = repair_cover(cut, net, first, deadline=time.perf_counter() + 10)
+    thin, rep3 = repair_cover(cut, net, first, deadline=time.perf_counter() + 10, thin_steps=THIN_STEPS)
+    assert rep1["zeros_after"] == rep3["zeros_after"] == 0
+    # level by level: a move is kept only when the thin counts fall lexicographically
+    steps = window_cover_steps(cut, cover_of(net, plain))[cut.servable()]
+    assert rep3["thin_after"] <= [int((steps < j).sum()) for j in (1, 2, 3)]
+    assert eq10(inst, net, plain) == pytest.approx(plain_t, abs=1e-4)
+    assert eq10(inst, net, thin) == pytest.approx(thin_t, abs=1e-4)
+    # optimized scores the thin repair and keeps it only when better (seed 4: not)
+    scorer = PlanScorer(cut, net, secondary="none")
+    start = scorer.score(plain)
+    arcs, best, how = _thin_repair(scorer, plain, start, "x", _State(t0=time.perf_counter(), budget=60.0))
+    assert best.t == pytest.approx(max(plain_t, thin_t), abs=1e-4)
+    assert ("thin-cover repair" in how) == (thin_t > plain_t)
+    plan = tail_plan(inst, plan_from_arcs(net, arcs))
+    alloc = allocate_spectrum(inst, plan, lexicographic=False)
+    assert contract_violations(inst, plan, alloc.allocation) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(THIN_CASES))
+def test_the_thin_cover_repairs_values_are_within_the_exact_optimum(case):
+    seed, H = case
+    inst = evacuation_waves(**dict(WAVES_SMALL, seed=seed, window_steps=H))
+    exact = plan_exact(inst, time_limit_s=120)
+    assert max(THIN_CASES[case]) <= exact.objective + 1e-6
