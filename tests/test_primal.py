@@ -144,3 +144,17 @@ def test_optimized_caps_the_large_dive_at_the_master_lps_that_fit():
     big = SimpleNamespace(model=SimpleNamespace(s_a=np.zeros(MASTER_IPM_MIN_SHARES + 1)))
     assert _lp_dive(big, st, np.zeros(3), 120.0) is None  # type: ignore[arg-type]
     assert st.history[-1]["skipped"] == "no master LP fits"
+
+
+def test_optimized_skips_the_integer_phase_only_on_a_large_master_whose_rounding_leaves_pairs_unserved():
+    from pipeline.planning.local_search import Score
+    from pipeline.planning.master_lp import MASTER_IPM_MIN_SHARES
+    from pipeline.planning.optimized import _sparse_cover
+
+    big = SimpleNamespace(model=SimpleNamespace(s_a=np.zeros(MASTER_IPM_MIN_SHARES + 1)))
+    small_master = SimpleNamespace(model=SimpleNamespace(s_a=np.zeros(MASTER_IPM_MIN_SHARES)))
+    unserved, served = {1: Score(zeros=130, t=0.0)}, {1: Score(zeros=0, t=0.25)}
+    assert _sparse_cover(big, unserved)  # type: ignore[arg-type]
+    assert not _sparse_cover(big, served)  # type: ignore[arg-type]
+    assert not _sparse_cover(small_master, unserved)  # type: ignore[arg-type]
+    assert not _sparse_cover(big, {})  # type: ignore[arg-type]

@@ -685,12 +685,31 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     # the allocation's reserve already
     rounded, known = _rounding_first(scorer, master, r, first, st)
     st.known.update(known)
+    if _sparse_cover(master, known):  # the repairs and the local search get the integer phase's time
+        st.history.append({"stage": "integer-phase", "skipped": "the rounding leaves servable pairs unserved"})
+        return r, bound, converged, None, -1.0, "integer phase skipped (sparse cover)", rounded
     arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                       tie_break=tie_break if r is not None else "none",
                                       milp_share=milp_share, keep_s=search_share * st.budget, threads=threads,
                                       verbose=verbose,
                                       lam=master.path_flows(r.x) if r is not None and r.x is not None else None)
     return r, bound, converged, arcs, milp_t, how, rounded
+
+
+def _sparse_cover(master: PathMaster, known: dict[int, Score]) -> bool:
+    """True on a master above :data:`~pipeline.planning.master_lp.MASTER_IPM_MIN_SHARES`
+    shares whose LP's paper rounding leaves servable pairs without any covered zone in
+    their window (``known``: its score): there the LP dive and the restricted MILP are
+    skipped for the covering repairs and the local search.  Measured on waves:0 (600 s,
+    session 7): the dive's 139 s (2 LPs, cut) gave a plan with 21 unserved pairs, repaired
+    to 0.2288 with no time left for the local search; on the saved waves:0 master the
+    repaired paper rounding, largest remainder and 1-LP dive all scored 0.0530 (one pair at
+    the minimum, served on 1 step of its window), the thin repair took the paper rounding
+    to 0.2902 and 88 s of local search to 0.3421.  On the default city the rounding
+    serves every pair and the dive is kept (0.2910 vs 0.2509)."""
+    if len(master.model.s_a) <= MASTER_IPM_MIN_SHARES:
+        return False
+    return any(sc.zeros > 0 for sc in known.values())
 
 
 def _keep_floor(instance: Instance, plan: Plan, alloc: Any, floor: StayFloor, how: str, objective: Any
