@@ -98,13 +98,19 @@ FLOOR_MIN_S = 10.0
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
 LP_SAME = 1e-5
 #: the LP dive (:func:`~pipeline.planning.primal.dive`) on a master below / above
-#: MASTER_IPM_MIN_SHARES shares (measured: docs/benchmarks.md "Integer plans near the LP")
+#: MASTER_IPM_MIN_SHARES shares (measured: docs/benchmarks.md "Integer plans near the LP";
+#: above, at most 2 LPs, session 7 on the saved city master at load 4.4-5: 2 LPs 42 s for
+#: 0.2910, 1 LP 18 s for 0.2510, session 6's 3 LPs 129 s for 0.2876; paper rounding 0.2509)
 DIVE_SMALL = {"probe": 3, "price_rounds": 2, "solver": "simplex"}
-DIVE_LARGE = {"per_site": True, "solver": "auto"}
+DIVE_LARGE = {"per_site": True, "solver": "auto", "max_lps": 2}
 #: the share of ``keep_s`` (the local search's time) the LP dive leaves untouched: on the
 #: default city the dive's plan scored 0.2876 where the paper rounding's 0.2509 (same
 #: LP), and the local search tries one or two moves of 10-50 s
 DIVE_KEEP = 0.5
+#: :func:`_dive_lps`: a dive LP is taken to cost this many times stage 1's last master LP
+#: (the dive's LPs have bounds on λ and more open shares; measured on the default city:
+#: 57 and 61 s against stage 1's 40-45 s)
+DIVE_LP_MARGIN = 1.3
 
 
 @dataclass
@@ -433,14 +439,30 @@ def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int
 # ---------------------------------------------------------------------------------------
 # the strategy
 # ---------------------------------------------------------------------------------------
-def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) -> primal.DiveResult:
+def _dive_lps(st: _State, limit_s: float) -> int:
+    """How many interior-point master LPs fit in ``limit_s``: each is taken to cost
+    :data:`DIVE_LP_MARGIN` x stage 1's last master solve (measured this run)."""
+    secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "master_seconds" in h]
+    return int(limit_s // (DIVE_LP_MARGIN * secs[-1])) if secs and secs[-1] > 0 else 1
+
+
+def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) -> primal.DiveResult | None:
     """The LP dive of :func:`~pipeline.planning.primal.dive` from the LP's λ within
     ``limit_s``: below :data:`~pipeline.planning.master_lp.MASTER_IPM_MIN_SHARES` shares
     by simplex with probing and pricing (:data:`DIVE_SMALL`), above by the interior point
-    one path per site a dive (:data:`DIVE_LARGE`)."""
+    one path per site a dive (:data:`DIVE_LARGE`), at most the LPs that fit
+    (:func:`_dive_lps`; the dive ends by the largest remainder of its last λ), none (None)
+    when not one fits: a dive cut in its first LP gives no plan (waves:0, 600 s: 145 s
+    spent that way, the local search's time)."""
     t = time.perf_counter()
     large = len(master.model.s_a) > MASTER_IPM_MIN_SHARES
-    dv = primal.dive(master, lam, time_limit_s=limit_s, **(DIVE_LARGE if large else DIVE_SMALL))  # type: ignore[arg-type]
+    kw: dict[str, Any] = dict(DIVE_LARGE if large else DIVE_SMALL)
+    if large:
+        kw["max_lps"] = min(int(kw["max_lps"]), _dive_lps(st, limit_s))
+        if kw["max_lps"] < 1:
+            st.history.append({"stage": "lp-dive", "skipped": "no master LP fits", "limit_s": limit_s})
+            return None
+    dv = primal.dive(master, lam, time_limit_s=limit_s, **kw)
     st.mark("lp_dive", t)
     st.history.append({"stage": "lp-dive", "t": dv.lp_value, "complete": dv.complete, "lps": dv.info["dives"],
                        "paths_added": dv.info["paths_added"], "seconds": dv.info["dive_seconds"]})
@@ -485,8 +507,9 @@ def _integer_plan(
     dive_s = min(st.left() - DIVE_KEEP * keep_s - 2.0, milp_s)  # the dive may take from the local search's time
     if run_milp and lam is not None and dive_s > 5.0:
         dv = _lp_dive(master, st, lam, dive_s)
-        milp_s -= dv.info["dive_seconds"]
-        if dv.arcs is not None and np.isfinite(dv.lp_value):  # no LP solved: no better than the rounding
+        milp_s -= 0.0 if dv is None else dv.info["dive_seconds"]
+        # no LP solved: no better than the rounding
+        if dv is not None and dv.arcs is not None and np.isfinite(dv.lp_value):
             best, how = dv.arcs, f"LP dive ({dv.info['dives']} LPs{'' if dv.complete else ', cut: largest remainder'})"
             best_t = dv.lp_value if dv.complete else 0.0  # cut: its eq. (10) is the scorer's to tell
             start = dv.counts
@@ -628,6 +651,7 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
             if better(sc, best):
                 arcs, best, how = fixed, sc, how + f" + cover repair ({rep['zeros_before']} -> {rep['zeros_after']} "\
                     "unserved pairs)"
+        arcs, best, how = _thin_repair(scorer, arcs, best, how, st)
     t = time.perf_counter()
     deadline = st.t0 + st.budget - st.reserve
     if deadline - t > 2.0 * max(best.seconds, 0.5):
@@ -638,6 +662,32 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
             how += f" + local search ({srep.accepted} of {srep.tried} moves kept)"
     st.mark("local_search", t)
     return arcs, how, info
+
+
+#: :func:`_thin_repair`: the covering repair's levels (pairs served on < m steps of their
+#: window, m ≤ THIN_STEPS).  Measured on waves:0's saved master (one thread, load 3): the
+#: paper rounding, repaired to no unserved pair, 0.0530; with 3 levels 0.2902 (11.6 s of
+#: repair), 6 levels 0.2787, 10 levels 0.2583
+THIN_STEPS = 3
+
+
+def _thin_repair(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, st: _State
+                 ) -> tuple[np.ndarray, Score, str]:
+    """The covering repair's thin levels (:data:`THIN_STEPS`) after the zeros are gone:
+    a candidate scored by one LP, kept only when better (:func:`~pipeline.planning.local_search.better`)."""
+    if best.zeros > 0 or st.left() < 2.0 * max(best.seconds, 0.5):
+        return arcs, best, how
+    t = time.perf_counter()
+    fixed, rep = repair_cover(scorer.inst, scorer.net, arcs, deadline=t + max(5.0, 0.2 * st.left()),
+                              thin_steps=THIN_STEPS)
+    st.history.append({"stage": "thin-repair", **rep})
+    if rep["moves"]:
+        sc = scorer.score(fixed, time_limit_s=max(1.0, st.left()))
+        st.history[-1].update({"t": sc.t, "before_t": best.t})
+        if better(sc, best):
+            arcs, best, how = fixed, sc, how + f" + thin-cover repair ({rep['moves']} moves)"
+    st.mark("repair", t)
+    return arcs, best, how
 
 
 def _floor_candidate(scorer: PlanScorer, floor: StayFloor, st: _State) -> tuple[np.ndarray, str] | None:
@@ -683,12 +733,31 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     # the allocation's reserve already
     rounded, known = _rounding_first(scorer, master, r, first, st)
     st.known.update(known)
+    if _sparse_cover(master, known):  # the repairs and the local search get the integer phase's time
+        st.history.append({"stage": "integer-phase", "skipped": "the rounding leaves servable pairs unserved"})
+        return r, bound, converged, None, -1.0, "integer phase skipped (sparse cover)", rounded
     arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                       tie_break=tie_break if r is not None else "none",
                                       milp_share=milp_share, keep_s=search_share * st.budget, threads=threads,
                                       verbose=verbose,
                                       lam=master.path_flows(r.x) if r is not None and r.x is not None else None)
     return r, bound, converged, arcs, milp_t, how, rounded
+
+
+def _sparse_cover(master: PathMaster, known: dict[int, Score]) -> bool:
+    """True on a master above :data:`~pipeline.planning.master_lp.MASTER_IPM_MIN_SHARES`
+    shares whose LP's paper rounding leaves servable pairs without any covered zone in
+    their window (``known``: its score): there the LP dive and the restricted MILP are
+    skipped for the covering repairs and the local search.  Measured on waves:0 (600 s,
+    session 7): the dive's 139 s (2 LPs, cut) gave a plan with 21 unserved pairs, repaired
+    to 0.2288 with no time left for the local search; on the saved waves:0 master the
+    repaired paper rounding, largest remainder and 1-LP dive all scored 0.0530 (one pair at
+    the minimum, served on 1 step of its window), the thin repair took the paper rounding
+    to 0.2902 and 88 s of local search to 0.3421.  On the default city the rounding
+    serves every pair and the dive is kept (0.2910 vs 0.2509)."""
+    if len(master.model.s_a) <= MASTER_IPM_MIN_SHARES:
+        return False
+    return any(sc.zeros > 0 for sc in known.values())
 
 
 def _keep_floor(instance: Instance, plan: Plan, alloc: Any, floor: StayFloor, how: str, objective: Any
