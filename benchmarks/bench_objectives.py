@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("build", type=Path)
     ap.add_argument("--flights", choices=["stay", "baseline", "optimized"], default="stay",
                     help="optimized: the published plan of the build's plans.parquet")
-    ap.add_argument("--leximin-method", choices=["warm", "interior"], default="warm")
+    ap.add_argument("--leximin-method", choices=["auto", "warm", "interior"], default="auto")
     ap.add_argument("--objectives", default="leximin,paper,alpha-fair")
     ap.add_argument("--alpha", type=float, default=1.0)
     ap.add_argument("--time-limit", type=float, default=300.0)

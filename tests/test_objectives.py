@@ -268,3 +268,27 @@ def test_final_allocation_without_objective_splits_equally_when_the_lp_runs_out_
     # every covered (k,z) hands out its whole capacity, equally, to the areas it can serve
     assert res.objective == pytest.approx(reference_objective(inst, res.allocation), rel=1e-9)
     assert res.objective > 0
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_auto_leximin_method_is_interior_from_the_pair_threshold_with_the_same_vector(monkeypatch, seed: int) -> None:
+    """``allocate``'s default method picks one interior-point LP per level from
+    LEXIMIN_INTERIOR_MIN_PAIRS pairs (the warm dual simplex's first cold LP did not finish
+    in minutes on 19k-43k pairs) and the warm levels below; on the same flights both give
+    tests/leximin_check.py's leximin vector."""
+    from pipeline.planning import objectives
+
+    inst = small(seed, radio=RADIOS["decay"])
+    plan = stay_plan(inst)
+    srv = ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
+                       inst.battery_steps, inst.window_steps)
+    cover = np.minimum(1, plan.coverage_count(inst.n_zones)).astype(float)
+    want = lc.leximin_vector_filling(inst.T_mbps, inst.N, inst.window_steps, cover, srv)
+    below = allocate(inst, plan, Objective("leximin"))
+    monkeypatch.setattr(objectives, "LEXIMIN_INTERIOR_MIN_PAIRS", 1)  # every allocation LP is "large"
+    above = allocate(inst, plan, Objective("leximin"))
+    assert below.info["algorithm"] == "warm-levels" and above.info["algorithm"] == "interior-levels"
+    assert np.allclose(sorted_mubar(inst, below.allocation), want, rtol=1e-5, atol=1e-9)
+    if above.status == "Optimal":  # the interior levels stop where a saturation test fails
+        assert np.allclose(sorted_mubar(inst, above.allocation), want, rtol=1e-5, atol=1e-9)
+    assert above.objective == pytest.approx(want[0], rel=1e-5, abs=1e-9)

@@ -74,15 +74,15 @@ def allocate(
     objective: Objective | None = None,
     *,
     time_limit_s: float | None = None,
-    leximin_method: str = "warm",
+    leximin_method: str = "auto",
 ) -> AllocationResult:
     """Share the spectrum of ``plan``'s flights for ``objective`` (default leximin).
 
     Returns an :class:`~pipeline.planning.allocation.AllocationResult` whose
     ``objective`` is eq. (10)'s value, ``objective_value`` the chosen objective's own
     scalar, ``levels`` the leximin levels reached (as many as ``time_limit_s`` allows;
-    ``paper``: its one level; ``leximin_method``: ``"warm"`` or ``"interior"``, see
-    :func:`_allocate_leximin`).  Never raises for lack of time: when not even the first
+    ``paper``: its one level; ``leximin_method``: ``"warm"``, ``"interior"`` or
+    ``"auto"``, see :func:`_allocate_leximin`).  Never raises for lack of time: when not even the first
     LP finishes, the capacity is split equally (``status`` says so)."""
     objective = Objective() if objective is None else objective
     if objective.name == "paper":
@@ -121,13 +121,28 @@ def _allocate_paper(instance: Instance, plan: Plan, time_limit_s: float | None) 
     return res
 
 
+#: ``leximin_method="auto"`` runs one interior-point LP per level from this many pairs in
+#: the allocation LP, the warm dual simplex below it.  Measured (HiGHS one thread, load
+#: 2): on a repaired plan of ``evacuation_waves(seed=0)`` (19,871 servable pairs) the
+#: interior point reached 6 levels in 300 s (first level 32 s), the warm dual simplex 2
+#: (its first, cold, LP took most of it; in a 600 s ``optimized`` run the allocation took
+#: 213 s for 1 level); on ``late-decay:0`` (43,144) the warm first level did not finish in
+#: 295 s; on the default city (4,673) the warm first level took 21 s and each next one
+#: 0.4 s (interior point with crossover 24 s), so the warm levels stay below
+LEXIMIN_INTERIOR_MIN_PAIRS = 10_000
+
+
 def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None,
-                      method: str = "warm") -> AllocationResult:
-    """Progressive filling: ``method`` ``"warm"`` (default) the warm-started dual simplex
+                      method: str = "auto") -> AllocationResult:
+    """Progressive filling: ``method`` ``"warm"`` the warm-started dual simplex
     (:func:`~pipeline.planning.leximin.leximin_shares_warm`), ``"interior"`` one
-    interior-point LP per level (:func:`~pipeline.planning.leximin.leximin_shares`)."""
+    interior-point LP per level (:func:`~pipeline.planning.leximin.leximin_shares`),
+    ``"auto"`` (default) the interior point from :data:`LEXIMIN_INTERIOR_MIN_PAIRS`
+    pairs, else warm."""
     t0 = time.perf_counter()
     model = build_allocation_lp(instance, plan_capacity(instance, plan))
+    if method == "auto":
+        method = "interior" if model.n_pairs >= LEXIMIN_INTERIOR_MIN_PAIRS else "warm"
     run = (leximin_shares_warm if method == "warm" else leximin_shares)(model, time_limit_s=_left(time_limit_s, t0))
     if run.x is None:
         return _leximin_fallback(instance, plan, model, run, time_limit_s, t0)
