@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.planning.coverage_dual import effective_support
-from pipeline.planning.instance import COVER
+from pipeline.planning.phase1 import covered_kz
 from pipeline.planning.relaxation import PathMaster
 from pipeline.planning.share_pool import open_covered
 
@@ -55,13 +55,8 @@ class SpreadDuals:
 
 
 def covered_cells(master: PathMaster) -> np.ndarray:
-    """(K, Z) bool: the (k,z) some path column of the master covers."""
-    net = master.net
-    out = np.zeros((master.instance.steps, master.instance.n_zones), dtype=bool)
-    for arcs in master.path_arcs:
-        cov = arcs[net.arc_kind[arcs] == COVER]
-        out[net.arc_k[cov], net.arc_z[cov]] = True
-    return out
+    """(K, Z) bool: the (k,z) some path column of the master covers (:func:`~pipeline.planning.phase1.covered_kz`)."""
+    return covered_kz(master.net, list(master.path_arcs), master.instance.steps, master.instance.n_zones)
 
 
 def spread_weights(master: PathMaster, time_limit_s: float, *, zones: int | None = SPREAD_ZONES) -> SpreadDuals:
