@@ -94,6 +94,12 @@ SEARCH_MIN_LPS = 4.0
 #: limit it cannot hold, a result is better late than below the trivial plan (a 30-area
 #: instance: 0.6 s; the default city: 13-46 s at loads 4.5-6.6)
 FLOOR_MIN_S = 10.0
+#: the stay floor's eq. (10) LP gets this share of the budget (at least FLOOR_MIN_S); past
+#: it the floor is the per-step max-min shares (:func:`~pipeline.planning.stay_floor.step_allocation`).
+#: Measured on late-decay:0 (session 8, load 1-4): the LP 75 s without crossover (106-170 s
+#: with it in 600 s runs, so that :func:`_short_limit` skipped the master), the per-step
+#: shares ~1 s for the same 0.0415; the default city's LP 10-13 s fits
+FLOOR_LP_SHARE = 0.05
 #: two LPs' eq. (10) values this close (relative) are equal: the master and the allocation
 #: LP differ by solver tolerances (measured on the default city: 1.8e-6 for the same plan)
 LP_SAME = 1e-5
@@ -692,12 +698,14 @@ def _thin_repair(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, st
 
 def _floor_candidate(scorer: PlanScorer, floor: StayFloor, st: _State) -> tuple[np.ndarray, str] | None:
     """The stay flights as a candidate (:mod:`pipeline.planning.stay_floor`), their score
-    known from the floor's LP (no second LP; same eq. (10) value as the scorer's on the cut
-    horizon), or None if they leave the cut network."""
+    known from the floor's shares (no second LP; the eq. (10) LP's value when it solved,
+    else the per-step shares' value, at most the LP's: a feasible value of these flights),
+    or None if they leave the cut network."""
     if floor.arcs is None:
         return None
     zeros = scorer.zeros(floor.arcs)
-    t = (floor.objective if zeros == 0 else 0.0) if floor.optimal else -np.inf
+    has_shares = floor.optimal or "equal split" not in str(floor.result.status)
+    t = (floor.objective if zeros == 0 else 0.0) if has_shares else -np.inf
     st.known[id(floor.arcs)] = Score(zeros=zeros, t=t, seconds=floor.seconds,
                                      cap=np.minimum(1.0, cover_of(scorer.net, floor.arcs).astype(float)))
     return floor.arcs, "stay plan"
@@ -823,7 +831,8 @@ def plan_optimized(
     secondary = "leximin" if getattr(objective, "name", None) == "leximin" else "throughput"
     # the floor first (before the network and the master: at a short limit no master is built)
     floor = stay_floor(instance, objective=objective, threads=threads,
-                       time_limit_s=max(FLOOR_MIN_S, st.total_left() - ALLOC_OVERHEAD_S))
+                       time_limit_s=max(FLOOR_MIN_S, st.total_left() - ALLOC_OVERHEAD_S),
+                       lp_limit_s=max(FLOOR_MIN_S, FLOOR_LP_SHARE * budget))
     st.history.append({"stage": "floor", "t": floor.objective, "status": floor.result.status, "seconds": floor.seconds,
                        "shares": int(floor.result.size.get("share_vars", 0))})
     t = st.mark("stay_floor", t0)

@@ -28,13 +28,14 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from pipeline.errors import SolverError
 from pipeline.planning import highs
 from pipeline.planning.allocation import AllocationResult, min_avg_per_vehicle_mbps
-from pipeline.planning.allocation_lp import build_allocation_lp, plan_capacity
+from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, plan_capacity
 from pipeline.planning.flow_model import ROW_MAXMIN
-from pipeline.planning.instance import Instance, Plan
+from pipeline.planning.instance import Allocation, Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, lagrangian_bound, normalise_weights
 from pipeline.planning.network import FlightNetwork, plan_arcs
 from pipeline.planning.stay import stay_plan
@@ -74,33 +75,111 @@ def stay_arcs(plan: Plan, net: FlightNetwork) -> np.ndarray | None:
         return None
 
 
+#: :func:`stay_floor`: the eq. (10) LP of the stay flights is solved only within this many
+#: seconds by default (``lp_limit_s``); past it the floor is the per-step max-min
+#: allocation (:func:`step_allocation`).  Measured on late-decay:0 (43,144 pairs, 91k
+#: shares, 1.35M nonzeros: every μ̄ row reads H = 30 throughputs), load 1-4: the LP 75 s
+#: by the interior point without crossover, 130 s with it (106-170 s in 600 s runs at
+#: load 4-6, which left no time for the master); the per-step allocation about 1 s for the
+#: same 0.041461 (the bottleneck is one step's)
+FLOOR_LP_DEFAULT_S = 30.0
+
+
+def step_allocation(instance: Instance, lp: AllocationLp) -> tuple[np.ndarray, np.ndarray | None]:
+    """A feasible allocation of the stay flights without the window rows: at every step k
+    on its own, max t_k s.t. Σ_z T(a,z)·s(a,k,z) ≥ t_k·N(a,k) for every area with a share
+    column at k (eq. 8) and Σ_a s(a,k,z) ≤ min(1, c(k,z)) (eqs. 6-7); one small LP per
+    step (dual simplex).  μ̄(a,k) (eq. 9) averages these μ, so the eq. (10) value of the
+    shares is at least min_k t_k over the steps a servable pair's window has shares at; it
+    is computed from the shares (a feasible plan value, at most the eq. (10) LP's).
+    Returns (shares per share column of ``lp``, w(a,k) ≥ 0: the duals of the μ rows, or
+    None when a step's LP has none)."""
+    s = np.zeros(len(lp.s_a))
+    w: np.ndarray | None = np.zeros(instance.N.shape)
+    order = np.argsort(lp.s_k, kind="stable")
+    bounds = np.searchsorted(lp.s_k[order], np.arange(instance.steps + 1))
+    for k in range(instance.steps):
+        idx = order[bounds[k]: bounds[k + 1]]
+        if not len(idx):
+            continue
+        areas, ev = np.unique(lp.s_a[idx], return_inverse=True)
+        zones, zi = np.unique(lp.s_z[idx], return_inverse=True)
+        n, ne, nz = len(idx), len(areas), len(zones)
+        coef = lp.s_T[idx] / instance.N[lp.s_a[idx], k]  # μ(a,k) per unit share (eq. 8)
+        A = sp.csc_matrix((np.r_[coef, -np.ones(ne), np.ones(n)],
+                           (np.r_[ev, np.arange(ne), ne + zi], np.r_[np.arange(n), np.full(ne, n), np.arange(n)])),
+                          shape=(ne + nz, n + 1))
+        c = np.r_[np.zeros(n), 1.0]
+        row_lo = np.r_[np.zeros(ne), np.full(nz, -np.inf)]
+        row_hi = np.r_[np.full(ne, np.inf), lp.capacity[k, zones]]
+        r = highs.solve(c, A, row_lo, row_hi, np.zeros(n + 1), np.r_[np.ones(n), np.inf], solver="simplex",
+                        threads=1)
+        if r.x is None or not r.optimal:
+            continue  # this step's areas get no share: still feasible
+        s[idx] = r.x[:n]
+        if w is not None and r.row_dual is not None:
+            w[areas, k] = np.abs(r.row_dual[:ne])
+        else:
+            w = None
+    x = lp.exact_point(s)
+    return lp.feasible_shares(x), w
+
+
+def _lp_floor(instance: Instance, lp: AllocationLp, time_limit_s: float, threads: int | None
+              ) -> tuple[Allocation | None, np.ndarray | None, str]:
+    """The eq. (10) LP of the stay flights by the interior point without crossover (its
+    shares made feasible by :meth:`~pipeline.planning.allocation_lp.AllocationLp.shares`;
+    the value is recomputed from them): (allocation or None, w or None, LP status)."""
+    r = highs.solve(lp.c, lp.A, lp.row_lo, lp.row_hi, lp.col_lo, lp.col_hi, solver="ipm", run_crossover=False,
+                    time_limit_s=max(time_limit_s, 0.01), threads=threads)
+    if r.x is None or not r.optimal:
+        return None, None, str(r.status)
+    w = None
+    if r.row_dual is not None:
+        w = np.zeros(instance.N.shape)
+        w[lp.pair_a, lp.pair_k] = np.abs(lp.row_block(r.row_dual, ROW_MAXMIN))
+    return lp.shares(r.x), w, str(r.status)
+
+
 def stay_floor(instance: Instance, net: FlightNetwork | None = None, *, objective: object = None,
-               time_limit_s: float, threads: int | None = None) -> StayFloor:
-    """The stay plan's eq. (10) allocation LP by the interior point with crossover (a
-    vertex: exact shares), within ``time_limit_s``; without an optimal solution, the
-    equal split.  Measured on the default city at load 6: 12.7 s (10.0 s without
-    crossover, 29.3 s by dual simplex: the max-min LP is degenerate; 0.6 s against 2.4 s
-    on a 30-area instance).  ``net``: the planner's (cut) flight network, for the stay flights' arcs.
-    The shares' ``info`` is the objective's manifest (so that
-    :func:`pipeline.planning.run.run_strategy` does not re-allocate them)."""
+               time_limit_s: float, threads: int | None = None, lp_limit_s: float | None = None) -> StayFloor:
+    """The stay plan's allocation: first the per-step max-min shares
+    (:func:`step_allocation`, about a second at full size), then the eq. (10) LP
+    (:func:`_lp_floor`) within ``lp_limit_s`` (default :data:`FLOOR_LP_DEFAULT_S`; never
+    past ``time_limit_s``); the better of the two by eq. (10) (computed from the shares),
+    the equal split when neither has shares.  Measured on the default city at load 6: the
+    LP 12.7 s with crossover (10.0 s without, 29.3 s by dual simplex: the max-min LP is
+    degenerate; 0.6 s against 2.4 s on a 30-area instance).  ``net``: the planner's (cut)
+    flight network, for the stay flights' arcs.  ``optimal``: the shares are the LP's
+    optimum, or the per-step shares reach the LP's value (a feasible value ≥ the LP's is
+    its optimum: never claimed otherwise).  The shares' ``info`` is the objective's
+    manifest (so that :func:`pipeline.planning.run.run_strategy` does not re-allocate them)."""
     t0 = time.perf_counter()
     plan = stay_plan(instance)
     arcs = None if net is None else stay_arcs(plan, net)
     lp = build_allocation_lp(instance, plan_capacity(instance, plan))
     w = None
-    optimal, lp_status = False, "no share column"
+    optimal, rule = False, "equal split (no share column)"
     alloc = lp.equal_split()
-    if lp.n_pairs and len(lp.s_a):
-        r = highs.solve(lp.c, lp.A, lp.row_lo, lp.row_hi, lp.col_lo, lp.col_hi, solver="ipm",
-                        time_limit_s=max(time_limit_s, 0.01), threads=threads)
-        lp_status = str(r.status)
-        if r.x is not None and r.optimal:
-            alloc, optimal = lp.shares(r.x), True
-            if r.row_dual is not None:
-                w = np.zeros(instance.N.shape)
-                w[lp.pair_a, lp.pair_k] = np.abs(lp.row_block(r.row_dual, ROW_MAXMIN))
     value = min_avg_per_vehicle_mbps(instance, alloc)
-    status = "stay floor: eq. (10) LP" if optimal else f"stay floor: eq. (10) LP {lp_status}: equal split"
+    if lp.n_pairs and len(lp.s_a):
+        s_step, w = step_allocation(instance, lp)
+        step_alloc = lp.shares(lp.exact_point(s_step))
+        v_step = min_avg_per_vehicle_mbps(instance, step_alloc)
+        if v_step >= value:
+            alloc, value, rule = step_alloc, v_step, "per-step max-min shares"
+        limit = min(FLOOR_LP_DEFAULT_S if lp_limit_s is None else lp_limit_s,
+                    time_limit_s - (time.perf_counter() - t0))
+        lp_alloc, w_lp, lp_status = _lp_floor(instance, lp, limit, threads) if limit > 0 else (None, None, "no time")
+        if lp_alloc is not None:
+            v_lp = min_avg_per_vehicle_mbps(instance, lp_alloc)
+            optimal = True  # the LP solved: its value (or a per-step one above it) is the optimum
+            w = w_lp if w_lp is not None else w
+            if v_lp >= value * (1 - SAME):
+                alloc, value, rule = lp_alloc, v_lp, "eq. (10) LP"
+        else:
+            rule += f" (eq. (10) LP {lp_status})"
+    status = f"stay floor: {rule}"
     levels = [{"level": 1, "value": value, "bound": value, "pairs": None, "rule": "stay floor (eq. 10 LP)"}] \
         if optimal else []
     name = getattr(objective, "name", "paper")
@@ -172,4 +251,5 @@ def floor_is_better(instance: Instance, floor: StayFloor, res: AllocationResult,
     return ta > tb + SAME * max(abs(ta), abs(tb), 1e-12)
 
 
-__all__ = ["StayFloor", "fell_back", "floor_bound", "floor_is_better", "stay_arcs", "stay_floor"]
+__all__ = ["FLOOR_LP_DEFAULT_S", "StayFloor", "fell_back", "floor_bound", "floor_is_better", "stay_arcs", "stay_floor",
+           "step_allocation"]
