@@ -300,6 +300,47 @@ def stage1_stalled(history: list[dict[str, Any]], rel: float = STALL_REL, rounds
     return lp_new - lp_old <= rel * abs(lp_new) and b_old - b_new <= rel * abs(b_new)
 
 
+#: :func:`_spread_fits`: the spread LP (stage 1's paths with up to 8 zones per pair open)
+#: is taken to cost this many times stage 1's last master solve.  Measured (session 7-8):
+#: default city 43 s against 40-45 s masters (solved); waves:0 > 90 s (its limit, no
+#: duals) against a last master of 75 s
+SPREAD_MASTER_RATIO = 1.5
+
+
+def _last_master_s(st: _State) -> float:
+    """Seconds of stage 1's last master solve (0 before the first)."""
+    secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "master_seconds" in h]
+    return secs[-1] if secs else 0.0
+
+
+def _spread_fits(st: _State, seconds: float, *, record: bool = True) -> bool:
+    """Whether the spread LP (:func:`_spread_bound`) can solve in ``seconds``:
+    :data:`SPREAD_MASTER_RATIO` x stage 1's last master solve.  Past that its interior
+    point ends without duals and its time is lost (waves:0, 600 s: 90 s).  ``record``: a
+    history row when it does not fit."""
+    fits = SPREAD_MASTER_RATIO * _last_master_s(st) <= seconds
+    if record and not fits:
+        st.history.append({"stage": "spread-lp", "skipped": "cannot fit", "last_master_s": _last_master_s(st),
+                           "limit_s": seconds})
+    return fits
+
+
+def _stage1_rule(st: _State, deadline: float, spread_s: float) -> tuple[float, Any]:
+    """Stage 1's (deadline, stop rule): it may run on into the spread LP's ``spread_s``
+    seconds when that LP cannot fit (:func:`_spread_fits`), so that the time goes to
+    master rounds (waves:0: 3 rounds in 146 s, masters 13-75 s, the spread LP's 90 s lost);
+    it stops when it stalls (:func:`stage1_stalled`), or past ``deadline`` when the
+    spread LP fits in the time left to ``deadline + spread_s``."""
+    end = deadline + max(spread_s, 0.0)
+
+    def stop(history: list[dict[str, Any]]) -> bool:
+        now = time.perf_counter()
+        return stage1_stalled(history) or (now >= deadline and (spread_s <= 0 or _spread_fits(st, end - now,
+                                                                                              record=False)))
+
+    return end, stop
+
+
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
               alpha_share: float = 0.0, spread_share: float = 0.0) -> tuple[Any, float, bool]:
     """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget (stopped
@@ -313,12 +354,14 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     extra = spread_share if alpha_share > 0 and master.pool is not None else 0.0
     deadline = st.t0 + (lp_share - alpha_share - extra) * st.budget  # the bound's time comes out of stage 1's
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
-    r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
-                                             best_bound=float("inf"), stop=stage1_stalled)
+    end, stop = _stage1_rule(st, deadline, extra * st.budget if alpha_share > 0 else 0.0)  # sparse8
+    r, bound, converged = _column_generation(master, st, stage=1, deadline=end, rc_tol=1e-9,
+                                             best_bound=float("inf"), stop=stop)
     t = st.mark("lp_stage1", t)
     if alpha_share > 0 and not converged:
         # the time stage 1 did not use (it stalled) goes to the spread LP
-        first = _spread_bound(master, st, min(max(extra * st.budget, deadline - t), st.left())) if extra > 0 else []
+        spread_s = min(max(extra * st.budget, deadline - t), st.left())
+        first = _spread_bound(master, st, spread_s) if extra > 0 and _spread_fits(st, spread_s) else []
         master.use_solver("simplex")
         bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left()), first))
         t = time.perf_counter()
@@ -868,6 +911,12 @@ def plan_optimized(
             master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
             alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose,
             spread_share=spread_share)
+        # the floor's w is a candidate too (one longest path per site): on late-decay:0 its
+        # U was 0.841 where stage 1's after one round was 1.48
+        t = time.perf_counter()
+        b_floor = floor_bound(cut, net, floor.w)
+        st.history.append({"stage": "floor-bound", "bound": b_floor, "seconds": time.perf_counter() - t})
+        bound = min(bound, b_floor)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         bound, converged, milp_t, how = 0.0, True, 0.0, "nothing servable"
     search: dict[str, Any] = {}
