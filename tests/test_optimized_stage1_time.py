@@ -49,6 +49,12 @@ def test_stage1_runs_on_into_the_spread_time_only_when_the_spread_lp_cannot_fit(
     # before the deadline nothing stops a round that has not stalled
     _, stop = _stage1_rule(fast, now + 100.0, 91.0)
     assert not stop(fast.history)
+    # a master that cannot finish by the end is not started (its solve would be cut: no duals)
+    end, stop = _stage1_rule(slow, now + 10.0, 50.0)
+    assert stop(slow.history)
+    # the longest master counts (the last row may be one cut by the deadline)
+    slow.history.append({"stage": 1, "master_status": "Time limit reached", "master_seconds": 20.0})
+    assert not _spread_fits(slow, SPREAD_MASTER_RATIO * 75.0 - 1.0)
     # no spread LP (alpha_share 0): the deadline is stage 1's own
     end, stop = _stage1_rule(slow, now - 1.0, 0.0)
     assert end == pytest.approx(now - 1.0) and stop(slow.history)

@@ -308,9 +308,11 @@ SPREAD_MASTER_RATIO = 1.5
 
 
 def _last_master_s(st: _State) -> float:
-    """Seconds of stage 1's last master solve (0 before the first)."""
+    """Seconds of stage 1's longest master solve so far (0 before the first): the masters
+    grow with the columns (waves:0: 36, 58, 92 s), and the last row may be a solve cut
+    by the deadline (a 600 s run: 46 s, below the 92 s before it)."""
     secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "master_seconds" in h]
-    return secs[-1] if secs else 0.0
+    return max(secs, default=0.0)
 
 
 def _spread_fits(st: _State, seconds: float, *, record: bool = True) -> bool:
@@ -329,14 +331,17 @@ def _stage1_rule(st: _State, deadline: float, spread_s: float) -> tuple[float, A
     """Stage 1's (deadline, stop rule): it may run on into the spread LP's ``spread_s``
     seconds when that LP cannot fit (:func:`_spread_fits`), so that the time goes to
     master rounds (waves:0: 3 rounds in 146 s, masters 13-75 s, the spread LP's 90 s lost);
-    it stops when it stalls (:func:`stage1_stalled`), or past ``deadline`` when the
-    spread LP fits in the time left to ``deadline + spread_s``."""
+    it stops when it stalls (:func:`stage1_stalled`), when the next master cannot finish
+    by the end (it takes at least the longest so far: a master cut by the deadline gives
+    no duals; waves:0, 600 s: the 4th master cut after 46 s), or past ``deadline`` when
+    the spread LP fits in the time left to ``deadline + spread_s``."""
     end = deadline + max(spread_s, 0.0)
 
     def stop(history: list[dict[str, Any]]) -> bool:
         now = time.perf_counter()
-        return stage1_stalled(history) or (now >= deadline and (spread_s <= 0 or _spread_fits(st, end - now,
-                                                                                              record=False)))
+        if stage1_stalled(history) or now + _last_master_s(st) > end:
+            return True
+        return now >= deadline and (spread_s <= 0 or _spread_fits(st, end - now, record=False))
 
     return end, stop
 
