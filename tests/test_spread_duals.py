@@ -158,7 +158,9 @@ def test_the_stop_hook_ends_the_column_generation_after_its_row():
 def test_optimized_with_a_pool_tries_the_spread_w_first_and_stays_valid(monkeypatch):
     """``plan_optimized`` with a share pool and stage 1 cut short (one round): the spread
     LP is solved, its w is the α bound's first candidate, and the bound is ≥ the LP
-    optimum and the exact optimum; without ``spread_share`` no spread LP is solved."""
+    optimum and the exact optimum; without ``spread_share`` no spread LP is solved.  (The
+    spread LP runs only with ``open_zones=None``: by default stage 1 itself has the
+    zones open, tests/test_open_zones.py.)"""
     inst = small(0, steps=8, n_areas=5, n_zones=4)
     cg = optimized.relaxation_cg
 
@@ -166,7 +168,8 @@ def test_optimized_with_a_pool_tries_the_spread_w_first_and_stays_valid(monkeypa
         return cg(master, stage=stage, deadline=time.perf_counter() if stage == 1 else deadline, **kw)
 
     monkeypatch.setattr(optimized, "relaxation_cg", one_round)
-    res = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.1, share_pool=1)
+    res = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.1, share_pool=1,
+                                   open_zones=None)
     hist = res.report["history"]
     spread = [h for h in hist if h.get("stage") == "spread-lp"]
     alpha = [h for h in hist if h.get("stage") == "alpha"]
@@ -175,5 +178,6 @@ def test_optimized_with_a_pool_tries_the_spread_w_first_and_stays_valid(monkeypa
     assert res.report["lp_bound"] <= min(h["bound"] for h in alpha) + 1e-12
     assert res.report["lp_bound"] >= flow_lp_value(inst) * (1 - 1e-9)
     assert res.report["lp_bound"] >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
-    off = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.0, share_pool=1)
+    off = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.0, share_pool=1,
+                                   open_zones=None)
     assert not [h for h in off.report["history"] if h.get("stage") == "spread-lp"]

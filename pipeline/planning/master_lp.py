@@ -129,6 +129,10 @@ class MasterLP:
         self.h.passModel(highs.highs_lp(model.c, A, row_lo, row_hi, model.col_lo, col_hi))
         self.solver = "simplex"
         self.worst: dict[str, int] = {}
+        #: :meth:`open_zones_on_add`: per (a,k), the q best shares on every useful (k,z) a
+        #: column covers are opened as the columns are added (None: only by pricing)
+        self.open_zones: int | None = None
+        self._covered = np.zeros((K, Z), dtype=bool)
 
     # columns ------------------------------------------------------------------------
     def cover_rows(self, arcs: np.ndarray) -> np.ndarray:
@@ -150,7 +154,30 @@ class MasterLP:
                 starts.astype(np.int32), np.concatenate([np.asarray(i, np.int32) for i in index]).astype(np.int32),
                 np.concatenate([np.asarray(v, np.float64) for v in values]),
             )
+            self._open_on_add(np.concatenate([np.asarray(i, np.int64) for i in index]))
         return first
+
+    def open_zones_on_add(self, q: int | None) -> int:
+        """From now on, open per (a,k) the pool's ``q`` best shares on every useful (k,z)
+        a column covers, as the columns are added (None: stop); the columns already in
+        the master count at once.  Opening is monotone, so the shares open always include,
+        per (a,k), the ``q`` best on the (k,z) the columns cover (a top-q zone of the
+        union is a top-q zone of every subset holding it).  Returns the shares opened now."""
+        self.open_zones = None if q is None or self.pool is None else int(q)
+        if self.open_zones is None or not self._covered.any():
+            return 0
+        return open_covered(self.pool, self.model, self._covered & self.useful, self.open_zones)  # type: ignore[arg-type]
+
+    def _open_on_add(self, rows: np.ndarray) -> None:
+        """Record the (k,z) of the ``capacity_eq6`` rows among ``rows`` as covered; with
+        :attr:`open_zones`, open the shares on newly covered cells' pairs."""
+        lo, hi = self.rows[ROW_PATH_CAPACITY]
+        kz = rows[(rows >= lo) & (rows < hi)] - lo
+        k, z = self.model.kz_k[kz], self.model.kz_z[kz]
+        new = not self._covered[k, z].all()
+        self._covered[k, z] = True
+        if new and self.open_zones is not None and self.pool is not None:
+            open_covered(self.pool, self.model, self._covered & self.useful, self.open_zones)
 
     def open_covered_shares(self, arcs: list[np.ndarray]) -> int:
         """Open, per (a,k), the pool's q best shares on the useful (k,z) the paths ``arcs``

@@ -72,7 +72,7 @@ from pipeline.planning.relaxation import (
 )
 from pipeline.planning.relaxation import _column_generation as relaxation_cg
 from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
-from pipeline.planning.spread_duals import spread_weights
+from pipeline.planning.spread_duals import SPREAD_ZONES, spread_weights
 from pipeline.planning.start import start_sites
 from pipeline.planning.stay_floor import StayFloor, floor_bound, floor_is_better, stay_arcs, stay_floor
 
@@ -272,6 +272,22 @@ def _spread_bound(master: PathMaster, st: _State, seconds: float) -> list[tuple[
     return [] if sd.w is None else [("spread-lp", sd.w)]
 
 
+def _open_zones(master: PathMaster, st: _State, zones: int) -> None:
+    """Stage 1 on a share-pooled master with, per pair (a,k), the shares of the ``zones``
+    best zones its columns cover open, from the first round and as columns are added
+    (:meth:`~pipeline.planning.master_lp.MasterLP.open_zones_on_add`): the pool's
+    pricing (3,000 shares a round) had held the restricted LP down, not its paths.
+    Measured on the default city (240 s of stage 1, HiGHS 1 thread, interior point; docs/benchmarks.md
+    "The default city to 5 %"): LP 0.2723 / 0.3154 / 0.3227 after 68 / 145 / 223 s (4 rounds, 63k
+    shares open) where the pool alone reached ... ; its interior-point duals are spread
+    like the separate spread LP's, which is then not run."""
+    t = time.perf_counter()
+    opened = master.open_zones_on_add(zones)
+    st.history.append({"stage": "open-zones", "zones": zones, "opened": opened,
+                       "open": master.pool.n_open if master.pool is not None else 0,
+                       "seconds": time.perf_counter() - t})
+
+
 #: :func:`stage1_stalled`: stage 1 stops when over the last :data:`STALL_ROUNDS` rounds its
 #: LP value rose and its bound fell each by less than :data:`STALL_REL` (relative)
 STALL_REL = 0.01
@@ -295,7 +311,8 @@ def stage1_stalled(history: list[dict[str, Any]], rel: float = STALL_REL, rounds
 
 
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
-              alpha_share: float = 0.0, spread_share: float = 0.0) -> tuple[Any, float, bool]:
+              alpha_share: float = 0.0, spread_share: float = 0.0,
+              open_zones: int | None = None) -> tuple[Any, float, bool]:
     """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget (stopped
     early when it stalls: :func:`stage1_stalled`), then (``alpha_share`` > 0, unless
     stage 1 converged) spread pair duals in ``spread_share`` of the budget
@@ -306,6 +323,10 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     t = time.perf_counter()
     extra = spread_share if alpha_share > 0 and master.pool is not None else 0.0
     deadline = st.t0 + (lp_share - alpha_share - extra) * st.budget  # the bound's time comes out of stage 1's
+    if master.pool is not None and open_zones is not None:
+        extra = 0.0  # no spread LP: stage 1's own masters are spread (_open_zones), its time is stage 1's
+        deadline = st.t0 + (lp_share - alpha_share) * st.budget
+        _open_zones(master, st, open_zones)
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
     r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
                                              best_bound=float("inf"), stop=stage1_stalled)
@@ -469,6 +490,27 @@ def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) ->
     return dv
 
 
+def _milp_root_fits(master: PathMaster, st: _State, limit_s: float) -> bool:
+    """Whether the restricted MILP's root LP (every share open: :func:`_open_every_share`)
+    can be solved in ``limit_s``: its seconds are taken to be stage 1's last master
+    solve times the shares of the full master over those that master had open (the
+    LP's size; measured on the default city's columns: every share 165 s, 8 zones
+    (54k shares) 33 s, ratio 5.0 for 4.8x the shares).  A MILP whose root LP is cut
+    returns its start: on the default city 63 s for the dive's plan unchanged.  False
+    is recorded in the history."""
+    rows = [h for h in st.history if h.get("stage") == 1 and "master_seconds" in h and "objective" in h]
+    if not rows:
+        return True
+    last = rows[-1]
+    n_all = len(master.model.s_a)
+    n_open = int(last.get("shares_open", n_all)) or n_all
+    need = float(last["master_seconds"]) * n_all / n_open
+    if need <= limit_s:
+        return True
+    st.history.append({"stage": "milp", "skipped": "its root LP does not fit", "need_s": need, "limit_s": limit_s})
+    return False
+
+
 def _open_every_share(master: PathMaster) -> None:
     """Open every share column of the master's pool (none: nothing to do)."""
     if master.pool is not None:
@@ -517,6 +559,8 @@ def _integer_plan(
     _open_every_share(master)  # the MILP over every share, as without a pool (the dive ran over the pool)
     # the MILP only when the dive left it time (on the default city the dive takes it all)
     run_milp = run_milp and milp_s > 0.05 * milp_share * st.budget
+    root_fits = _milp_root_fits(master, st, milp_s if run_milp else st.left() - keep_s)
+    run_milp = run_milp and root_fits
     while run_milp and st.left() - keep_s > 5.0:
         t = time.perf_counter()
         limit = min(st.left() - keep_s - 2.0, milp_s if rounds == 0 else 0.1 * st.budget)
@@ -541,7 +585,7 @@ def _integer_plan(
         st.history.append({"stage": "dive", "round": rounds, "columns_added": added})
         if added == 0:
             break
-    if best is not None and tb_cost is not None and tie_ok and st.left() - keep_s > 10.0:
+    if best is not None and tb_cost is not None and tie_ok and root_fits and st.left() - keep_s > 10.0:
         t = time.perf_counter()
         r = milp.solve(min(st.left() - keep_s - 5.0, 0.1 * st.budget), start=_counts_from_arcs(master, best),
                        tie_break_cost=tb_cost, t_min=max(0.0, best_t * (1 - T_KEEP)))
@@ -712,13 +756,13 @@ def _short_limit(st: _State, floor: StayFloor) -> bool:
 
 def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarray, *, lp_share: float,
             milp_share: float, search_share: float, alpha_share: float, tie_break: str, threads: int | None,
-            verbose: bool, spread_share: float = 0.0
+            verbose: bool, spread_share: float = 0.0, open_zones: int | None = None
             ) -> tuple[Any, float, bool, np.ndarray | None, float, str, tuple[np.ndarray, str] | None]:
     """Steps 1-3 (module docstring): the bound, the rounding of the LP, the restricted
     MILP.  Returns (stage 1's master result, bound, converged, the MILP's arcs, its value,
     how, the rounding)."""
     r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share,
-                                    spread_share=spread_share)
+                                    spread_share=spread_share, open_zones=open_zones)
     lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
     first_t = -np.inf  # unscored: the MILP is not skipped on the greedy's account
     if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
@@ -783,6 +827,7 @@ def plan_optimized(
     search_share: float = 0.15,
     alpha_share: float = 0.05,
     spread_share: float = 0.15,
+    open_zones: int | None = SPREAD_ZONES,
     share_pool: SharePoolArg = "auto",
     threads: int | None = None,
     verbose: bool = False,
@@ -796,7 +841,10 @@ def plan_optimized(
     share of the budget, also taken from stage 1's, for one solve of stage 1's paths with
     more shares open (:data:`~pipeline.planning.spread_duals.SPREAD_ZONES`), whose spread
     pair duals are the α bound's first w (:func:`_spread_bound`; measured on the default
-    city's columns: U* 0.36-0.39 where stage 1's own w gave 0.74).  ``share_pool`` (default ``"auto"``: a pool
+    city's columns: U* 0.36-0.39 where stage 1's own w gave 0.74); only with ``open_zones``
+    None.  ``open_zones`` (default :data:`~pipeline.planning.spread_duals.SPREAD_ZONES`):
+    with a pool, stage 1 runs with that many best covered zones of every pair open
+    (:func:`_open_zones`) and its time includes ``spread_share``.  ``share_pool`` (default ``"auto"``: a pool
     above 60k share columns; None: every share open): the column generation's master
     passes HiGHS only a pool of share columns and prices the rest
     (:class:`~pipeline.planning.master_lp.MasterLP`); the integer phase opens every share
@@ -858,7 +906,7 @@ def plan_optimized(
         r, bound, converged, arcs, milp_t, how, rounded = _search(
             master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
             alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose,
-            spread_share=spread_share)
+            spread_share=spread_share, open_zones=open_zones)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         bound, converged, milp_t, how = 0.0, True, 0.0, "nothing servable"
     search: dict[str, Any] = {}
