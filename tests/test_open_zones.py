@@ -110,3 +110,16 @@ def test_milp_root_fits_scales_the_last_master_by_the_shares():
     assert not optimized._milp_root_fits(m, st, need - 0.5)
     assert st.history[-1]["skipped"] == "its root LP does not fit"
     assert st.history[-1]["need_s"] == pytest.approx(need)
+
+
+def test_stage1_stops_when_the_next_master_cannot_end_by_the_deadline():
+    st = optimized._State(t0=time.perf_counter(), budget=100.0)
+    row = {"stage": 1, "objective": 0.1, "bound": 1.0, "master_seconds": 5.0}
+    far = optimized._stage1_stop(st, time.perf_counter() + 60.0)
+    assert not far(st.history + [row])  # one round: not stalled, 5 s fit in 60
+    near = optimized._stage1_stop(st, time.perf_counter() + 3.0)
+    assert near([row])  # 5 s do not fit in 3
+    assert st.history[-1]["stage"] == "stage1-stop" and st.history[-1]["last_master_s"] == 5.0
+    # the stall rule still holds: three rounds within 1 % stop even far from the deadline
+    rows = [{"stage": 1, "objective": 0.1, "bound": 1.0, "master_seconds": 1.0} for _ in range(3)]
+    assert far(rows)

@@ -279,8 +279,10 @@ def _open_zones(master: PathMaster, st: _State, zones: int) -> None:
     pricing (3,000 shares a round) had held the restricted LP down, not its paths.
     Measured on the default city (240 s of stage 1, HiGHS 1 thread, interior point; docs/benchmarks.md
     "The default city to 5 %"): LP 0.2723 / 0.3154 / 0.3227 after 68 / 145 / 223 s (4 rounds, 63k
-    shares open) where the pool alone reached ... ; its interior-point duals are spread
-    like the separate spread LP's, which is then not run."""
+    shares open) where the pool alone (3,000 shares priced a round) reached 0.2895 / 0.3138
+    after 153 / 236 s (9 rounds, 30k shares open); its interior-point duals are spread like
+    the separate spread LP's, which is then not run.  (By dual simplex instead: the
+    first master 37 s, not 17 s, the second not solved in 200 s.)"""
     t = time.perf_counter()
     opened = master.open_zones_on_add(zones)
     st.history.append({"stage": "open-zones", "zones": zones, "opened": opened,
@@ -310,6 +312,25 @@ def stage1_stalled(history: list[dict[str, Any]], rel: float = STALL_REL, rounds
     return lp_new - lp_old <= rel * abs(lp_new) and b_old - b_new <= rel * abs(b_new)
 
 
+def _stage1_stop(st: _State, deadline: float) -> Any:
+    """Stage 1's stop rule: :func:`stage1_stalled`, or the next master cannot end by
+    ``deadline`` (its solve is taken to last as long as the last one: the masters grow
+    each round), so that its seconds go to the α bound, stage 2 and the dive rather than
+    to a master cut by the time limit (which gives neither primal nor duals: measured on
+    the default city, 9-18 s of a 240 s stage 1, up to a whole master of 40-70 s)."""
+    def stop(history: list[dict[str, Any]]) -> bool:
+        if stage1_stalled(history):
+            return True
+        last = history[-1] if history else {}
+        if last.get("stage") == 1 and float(last.get("master_seconds", 0.0)) > deadline - time.perf_counter():
+            st.history.append({"stage": "stage1-stop", "reason": "the next master would not end by the deadline",
+                               "last_master_s": float(last["master_seconds"]),
+                               "left_s": deadline - time.perf_counter()})
+            return True
+        return False
+    return stop
+
+
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
               alpha_share: float = 0.0, spread_share: float = 0.0,
               open_zones: int | None = None) -> tuple[Any, float, bool]:
@@ -329,7 +350,7 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
         _open_zones(master, st, open_zones)
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
     r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
-                                             best_bound=float("inf"), stop=stage1_stalled)
+                                             best_bound=float("inf"), stop=_stage1_stop(st, deadline))
     t = st.mark("lp_stage1", t)
     if alpha_share > 0 and not converged:
         # the time stage 1 did not use (it stalled) goes to the spread LP
