@@ -75,22 +75,25 @@ def test_column_generation_with_open_zones_ends_at_the_flow_lp(seed):
 
 
 def test_optimized_with_open_zones_runs_no_spread_lp_and_stays_valid(monkeypatch):
-    """Stage 1 cut after one round, so that the α bound runs: the history says the zones
-    were opened, no spread LP was solved, the bound is ≥ the exact optimum and the plan
-    passes the independent checker."""
+    """Stage 1 opens the zones after its first round (:data:`OPEN_ZONES_MASTERS` huge) and
+    is cut after its second: the history says the zones were opened, no spread LP was
+    solved, the bound is ≥ the exact optimum and the plan passes the independent checker."""
     inst = small(0, steps=8, n_areas=5, n_zones=4)
     cg = optimized.relaxation_cg
 
-    def one_round(master, *, stage, deadline, **kw):
-        return cg(master, stage=stage, deadline=time.perf_counter() if stage == 1 else deadline, **kw)
+    def two_rounds(master, *, stage, stop=None, **kw):
+        if stage == 1:
+            inner = stop
+            stop = lambda h: bool(inner(h)) | (sum(r.get("stage") == 1 for r in h) >= 2)  # noqa: E731
+        return cg(master, stage=stage, stop=stop, **kw)
 
-    monkeypatch.setattr(optimized, "relaxation_cg", one_round)
+    monkeypatch.setattr(optimized, "relaxation_cg", two_rounds)
+    monkeypatch.setattr(optimized, "OPEN_ZONES_MASTERS", 1e9)
     res = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.1, share_pool=1,
                                    open_zones=2)
     hist = res.report["history"]
     assert [h["zones"] for h in hist if h.get("stage") == "open-zones"] == [2]
     assert not [h for h in hist if h.get("stage") == "spread-lp"]
-    assert [h for h in hist if h.get("stage") == "alpha"]
     assert res.upper_bound >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
     assert res.upper_bound >= res.objective
     extra = {"upper_bound": res.upper_bound, "gap": res.gap}
@@ -115,11 +118,35 @@ def test_milp_root_fits_scales_the_last_master_by_the_shares():
 def test_stage1_stops_when_the_next_master_cannot_end_by_the_deadline():
     st = optimized._State(t0=time.perf_counter(), budget=100.0)
     row = {"stage": 1, "objective": 0.1, "bound": 1.0, "master_seconds": 5.0}
-    far = optimized._stage1_stop(st, time.perf_counter() + 60.0)
+    m = _master(small(1, **MID))[2]
+    far = optimized._Stage1Stop(m, st, time.perf_counter() + 60.0, None)
     assert not far(st.history + [row])  # one round: not stalled, 5 s fit in 60
-    near = optimized._stage1_stop(st, time.perf_counter() + 3.0)
+    near = optimized._Stage1Stop(m, st, time.perf_counter() + 3.0, None)
     assert near([row])  # 5 s do not fit in 3
-    assert st.history[-1]["stage"] == "stage1-stop" and st.history[-1]["last_master_s"] == 5.0
+    assert st.history[-1]["stage"] == "stage1-stop" and st.history[-1]["next_master_s"] == 5.0
     # the stall rule still holds: three rounds within 1 % stop even far from the deadline
     rows = [{"stage": 1, "objective": 0.1, "bound": 1.0, "master_seconds": 1.0} for _ in range(3)]
     assert far(rows)
+
+
+def test_stage1_opens_the_zones_when_two_opened_masters_are_left_or_at_a_stall():
+    inst = small(1, **MID)
+    cut, net, m = _master(inst)
+    m.add_paths(_initial_paths(cut, net, m)[:1])
+    st = optimized._State(t0=time.perf_counter(), budget=100.0)
+    grow = m.open_after(3) / m.pool.n_open
+    assert grow > 1.0
+    row = {"stage": 1, "objective": 0.1, "bound": 1.0, "master_seconds": 1.0}
+    # 2 opened masters (2 x 1 s x grow) fit in 60 s: pooled rounds go on, nothing opened
+    hook = optimized._Stage1Stop(m, st, time.perf_counter() + 60.0, 3)
+    assert not hook([row]) and not hook.opened
+    # within 1.5 x grow s: the zones open and stage 1 goes on (one opened master fits)
+    n = m.pool.n_open
+    hook = optimized._Stage1Stop(m, st, time.perf_counter() + 1.5 * grow, 3)
+    assert not hook([row]) and hook.opened and m.pool.n_open > n
+    assert st.history[-1]["stage"] == "open-zones"
+    # a stalled pooled stage 1 opens the zones instead of stopping
+    _, _, m2 = _master(inst)
+    m2.add_paths(_initial_paths(cut, net, m2)[:1])
+    hook = optimized._Stage1Stop(m2, st, time.perf_counter() + 60.0, 3)
+    assert not hook([dict(row) for _ in range(3)]) and hook.opened

@@ -33,7 +33,7 @@ from pipeline.planning import highs
 from pipeline.planning.flow_model import ROW_MAXMIN, FlowModel, build_model
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.network import FlightNetwork
-from pipeline.planning.share_pool import SharePool, open_covered, top_zones
+from pipeline.planning.share_pool import SharePool, covered_shares, open_covered, top_zones
 
 ROW_PATH_CAPACITY = "capacity_eq6"
 
@@ -167,6 +167,13 @@ class MasterLP:
         if self.open_zones is None or not self._covered.any():
             return 0
         return open_covered(self.pool, self.model, self._covered & self.useful, self.open_zones)  # type: ignore[arg-type]
+
+    def open_after(self, q: int) -> int:
+        """The shares :meth:`open_zones_on_add` (``q``) would leave open now (nothing is changed)."""
+        if self.pool is None:
+            return len(self.model.s_a)
+        want = top_zones(self.model, int(q), covered_shares(self.model, self._covered & self.useful))
+        return int((self.pool.open | want).sum())
 
     def _open_on_add(self, rows: np.ndarray) -> None:
         """Record the (k,z) of the ``capacity_eq6`` rows among ``rows`` as covered; with

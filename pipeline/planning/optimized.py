@@ -273,8 +273,8 @@ def _spread_bound(master: PathMaster, st: _State, seconds: float) -> list[tuple[
 
 
 def _open_zones(master: PathMaster, st: _State, zones: int) -> None:
-    """Stage 1 on a share-pooled master with, per pair (a,k), the shares of the ``zones``
-    best zones its columns cover open, from the first round and as columns are added
+    """Stage 1 on a share-pooled master goes on with, per pair (a,k), the shares of the ``zones``
+    best zones its columns cover open, now and as columns are added
     (:meth:`~pipeline.planning.master_lp.MasterLP.open_zones_on_add`): the pool's
     pricing (3,000 shares a round) had held the restricted LP down, not its paths.
     Measured on the default city (240 s of stage 1, HiGHS 1 thread, interior point; docs/benchmarks.md
@@ -312,23 +312,52 @@ def stage1_stalled(history: list[dict[str, Any]], rel: float = STALL_REL, rounds
     return lp_new - lp_old <= rel * abs(lp_new) and b_old - b_new <= rel * abs(b_new)
 
 
-def _stage1_stop(st: _State, deadline: float) -> Any:
-    """Stage 1's stop rule: :func:`stage1_stalled`, or the next master cannot end by
-    ``deadline`` (its solve is taken to last as long as the last one: the masters grow
-    each round), so that its seconds go to the α bound, stage 2 and the dive rather than
-    to a master cut by the time limit (which gives neither primal nor duals: measured on
-    the default city, 9-18 s of a 240 s stage 1, up to a whole master of 40-70 s)."""
-    def stop(history: list[dict[str, Any]]) -> bool:
+#: :class:`_Stage1Stop` opens the zones (:func:`_open_zones`) once stage 1's time left holds
+#: at most this many masters with them open (each taken to cost the last pooled master
+#: times the shares open after over before: measured on the default city, 35k shares 17 s
+#: against 7k 4.5 s, 59k 69 s against 30k 45 s), or when the pooled master stalls
+OPEN_ZONES_MASTERS = 2.0
+
+
+class _Stage1Stop:
+    """Stage 1's stop hook (after each round's history row).  Stops on
+    :func:`stage1_stalled`, or when the next master cannot end by ``deadline`` (taken to
+    last as long as the last one, the masters grow each round): a master cut by the time
+    limit gives neither primal nor duals (measured on the default city: 9-18 s of a 240 s
+    stage 1, in a 600 s run a whole 44 s master), so those seconds go to the α bound, stage
+    2 and the dive.  With ``zones`` (a share-pooled master), first the cheap pooled rounds
+    (many columns: 9 rounds in 236 s on the default city, where the zones open from round 1
+    gave 4), then, once the time left holds :data:`OPEN_ZONES_MASTERS` masters with the zones
+    open, or at a stall, :func:`_open_zones` and stage 1 goes on (no stop that round)."""
+
+    def __init__(self, master: PathMaster, st: _State, deadline: float, zones: int | None) -> None:
+        self.master, self.st, self.deadline = master, st, deadline
+        self.zones = zones if master.pool is not None else None
+        self.opened = False
+
+    def __call__(self, history: list[dict[str, Any]]) -> bool:
+        last = history[-1] if history else {}
+        if last.get("stage") != 1 or "objective" not in last:
+            return False
+        next_s = float(last.get("master_seconds", 0.0))
+        left = self.deadline - time.perf_counter()
+        if self.zones is not None and not self.opened and self.master.pool is not None:
+            grow = self.master.open_after(self.zones) / max(self.master.pool.n_open, 1)
+            if stage1_stalled(history) or left <= OPEN_ZONES_MASTERS * next_s * grow:
+                _open_zones(self.master, self.st, self.zones)
+                self.opened = True
+                next_s *= grow
+                return self._late(next_s, left)
         if stage1_stalled(history):
             return True
-        last = history[-1] if history else {}
-        if last.get("stage") == 1 and float(last.get("master_seconds", 0.0)) > deadline - time.perf_counter():
-            st.history.append({"stage": "stage1-stop", "reason": "the next master would not end by the deadline",
-                               "last_master_s": float(last["master_seconds"]),
-                               "left_s": deadline - time.perf_counter()})
-            return True
-        return False
-    return stop
+        return self._late(next_s, left)
+
+    def _late(self, next_s: float, left: float) -> bool:
+        if next_s <= left:
+            return False
+        self.st.history.append({"stage": "stage1-stop", "reason": "the next master would not end by the deadline",
+                                "next_master_s": next_s, "left_s": left})
+        return True
 
 
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
@@ -345,12 +374,12 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     extra = spread_share if alpha_share > 0 and master.pool is not None else 0.0
     deadline = st.t0 + (lp_share - alpha_share - extra) * st.budget  # the bound's time comes out of stage 1's
     if master.pool is not None and open_zones is not None:
-        extra = 0.0  # no spread LP: stage 1's own masters are spread (_open_zones), its time is stage 1's
+        extra = 0.0  # no spread LP: stage 1's last masters are spread (_open_zones), its time is stage 1's
         deadline = st.t0 + (lp_share - alpha_share) * st.budget
-        _open_zones(master, st, open_zones)
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
     r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
-                                             best_bound=float("inf"), stop=_stage1_stop(st, deadline))
+                                             best_bound=float("inf"),
+                                             stop=_Stage1Stop(master, st, deadline, open_zones))
     t = st.mark("lp_stage1", t)
     if alpha_share > 0 and not converged:
         # the time stage 1 did not use (it stalled) goes to the spread LP
