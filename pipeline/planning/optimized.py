@@ -290,6 +290,46 @@ def _open_zones(master: PathMaster, st: _State, zones: int) -> None:
                        "seconds": time.perf_counter() - t})
 
 
+def _opened_weights(master: PathMaster, st: _State, r: Any, hook: _Stage1Stop) -> list[tuple[str, np.ndarray]]:
+    """The α bound's first w when stage 1 opened the zones (:class:`_Stage1Stop`): the
+    last master's w, then the average of the opened rounds' (normalised) when there are
+    several.  The rounds' averages of :func:`~pipeline.planning.coverage_dual.candidate_weights`
+    mix in the pooled rounds' w, which sit on 1-3 pairs: measured on the default city (600 s,
+    one opened master), U* 0.844 (last2) and 0.587 (spread) there, where the separate spread
+    LP's own w gave 0.374."""
+    if not hook.opened or r is None or r.row_dual is None:
+        return []
+    w_last = master.duals(r.row_dual).w
+    ws = list(st.w_rounds[hook.opened_from:])
+    if not ws or not np.array_equal(ws[-1], w_last):
+        ws.append(w_last)
+    out = [("opened-last", w_last)]
+    if len(ws) > 1:
+        srv = master.instance.servable()
+        out.append(("opened-mean", normalise_weights(master.instance, np.sum(
+            [normalise_weights(master.instance, w, srv) for w in ws], axis=0), srv)))
+    return out
+
+
+#: :func:`_stage2_fits`: stage 2's first master is a simplex solve without a basis (stage 1's
+#: interior point runs without crossover), taken to cost this many stage-1 masters (measured
+#: on the default city, the first master: dual simplex 37 s, interior point 17 s; in a 600 s
+#: run stage 2's 34 s ended in the time limit, nothing priced)
+STAGE2_MASTERS = 2.0
+
+
+def _stage2_fits(st: _State, seconds: float) -> bool:
+    """Whether stage 2 (the tie-break) can solve a master in ``seconds``
+    (:data:`STAGE2_MASTERS` x stage 1's last master); if not it is skipped (recorded) and
+    its time goes to the integer phase."""
+    secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "objective" in h]
+    if not secs or seconds >= STAGE2_MASTERS * secs[-1]:
+        return True
+    st.history.append({"stage": 2, "skipped": "no master fits", "limit_s": seconds,
+                       "last_master_s": secs[-1]})
+    return False
+
+
 #: :func:`stage1_stalled`: stage 1 stops when over the last :data:`STALL_ROUNDS` rounds its
 #: LP value rose and its bound fell each by less than :data:`STALL_REL` (relative)
 STALL_REL = 0.01
@@ -334,6 +374,7 @@ class _Stage1Stop:
         self.master, self.st, self.deadline = master, st, deadline
         self.zones = zones if master.pool is not None else None
         self.opened = False
+        self.opened_from = 0  # index in st.w_rounds of the first round solved with the zones open
 
     def __call__(self, history: list[dict[str, Any]]) -> bool:
         last = history[-1] if history else {}
@@ -346,6 +387,7 @@ class _Stage1Stop:
             if stage1_stalled(history) or left <= OPEN_ZONES_MASTERS * next_s * grow:
                 _open_zones(self.master, self.st, self.zones)
                 self.opened = True
+                self.opened_from = len(self.st.w_rounds) + 1  # this round's w joins next, then the opened ones
                 next_s *= grow
                 return self._late(next_s, left)
         if stage1_stalled(history):
@@ -377,20 +419,22 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
         extra = 0.0  # no spread LP: stage 1's last masters are spread (_open_zones), its time is stage 1's
         deadline = st.t0 + (lp_share - alpha_share) * st.budget
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
+    hook = _Stage1Stop(master, st, deadline, open_zones)
     r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
-                                             best_bound=float("inf"),
-                                             stop=_Stage1Stop(master, st, deadline, open_zones))
+                                             best_bound=float("inf"), stop=hook)
     t = st.mark("lp_stage1", t)
     if alpha_share > 0 and not converged:
         # the time stage 1 did not use (it stalled) goes to the spread LP
         first = _spread_bound(master, st, min(max(extra * st.budget, deadline - t), st.left())) if extra > 0 else []
+        first += _opened_weights(master, st, r, hook)
         master.use_solver("simplex")
         bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left()), first))
         t = time.perf_counter()
     master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
-    if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any():
-        # (the spread LP's share counted as stage 1's: stage 2 keeps the time it had without it)
-        stage2_end = t + max(1.0, 0.5 * (deadline + extra * st.budget - t) + 0.05 * st.budget)
+    # (the spread LP's share counted as stage 1's: stage 2 keeps the time it had without it)
+    stage2_end = t + max(1.0, 0.5 * (deadline + extra * st.budget - t) + 0.05 * st.budget)
+    if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any() \
+            and _stage2_fits(st, stage2_end - t):
         _stage2_objective(master, float(r.objective), tie_break, 0.1)
         _column_generation(master, st, stage=2, deadline=min(stage2_end, st.t0 + st.budget), rc_tol=1e-7,
                            best_bound=bound)
