@@ -94,6 +94,9 @@ def test_optimized_with_open_zones_runs_no_spread_lp_and_stays_valid(monkeypatch
     hist = res.report["history"]
     assert [h["zones"] for h in hist if h.get("stage") == "open-zones"] == [2]
     assert not [h for h in hist if h.get("stage") == "spread-lp"]
+    alpha = [h for h in hist if h.get("stage") == "alpha"]
+    assert alpha and alpha[0]["w"] == "opened-last"  # the opened master's own w first
+    assert res.report["lp_bound"] <= min(h["bound"] for h in alpha) + 1e-12
     assert res.upper_bound >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
     assert res.upper_bound >= res.objective
     extra = {"upper_bound": res.upper_bound, "gap": res.gap}
@@ -150,3 +153,12 @@ def test_stage1_opens_the_zones_when_two_opened_masters_are_left_or_at_a_stall()
     m2.add_paths(_initial_paths(cut, net, m2)[:1])
     hook = optimized._Stage1Stop(m2, st, time.perf_counter() + 60.0, 3)
     assert not hook([dict(row) for _ in range(3)]) and hook.opened
+
+
+def test_stage2_is_skipped_when_its_time_cannot_hold_two_stage1_masters():
+    st = optimized._State(t0=time.perf_counter(), budget=100.0)
+    assert optimized._stage2_fits(st, 0.5)  # nothing measured
+    st.history.append({"stage": 1, "objective": 0.2, "master_seconds": 10.0})
+    assert optimized._stage2_fits(st, 20.0)
+    assert not optimized._stage2_fits(st, 19.0)
+    assert st.history[-1] == {"stage": 2, "skipped": "no master fits", "limit_s": 19.0, "last_master_s": 10.0}
