@@ -12,6 +12,9 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    for the whole integer problem whatever the solver tolerances; the smallest is the
    strategy's ``upper_bound``.  Stage 1 runs the interior point at full size
    (``PathMaster.use_solver("auto")``; :mod:`pipeline.planning.dual_search` optional).
+   With a share pool, the cheap pooled rounds come first, then the best covered zones
+   of every pair are opened for the last masters (:class:`_Stage1Stop`, :func:`_open_zones`),
+   whose spread duals are the α bound's first w.
    Then stage 2 (the tie-break among the LP's optima: ``"throughput"`` for every
    objective, so that a leximin run has the paper run's candidates, issue 18) keeps
    generating columns that look past the bottleneck (step 0 or wherever it is).
