@@ -1,7 +1,6 @@
 """Stage 1's time on sparse instances (issue 19, session 8): the spread LP runs only when
 it can fit (on waves:0 it hit its 90 s limit with no duals while stage 1 had had 3
-rounds), else stage 1 keeps that time for master rounds; the stay floor's U(α, w) is
-always a bound candidate."""
+rounds); the stay floor's U(α, w) is always a bound candidate."""
 
 from __future__ import annotations
 
@@ -13,7 +12,7 @@ from instances import late, small
 
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.network import build_network
-from pipeline.planning.optimized import SPREAD_MASTER_RATIO, _spread_fits, _stage1_rule, _State, plan_optimized
+from pipeline.planning.optimized import SPREAD_MASTER_RATIO, _spread_fits, _State, plan_optimized
 from pipeline.planning.relaxation import cut_horizon
 from pipeline.planning.start import start_sites
 from pipeline.planning.stay_floor import floor_bound, stay_floor
@@ -34,30 +33,13 @@ def test_the_spread_lp_fits_only_within_its_ratio_of_the_last_master():
                               "limit_s": SPREAD_MASTER_RATIO * 60.0 - 1.0}
 
 
-def test_stage1_runs_on_into_the_spread_time_only_when_the_spread_lp_cannot_fit():
-    now = time.perf_counter()
-    # past stage 1's own deadline, 90 s of the spread's left: a 75 s master (waves:0) -> keep going
-    slow = state_with_master(75.0)
-    end, stop = _stage1_rule(slow, now - 1.0, 91.0)
-    assert end == pytest.approx(now + 90.0)
-    assert not stop(slow.history)
-    assert not any(h.get("skipped") for h in slow.history)  # the stop rule records nothing
-    # a 40 s master (the default city): the spread LP fits, stage 1 stops at its deadline
-    fast = state_with_master(40.0)
-    _, stop = _stage1_rule(fast, now - 1.0, 91.0)
-    assert stop(fast.history)
-    # before the deadline nothing stops a round that has not stalled
-    _, stop = _stage1_rule(fast, now + 100.0, 91.0)
-    assert not stop(fast.history)
-    # a master that cannot finish by the end is not started (its solve would be cut: no duals)
-    end, stop = _stage1_rule(slow, now + 10.0, 50.0)
-    assert stop(slow.history)
-    # the longest master counts (the last row may be one cut by the deadline)
-    slow.history.append({"stage": 1, "master_status": "Time limit reached", "master_seconds": 20.0})
-    assert not _spread_fits(slow, SPREAD_MASTER_RATIO * 75.0 - 1.0)
-    # no spread LP (alpha_share 0): the deadline is stage 1's own
-    end, stop = _stage1_rule(slow, now - 1.0, 0.0)
-    assert end == pytest.approx(now - 1.0) and stop(slow.history)
+def test_the_longest_master_counts_not_a_cut_last_one():
+    """The last stage-1 row may be a master cut by the deadline (waves:0, 600 s: 46 s
+    after a 92 s one): the spread LP is judged on the longest."""
+    st = state_with_master(75.0)
+    st.history.append({"stage": 1, "master_status": "Time limit reached", "master_seconds": 20.0})
+    assert not _spread_fits(st, SPREAD_MASTER_RATIO * 75.0 - 1.0)
+    assert _spread_fits(st, SPREAD_MASTER_RATIO * 75.0)
 
 
 @pytest.mark.parametrize("seed,first_step", [(1, 0), (2, 4), (0, 6)])

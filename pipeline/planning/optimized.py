@@ -12,6 +12,9 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    for the whole integer problem whatever the solver tolerances; the smallest is the
    strategy's ``upper_bound``.  Stage 1 runs the interior point at full size
    (``PathMaster.use_solver("auto")``; :mod:`pipeline.planning.dual_search` optional).
+   With a share pool, the cheap pooled rounds come first, then the best covered zones
+   of every pair are opened for the last masters (:class:`_Stage1Stop`, :func:`_open_zones`),
+   whose spread duals are the α bound's first w.
    Then stage 2 (the tie-break among the LP's optima: ``"throughput"`` for every
    objective, so that a leximin run has the paper run's candidates, issue 18) keeps
    generating columns that look past the bottleneck (step 0 or wherever it is).
@@ -72,7 +75,7 @@ from pipeline.planning.relaxation import (
 )
 from pipeline.planning.relaxation import _column_generation as relaxation_cg
 from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
-from pipeline.planning.spread_duals import spread_weights
+from pipeline.planning.spread_duals import SPREAD_ZONES, spread_weights
 from pipeline.planning.start import start_sites
 from pipeline.planning.stay_floor import StayFloor, floor_bound, floor_is_better, stay_arcs, stay_floor
 
@@ -278,6 +281,64 @@ def _spread_bound(master: PathMaster, st: _State, seconds: float) -> list[tuple[
     return [] if sd.w is None else [("spread-lp", sd.w)]
 
 
+def _open_zones(master: PathMaster, st: _State, zones: int) -> None:
+    """Stage 1 on a share-pooled master goes on with, per pair (a,k), the shares of the ``zones``
+    best zones its columns cover open, now and as columns are added
+    (:meth:`~pipeline.planning.master_lp.MasterLP.open_zones_on_add`): the pool's
+    pricing (3,000 shares a round) had held the restricted LP down, not its paths.
+    Measured on the default city (240 s of stage 1, HiGHS 1 thread, interior point; docs/benchmarks.md
+    "The default city to 5 %"): LP 0.2723 / 0.3154 / 0.3227 after 68 / 145 / 223 s (4 rounds, 63k
+    shares open) where the pool alone (3,000 shares priced a round) reached 0.2895 / 0.3138
+    after 153 / 236 s (9 rounds, 30k shares open); its interior-point duals are spread like
+    the separate spread LP's, which is then not run.  (By dual simplex instead: the
+    first master 37 s, not 17 s, the second not solved in 200 s.)"""
+    t = time.perf_counter()
+    opened = master.open_zones_on_add(zones)
+    st.history.append({"stage": "open-zones", "zones": zones, "opened": opened,
+                       "open": master.pool.n_open if master.pool is not None else 0,
+                       "seconds": time.perf_counter() - t})
+
+
+def _opened_weights(master: PathMaster, st: _State, r: Any, hook: _Stage1Stop) -> list[tuple[str, np.ndarray]]:
+    """The α bound's first w when stage 1 opened the zones (:class:`_Stage1Stop`): the
+    last master's w, then the average of the opened rounds' (normalised) when there are
+    several.  The rounds' averages of :func:`~pipeline.planning.coverage_dual.candidate_weights`
+    mix in the pooled rounds' w, which sit on 1-3 pairs: measured on the default city (600 s,
+    one opened master), U* 0.844 (last2) and 0.587 (spread) there, where the separate spread
+    LP's own w gave 0.374."""
+    if not hook.opened or r is None or r.row_dual is None:
+        return []
+    w_last = master.duals(r.row_dual).w
+    ws = list(st.w_rounds[hook.opened_from:])
+    if not ws or not np.array_equal(ws[-1], w_last):
+        ws.append(w_last)
+    out = [("opened-last", w_last)]
+    if len(ws) > 1:
+        srv = master.instance.servable()
+        out.append(("opened-mean", normalise_weights(master.instance, np.sum(
+            [normalise_weights(master.instance, w, srv) for w in ws], axis=0), srv)))
+    return out
+
+
+#: :func:`_stage2_fits`: stage 2's first master is a simplex solve without a basis (stage 1's
+#: interior point runs without crossover), taken to cost this many stage-1 masters (measured
+#: on the default city, the first master: dual simplex 37 s, interior point 17 s; in a 600 s
+#: run stage 2's 34 s ended in the time limit, nothing priced)
+STAGE2_MASTERS = 2.0
+
+
+def _stage2_fits(st: _State, seconds: float) -> bool:
+    """Whether stage 2 (the tie-break) can solve a master in ``seconds``
+    (:data:`STAGE2_MASTERS` x stage 1's last master); if not it is skipped (recorded) and
+    its time goes to the integer phase."""
+    secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "objective" in h]
+    if not secs or seconds >= STAGE2_MASTERS * secs[-1]:
+        return True
+    st.history.append({"stage": 2, "skipped": "no master fits", "limit_s": seconds,
+                       "last_master_s": secs[-1]})
+    return False
+
+
 #: :func:`stage1_stalled`: stage 1 stops when over the last :data:`STALL_ROUNDS` rounds its
 #: LP value rose and its bound fell each by less than :data:`STALL_REL` (relative)
 STALL_REL = 0.01
@@ -327,27 +388,59 @@ def _spread_fits(st: _State, seconds: float, *, record: bool = True) -> bool:
     return fits
 
 
-def _stage1_rule(st: _State, deadline: float, spread_s: float) -> tuple[float, Any]:
-    """Stage 1's (deadline, stop rule): it may run on into the spread LP's ``spread_s``
-    seconds when that LP cannot fit (:func:`_spread_fits`), so that the time goes to
-    master rounds (waves:0: 3 rounds in 146 s, masters 13-75 s, the spread LP's 90 s lost);
-    it stops when it stalls (:func:`stage1_stalled`), when the next master cannot finish
-    by the end (it takes at least the longest so far: a master cut by the deadline gives
-    no duals; waves:0, 600 s: the 4th master cut after 46 s), or past ``deadline`` when
-    the spread LP fits in the time left to ``deadline + spread_s``."""
-    end = deadline + max(spread_s, 0.0)
+#: :class:`_Stage1Stop` opens the zones (:func:`_open_zones`) once stage 1's time left holds
+#: at most this many masters with them open (each taken to cost the last pooled master
+#: times the shares open after over before: measured on the default city, 35k shares 17 s
+#: against 7k 4.5 s, 59k 69 s against 30k 45 s), or when the pooled master stalls
+OPEN_ZONES_MASTERS = 2.0
 
-    def stop(history: list[dict[str, Any]]) -> bool:
-        now = time.perf_counter()
-        if stage1_stalled(history) or now + _last_master_s(st) > end:
+
+class _Stage1Stop:
+    """Stage 1's stop hook (after each round's history row).  Stops on
+    :func:`stage1_stalled`, or when the next master cannot end by ``deadline`` (taken to
+    last as long as the last one, the masters grow each round): a master cut by the time
+    limit gives neither primal nor duals (measured on the default city: 9-18 s of a 240 s
+    stage 1, in a 600 s run a whole 44 s master), so those seconds go to the α bound, stage
+    2 and the dive.  With ``zones`` (a share-pooled master), first the cheap pooled rounds
+    (many columns: 9 rounds in 236 s on the default city, where the zones open from round 1
+    gave 4), then, once the time left holds :data:`OPEN_ZONES_MASTERS` masters with the zones
+    open, or at a stall, :func:`_open_zones` and stage 1 goes on (no stop that round)."""
+
+    def __init__(self, master: PathMaster, st: _State, deadline: float, zones: int | None) -> None:
+        self.master, self.st, self.deadline = master, st, deadline
+        self.zones = zones if master.pool is not None else None
+        self.opened = False
+        self.opened_from = 0  # index in st.w_rounds of the first round solved with the zones open
+
+    def __call__(self, history: list[dict[str, Any]]) -> bool:
+        last = history[-1] if history else {}
+        if last.get("stage") != 1 or "objective" not in last:
+            return False
+        next_s = float(last.get("master_seconds", 0.0))
+        left = self.deadline - time.perf_counter()
+        if self.zones is not None and not self.opened and self.master.pool is not None:
+            grow = self.master.open_after(self.zones) / max(self.master.pool.n_open, 1)
+            if stage1_stalled(history) or left <= OPEN_ZONES_MASTERS * next_s * grow:
+                _open_zones(self.master, self.st, self.zones)
+                self.opened = True
+                self.opened_from = len(self.st.w_rounds) + 1  # this round's w joins next, then the opened ones
+                next_s *= grow
+                return self._late(next_s, left)
+        if stage1_stalled(history):
             return True
-        return now >= deadline and (spread_s <= 0 or _spread_fits(st, end - now, record=False))
+        return self._late(next_s, left)
 
-    return end, stop
+    def _late(self, next_s: float, left: float) -> bool:
+        if next_s <= left:
+            return False
+        self.st.history.append({"stage": "stage1-stop", "reason": "the next master would not end by the deadline",
+                                "next_master_s": next_s, "left_s": left})
+        return True
 
 
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
-              alpha_share: float = 0.0, spread_share: float = 0.0) -> tuple[Any, float, bool]:
+              alpha_share: float = 0.0, spread_share: float = 0.0,
+              open_zones: int | None = None) -> tuple[Any, float, bool]:
     """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget (stopped
     early when it stalls: :func:`stage1_stalled`), then (``alpha_share`` > 0, unless
     stage 1 converged) spread pair duals in ``spread_share`` of the budget
@@ -358,22 +451,27 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     t = time.perf_counter()
     extra = spread_share if alpha_share > 0 and master.pool is not None else 0.0
     deadline = st.t0 + (lp_share - alpha_share - extra) * st.budget  # the bound's time comes out of stage 1's
+    if master.pool is not None and open_zones is not None:
+        extra = 0.0  # no spread LP: stage 1's last masters are spread (_open_zones), its time is stage 1's
+        deadline = st.t0 + (lp_share - alpha_share) * st.budget
     master.use_solver("auto")  # interior point at full size (PathMaster.use_solver)
-    end, stop = _stage1_rule(st, deadline, extra * st.budget if alpha_share > 0 else 0.0)  # sparse8
-    r, bound, converged = _column_generation(master, st, stage=1, deadline=end, rc_tol=1e-9,
-                                             best_bound=float("inf"), stop=stop)
+    hook = _Stage1Stop(master, st, deadline, open_zones)
+    r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
+                                             best_bound=float("inf"), stop=hook)
     t = st.mark("lp_stage1", t)
     if alpha_share > 0 and not converged:
         # the time stage 1 did not use (it stalled) goes to the spread LP
         spread_s = min(max(extra * st.budget, deadline - t), st.left())
-        first = _spread_bound(master, st, spread_s) if extra > 0 and _spread_fits(st, spread_s) else []
+        first = _spread_bound(master, st, spread_s) if extra > 0 and _spread_fits(st, spread_s) else []  # sparse8
+        first += _opened_weights(master, st, r, hook)
         master.use_solver("simplex")
         bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left()), first))
         t = time.perf_counter()
     master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
-    if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any():
-        # (the spread LP's share counted as stage 1's: stage 2 keeps the time it had without it)
-        stage2_end = t + max(1.0, 0.5 * (deadline + extra * st.budget - t) + 0.05 * st.budget)
+    # (the spread LP's share counted as stage 1's: stage 2 keeps the time it had without it)
+    stage2_end = t + max(1.0, 0.5 * (deadline + extra * st.budget - t) + 0.05 * st.budget)
+    if r is not None and r.x is not None and tie_break != "none" and master.instance.servable().any() \
+            and _stage2_fits(st, stage2_end - t):
         _stage2_objective(master, float(r.objective), tie_break, 0.1)
         _column_generation(master, st, stage=2, deadline=min(stage2_end, st.t0 + st.budget), rc_tol=1e-7,
                            best_bound=bound)
@@ -523,6 +621,27 @@ def _lp_dive(master: PathMaster, st: _State, lam: np.ndarray, limit_s: float) ->
     return dv
 
 
+def _milp_root_fits(master: PathMaster, st: _State, limit_s: float) -> bool:
+    """Whether the restricted MILP's root LP (every share open: :func:`_open_every_share`)
+    can be solved in ``limit_s``: its seconds are taken to be stage 1's last master
+    solve times the shares of the full master over those that master had open (the
+    LP's size; measured on the default city's columns: every share 165 s, 8 zones
+    (54k shares) 33 s, ratio 5.0 for 4.8x the shares).  A MILP whose root LP is cut
+    returns its start: on the default city 63 s for the dive's plan unchanged.  False
+    is recorded in the history."""
+    rows = [h for h in st.history if h.get("stage") == 1 and "master_seconds" in h and "objective" in h]
+    if not rows:
+        return True
+    last = rows[-1]
+    n_all = len(master.model.s_a)
+    n_open = int(last.get("shares_open", n_all)) or n_all
+    need = float(last["master_seconds"]) * n_all / n_open
+    if need <= limit_s:
+        return True
+    st.history.append({"stage": "milp", "skipped": "its root LP does not fit", "need_s": need, "limit_s": limit_s})
+    return False
+
+
 def _open_every_share(master: PathMaster) -> None:
     """Open every share column of the master's pool (none: nothing to do)."""
     if master.pool is not None:
@@ -571,6 +690,8 @@ def _integer_plan(
     _open_every_share(master)  # the MILP over every share, as without a pool (the dive ran over the pool)
     # the MILP only when the dive left it time (on the default city the dive takes it all)
     run_milp = run_milp and milp_s > 0.05 * milp_share * st.budget
+    root_fits = _milp_root_fits(master, st, milp_s if run_milp else st.left() - keep_s)
+    run_milp = run_milp and root_fits
     while run_milp and st.left() - keep_s > 5.0:
         t = time.perf_counter()
         limit = min(st.left() - keep_s - 2.0, milp_s if rounds == 0 else 0.1 * st.budget)
@@ -595,7 +716,7 @@ def _integer_plan(
         st.history.append({"stage": "dive", "round": rounds, "columns_added": added})
         if added == 0:
             break
-    if best is not None and tb_cost is not None and tie_ok and st.left() - keep_s > 10.0:
+    if best is not None and tb_cost is not None and tie_ok and root_fits and st.left() - keep_s > 10.0:
         t = time.perf_counter()
         r = milp.solve(min(st.left() - keep_s - 5.0, 0.1 * st.budget), start=_counts_from_arcs(master, best),
                        tie_break_cost=tb_cost, t_min=max(0.0, best_t * (1 - T_KEEP)))
@@ -768,13 +889,13 @@ def _short_limit(st: _State, floor: StayFloor) -> bool:
 
 def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarray, *, lp_share: float,
             milp_share: float, search_share: float, alpha_share: float, tie_break: str, threads: int | None,
-            verbose: bool, spread_share: float = 0.0
+            verbose: bool, spread_share: float = 0.0, open_zones: int | None = None
             ) -> tuple[Any, float, bool, np.ndarray | None, float, str, tuple[np.ndarray, str] | None]:
     """Steps 1-3 (module docstring): the bound, the rounding of the LP, the restricted
     MILP.  Returns (stage 1's master result, bound, converged, the MILP's arcs, its value,
     how, the rounding)."""
     r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share,
-                                    spread_share=spread_share)
+                                    spread_share=spread_share, open_zones=open_zones)
     lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
     first_t = -np.inf  # unscored: the MILP is not skipped on the greedy's account
     if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
@@ -839,6 +960,7 @@ def plan_optimized(
     search_share: float = 0.15,
     alpha_share: float = 0.05,
     spread_share: float = 0.15,
+    open_zones: int | None = SPREAD_ZONES,
     share_pool: SharePoolArg = "auto",
     threads: int | None = None,
     verbose: bool = False,
@@ -852,7 +974,10 @@ def plan_optimized(
     share of the budget, also taken from stage 1's, for one solve of stage 1's paths with
     more shares open (:data:`~pipeline.planning.spread_duals.SPREAD_ZONES`), whose spread
     pair duals are the α bound's first w (:func:`_spread_bound`; measured on the default
-    city's columns: U* 0.36-0.39 where stage 1's own w gave 0.74).  ``share_pool`` (default ``"auto"``: a pool
+    city's columns: U* 0.36-0.39 where stage 1's own w gave 0.74); only with ``open_zones``
+    None.  ``open_zones`` (default :data:`~pipeline.planning.spread_duals.SPREAD_ZONES`):
+    with a pool, stage 1 runs with that many best covered zones of every pair open
+    (:func:`_open_zones`) and its time includes ``spread_share``.  ``share_pool`` (default ``"auto"``: a pool
     above 60k share columns; None: every share open): the column generation's master
     passes HiGHS only a pool of share columns and prices the rest
     (:class:`~pipeline.planning.master_lp.MasterLP`); the integer phase opens every share
@@ -915,7 +1040,7 @@ def plan_optimized(
         r, bound, converged, arcs, milp_t, how, rounded = _search(
             master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
             alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose,
-            spread_share=spread_share)
+            spread_share=spread_share, open_zones=open_zones)
         # the floor's w is a candidate too (one longest path per site): on late-decay:0 its
         # U was 0.841 where stage 1's after one round was 1.48
         t = time.perf_counter()
