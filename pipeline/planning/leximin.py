@@ -115,7 +115,11 @@ class LeximinRun:
     still free are kept at least there); ``fixed_value``: each pair's level value (NaN:
     still free); ``level1_duals``: the first level LP's duals of the max-min rows
     (eq. 10's, one per servable pair, Σ = 1); ``first_lp_seconds``: the first level LP's
-    solve time (warm levels; what an allocation of these flights needs at least)."""
+    solve time (warm levels; what an allocation of these flights needs at least);
+    ``level_duals``: per level, the row duals of the max-min rows (one per servable pair,
+    HiGHS' sign, the LP's scaling) of the LP that found its value, the multipliers of
+    :mod:`pipeline.planning.level_bounds`; ``fixed_level``: the level each pair was
+    fixed at (0: still free)."""
 
     x: np.ndarray | None
     levels: list[dict] = field(default_factory=list)
@@ -127,6 +131,8 @@ class LeximinRun:
     fixed_value: np.ndarray | None = None
     level1_duals: np.ndarray | None = None
     first_lp_seconds: float = float("nan")
+    level_duals: list[np.ndarray | None] = field(default_factory=list)
+    fixed_level: np.ndarray | None = None
 
 
 class _Levels:
@@ -340,6 +346,8 @@ def leximin_shares(
         lv.pin(np.zeros(model.A.shape[1]))
         run.levels.append({"level": 1, "value": 0.0, "bound": 0.0, "pairs": int(zero.sum()),
                            "rule": "no share in the window", "seconds": 0.0})
+        run.level_duals.append(None)
+    fixed_level = np.where(zero, 1, 0)
     x_last, status, floor, last_s = None, "not run", 0.0, 0.0
     unit = first_unit(model)
     while not lv.fixed.all() and (max_levels is None or len(run.levels) < max_levels):
@@ -358,6 +366,7 @@ def leximin_shares(
             x_last = lv.pin(r.x)
             run.levels.append({"level": len(run.levels) + 1, "value": t_star, "bound": t_star, "pairs": 0,
                                "rule": rule, "seconds": time.perf_counter() - t_level})
+            run.level_duals.append(None if r.row_dual is None else r.row_dual[lv.rows].copy())
             status = "time limit in the saturation test"
             break
         if run.level1_duals is None and r.row_dual is not None:
@@ -368,6 +377,8 @@ def leximin_shares(
         last_s = time.perf_counter() - t_level
         run.levels.append({"level": len(run.levels) + 1, "value": t_star, "bound": t_star,
                            "pairs": int(len(newly)), "rule": rule, "seconds": last_s})
+        run.level_duals.append(None if r.row_dual is None else r.row_dual[lv.rows].copy())
+        fixed_level[newly] = len(run.levels)
     run.complete = bool(lv.fixed.all())
     if x_last is not None or run.complete:
         tb = _tie_break(lv, floor, total_left, unit)
@@ -378,6 +389,7 @@ def leximin_shares(
     run.x = x_last
     run.status, run.lps, run.floor = status, lv.lps, floor
     run.fixed_value = lv.value.copy()
+    run.fixed_level = fixed_level
     run.seconds = time.perf_counter() - t0
     return run
 
@@ -513,6 +525,8 @@ def leximin_shares_warm(
         wm.fix(np.flatnonzero(zero), 0.0)
         run.levels.append({"level": 1, "value": 0.0, "bound": 0.0, "pairs": int(zero.sum()),
                            "rule": "no share in the window", "seconds": 0.0})
+        run.level_duals.append(None)
+    fixed_level = np.where(zero, 1, 0)
     x_last, floor, status, reserve = None, 0.0, "not run", 0.0
     t_level = time.perf_counter()
     while not wm.fixed.all():
@@ -548,6 +562,8 @@ def leximin_shares_warm(
             t_level = time.perf_counter()
             run.levels.append({"level": len(run.levels) + 1, "value": t_star, "bound": t_star,
                                "pairs": int(len(blocked)), "rule": "dual-warm", "lps": 1, "seconds": 0.0})
+            run.level_duals.append(r.row_dual[wm.rows].copy())
+        fixed_level[blocked] = len(run.levels)
         floor = min(t_star, free_min)
     run.complete = bool(wm.fixed.all())
     if x_last is not None and tie_break:
@@ -566,5 +582,6 @@ def leximin_shares_warm(
     run.x = x_last
     run.status, run.lps, run.floor = status, wm.lps, floor
     run.fixed_value = wm.value.copy()
+    run.fixed_level = fixed_level
     run.seconds = time.perf_counter() - t0
     return run

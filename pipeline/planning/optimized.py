@@ -59,6 +59,7 @@ from pipeline.planning.dual_search import Stabilizer
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
+from pipeline.planning.level_bounds import certify_levels
 from pipeline.planning.local_search import PlanScorer, Score, better, cover_of, local_search, repair_cover
 from pipeline.planning.master_lp import MASTER_IPM_MIN_SHARES, SharePoolArg
 from pipeline.planning.network import build_network, plan_arcs
@@ -882,6 +883,9 @@ def plan_optimized(
     alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()))
     st.mark("allocation", t)
     plan, alloc, how = _keep_floor(instance, plan, alloc, floor, how, objective)
+    t = time.perf_counter()  # a certified bound for every leximin level, with the time left
+    levels = certify_levels(cut, net, alloc, level1_bound=bound, time_limit_s=st.total_left())
+    st.mark("level_bounds", t)
     size: dict[str, Any] = {"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states,
                             "share_vars": int(floor.result.size.get("share_vars", 0)),
                             "servable_pairs": int(cut.servable().sum()), "path_columns": 0}  # no master built
@@ -889,7 +893,7 @@ def plan_optimized(
         size.update({"share_vars": int(len(master.model.s_a)), "servable_pairs": int(master.model.servable_pairs),
                      "path_columns": len(master.path_arcs)})
     return _result(instance, plan, alloc, st, bound=bound, converged=converged, how=how, milp_t=milp_t,
-                   search=search,
+                   search=search, levels=levels,
                    lp_value=float(r.objective) if r is not None and r.x is not None else float("nan"),
                    floor={"objective": floor.objective, "optimal": floor.optimal, "seconds": floor.seconds,
                           "short_limit": short, "returned": how.startswith("stay plan (the floor)")},
@@ -898,8 +902,9 @@ def plan_optimized(
 
 def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: float, converged: bool, how: str,
             milp_t: float, lp_value: float, size: dict[str, Any], search: dict[str, Any],
-            floor: dict[str, Any] | None = None) -> PlanResult:
-    """The :class:`PlanResult`: bound, gap, levels, the method's history."""
+            floor: dict[str, Any] | None = None, levels: list[dict[str, Any]] | None = None) -> PlanResult:
+    """The :class:`PlanResult`: bound, gap, levels (``levels``: with their bounds and gaps,
+    :func:`~pipeline.planning.level_bounds.certify_levels`), the method's history."""
     obj = float(alloc.objective)
     if np.isfinite(bound):
         ub, reason = max(bound, obj), ""
@@ -907,10 +912,8 @@ def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: fl
     else:
         ub, gap = float("nan"), float("nan")
         reason = "column generation gave no master duals within the time limit: no certified bound"
-    levels: list[dict[str, Any]] = [{"level": 1, "value": obj, "bound": ub if np.isfinite(ub) else None}]
-    for lev in getattr(alloc, "levels", None) or []:
-        if int(lev.get("level", 0)) > 1:
-            levels.append({**lev, "bound": None})
+    if levels is None:
+        levels = certify_levels(instance, None, alloc, level1_bound=ub, time_limit_s=0.0)
     status = "Optimal" if np.isfinite(gap) and gap <= 1e-6 else ("Gap target met" if gap <= 0.05 else "Feasible")
     return PlanResult(
         plan=plan, allocation=alloc.allocation, objective=obj, upper_bound=ub, gap=gap,

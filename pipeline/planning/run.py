@@ -72,6 +72,9 @@ PLANNERS: dict[str, Callable[..., PlanResult]] = {
 STRATEGIES = tuple(PLANNERS)
 #: the strategies a build runs when its settings name none
 DEFAULT_STRATEGIES = ("optimized", "relaxed", "baseline", "stay")
+#: the keys of a leximin level in the report (``gap``/``bound_reason``: a planner's certified
+#: level bound, :mod:`pipeline.planning.level_bounds`)
+LEVEL_KEYS = ("level", "value", "bound", "gap", "bound_reason", "pairs", "rule")
 
 
 def _plan_or_fallback(instance: Instance, name: str, objective: Objective, time_limit_s: float) -> PlanResult:
@@ -166,10 +169,10 @@ def run_strategy(
     if name == "relaxed" and "rounding_repairs" in res.report:  # contract 2: the rounding's repairs
         extra["rounding_repairs"] = float(res.report["rounding_repairs"])
     info = res.allocation.info
-    levels = info.get("levels", [])
+    # the planner's levels when it certified them (``gap`` per level: optimized), else the allocation's
+    levels = res.levels if any("gap" in lv for lv in res.levels) else info.get("levels", [])
     report["allocation"] = {k: v for k, v in info.items() if k != "levels"}
-    report["levels"] = [{k: v for k, v in lv.items() if k in ("level", "value", "bound", "pairs", "rule")}
-                        for lv in levels]
+    report["levels"] = [{k: v for k, v in lv.items() if k in LEVEL_KEYS} for lv in levels]
     return StrategyOutcome(name, res.plan, res.allocation, extra, report)
 
 

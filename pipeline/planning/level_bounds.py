@@ -1,0 +1,231 @@
+"""A certified upper bound for every leximin level the planner reports (issue 19).
+
+**What a level-ℓ bound bounds.**  The planner's allocation reaches leximin levels
+t_1 < t_2 < ... (:mod:`pipeline.planning.leximin`, on its flights); F_ℓ is the set of
+servable pairs fixed at levels j < ℓ, each at its level's value t_j(a,k).  The
+conditional problem of level ℓ is
+
+    P_ℓ:  max t  over ALL flight plans (eqs. 1-5) and shares (eqs. 6-8)
+          s.t.   μ̄(a,k) ≥ t_j(a,k)   for (a,k) ∈ F_ℓ     (their values in the planner's allocation)
+                 μ̄(a,k) ≥ t          for every other servable (a,k)           (eqs. 9-10)
+
+The planner's plan and allocation are feasible for P_ℓ, so t_ℓ ≤ OPT(P_ℓ); a U_ℓ ≥
+OPT(P_ℓ) certifies gap_ℓ = 1 − t_ℓ/U_ℓ (P_1 is eq. (10)'s problem: U_1 is the planner's
+``upper_bound``).  U_ℓ does NOT bound the ℓ-th entry of the leximin optimum over plans
+(another plan may trade an earlier level for a later one); it says how far t_ℓ is from
+the best any plan can do at level ℓ once the earlier levels are kept.
+
+**The bound.**  Dualise, as in :func:`~pipeline.planning.lagrangian.lagrangian_bound`,
+u ≤ c(k,z) with α(k,z) ≥ 0, the free pairs' rows μ̄ ≥ t with w ≥ 0, Σ w = 1 (so t drops
+out), and the fixed pairs' rows μ̄ ≥ t_j with w' ≥ 0 (unnormalised):
+
+    U_ℓ(α, w, w') = Ũ(α, w + w') − Σ_{(a,k) ∈ F_ℓ} w'(a,k)·t_j(a,k),
+    Ũ(α, v)       = D·P(α) + Σ_{k,z} (m_v(k,z) − α(k,z))⁺          (:func:`unnormalised_bound`)
+
+with P(α) the best single-UAV path value (weight α on cover arcs; the fleet term of
+:func:`~pipeline.network.fleet_value`) and m_v(k,z) = max_a T(a,z)·Wsum_v(a,k)/N(a,k)
+(:func:`~pipeline.planning.lagrangian.capacity_value`) for the UNNORMALISED v.
+Weak duality: for any feasible point of P_ℓ, t ≤ t + Σ_free w(μ̄ − t) + Σ_F w'(μ̄ − t_j)
+= Σ v·μ̄ − Σ_F w'·t_j ≤ Ũ(α, v) − Σ_F w'·t_j, for ANY α, w, w' ≥ 0.  Scaling:
+``lagrangian_bound`` normalises its weights; m_v and P are homogeneous of degree one,
+so Ũ(α, v) = S·U(α/S, v/S) with S = Σ v (:func:`unnormalised_bound` is tested against
+it); with w' = 0, U_ℓ is U(α, w).  Raising w' on a pair with t_j = 0 only raises Ũ
+(m_v is non-decreasing in v), so w' is 0 there.
+
+**Multipliers** (:func:`level_multipliers`): w and w' are the max-min rows' duals of the
+allocation LP that found t_ℓ (flights fixed; ``LeximinRun.level_duals``), signed so that
+the free rows' duals are ≥ 0 and scaled so that they sum to 1; a fixed row's dual of
+the other sign is 0 (its pin is an equality).  α: the best α for v = w + w',
+:func:`~pipeline.planning.coverage_dual.alpha_for_weights` on v/S (column generation on
+the coverage LP, one :class:`~pipeline.planning.coverage_dual.CoverageMaster` for all
+levels: only its costs change), scaled by S.  Every U_ℓ is evaluated exactly by
+:func:`level_bound`, never read off a restricted master.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights
+from pipeline.planning.instance import COVER, Instance
+from pipeline.planning.lagrangian import capacity_value
+from pipeline.planning.network import FlightNetwork, fleet_value, longest_path
+
+#: a level is not started with less than this many seconds left (one coverage-master
+#: solve and two path pricings at the default city's size)
+LEVEL_MIN_S = 1.0
+
+
+def unnormalised_bound(instance: Instance, net: FlightNetwork, alpha_kz: np.ndarray, v_ak: np.ndarray) -> float:
+    """Ũ(α, v) = D·P(α) + Σ_{k,z} (m_v(k,z) − α(k,z))⁺ for UNNORMALISED v ≥ 0 (module
+    docstring): the Lagrangian dual function of max Σ v·μ̄ over all plans and shares.
+
+    v is zeroed off the servable pairs, α and v clipped at 0; non-finite α gives inf."""
+    alpha = np.maximum(np.asarray(alpha_kz, dtype=float), 0.0)
+    if not np.isfinite(alpha).all():
+        return float("inf")
+    v = np.where(instance.servable(), np.maximum(np.asarray(v_ak, dtype=float), 0.0), 0.0)
+    m, _ = capacity_value(instance, v, net.coverable())  # linear in v: no normalisation
+    weight = np.where(net.arc_kind == COVER, alpha[net.arc_k, net.arc_z], 0.0)
+    _, V = longest_path(net, weight)
+    return float(fleet_value(net, V) + np.sum(np.maximum(m - alpha, 0.0)))
+
+
+def level_bound(instance: Instance, net: FlightNetwork, alpha_kz: np.ndarray, w_ak: np.ndarray,
+                w_fixed_ak: np.ndarray, fixed: np.ndarray, t_fixed_ak: np.ndarray) -> float:
+    """U_ℓ(α, w, w') ≥ OPT(P_ℓ) for ANY α ≥ 0, w ≥ 0, w' ≥ 0 (module docstring).
+
+    ``fixed`` (bool (A, K)): the pairs of F_ℓ, held at ``t_fixed_ak``; ``w_ak`` is taken
+    on the other servable pairs and normalised there to Σ w = 1 (inf when it is all 0);
+    ``w_fixed_ak`` (w') on F_ℓ, as given (0 where t_j = 0)."""
+    srv = instance.servable()
+    fixed = np.asarray(fixed, dtype=bool) & srv
+    w = np.where(srv & ~fixed, np.maximum(np.asarray(w_ak, dtype=float), 0.0), 0.0)
+    tot = float(w.sum())
+    if not np.isfinite(tot) or tot <= 0:
+        return float("inf")
+    t = np.where(fixed, np.asarray(t_fixed_ak, dtype=float), 0.0)
+    wf = np.where(fixed & (t > 0), np.maximum(np.asarray(w_fixed_ak, dtype=float), 0.0), 0.0)
+    U = unnormalised_bound(instance, net, alpha_kz, w / tot + wf) - float(np.sum(wf * t))
+    return U if np.isfinite(U) else float("inf")
+
+
+@dataclass
+class LevelMultipliers:
+    """Level ℓ's multipliers from its allocation LP: ``fixed`` (bool (A, K)) F_ℓ,
+    ``t_fixed`` their values, ``w`` (Σ = 1 on the free pairs), ``w_fixed`` (w' on F_ℓ)."""
+
+    level: int
+    fixed: np.ndarray
+    t_fixed: np.ndarray
+    w: np.ndarray
+    w_fixed: np.ndarray
+
+
+def level_multipliers(instance: Instance, info: dict[str, Any], level: int) -> LevelMultipliers | None:
+    """Level ``level``'s (1-based) multipliers from an allocation's ``info``
+    (:func:`~pipeline.planning.objectives.allocate`, leximin: ``level_duals``,
+    ``fixed_level``, ``fixed_value``, ``pair_a``, ``pair_k``); None when that level has
+    no LP duals (a level of structural zeros, a fallback) or no free pair with a dual.
+    ``instance`` may be the horizon cut of the allocation's (every servable pair is in it)."""
+    duals = info.get("level_duals")
+    if duals is None or level < 1 or level > len(duals) or duals[level - 1] is None:
+        return None
+    d = np.asarray(duals[level - 1], dtype=float)
+    flv = np.asarray(info["fixed_level"])
+    val = np.asarray(info["fixed_value"], dtype=float)
+    pa, pk = np.asarray(info["pair_a"]), np.asarray(info["pair_k"])
+    was_fixed = (flv >= 1) & (flv < level)
+    free = ~was_fixed
+    s = 1.0 if d[free].sum() >= 0 else -1.0  # HiGHS' sign of the free rows' duals
+    d = s * d
+    tot = float(np.maximum(d[free], 0.0).sum())
+    if not np.isfinite(tot) or tot <= 0:
+        return None
+    shape = (instance.n_areas, instance.steps)
+    ok = pk < instance.steps
+    out = [np.zeros(shape) for _ in range(3)]
+    fixed = np.zeros(shape, dtype=bool)
+    fixed[pa[ok & was_fixed], pk[ok & was_fixed]] = True
+    out[0][pa[ok & free], pk[ok & free]] = np.maximum(d[ok & free], 0.0) / tot
+    out[1][pa[ok & was_fixed], pk[ok & was_fixed]] = np.maximum(d[ok & was_fixed], 0.0) / tot
+    out[2][pa[ok & was_fixed], pk[ok & was_fixed]] = np.nan_to_num(val[ok & was_fixed], nan=0.0)
+    return LevelMultipliers(level=level, fixed=fixed, t_fixed=out[2], w=out[0], w_fixed=out[1])
+
+
+@dataclass
+class LevelCertificate:
+    """One level's certified bound: ``bound`` U_ℓ (inf: none), its α, the coverage LP's
+    ``rounds`` and ``converged``, ``seconds``."""
+
+    bound: float
+    alpha: np.ndarray | None
+    rounds: int
+    converged: bool
+    seconds: float
+
+
+def certify_level(instance: Instance, net: FlightNetwork, mult: LevelMultipliers, *, master: CoverageMaster,
+                  time_limit_s: float, paths: list[tuple[int, np.ndarray]] | None = None) -> LevelCertificate:
+    """U_ℓ at the allocation's multipliers and the best α found for v = w + w' within
+    ``time_limit_s`` (:func:`~pipeline.planning.coverage_dual.alpha_for_weights` on v/S,
+    α scaled by S; the smallest U_ℓ over its rounds' α is not tracked: its best α is)."""
+    t0 = time.perf_counter()
+    v = mult.w + np.where(mult.t_fixed > 0, mult.w_fixed, 0.0)
+    S = float(v.sum())
+    cd = alpha_for_weights(instance, net, v, paths=paths, master=master, time_limit_s=max(time_limit_s, 0.01))
+    alpha = S * np.asarray(cd.alpha, dtype=float)
+    U = level_bound(instance, net, alpha, mult.w, mult.w_fixed, mult.fixed, mult.t_fixed)
+    return LevelCertificate(bound=U, alpha=alpha, rounds=cd.rounds, converged=cd.converged,
+                            seconds=time.perf_counter() - t0)
+
+
+def certify_levels(instance: Instance, net: FlightNetwork | None, alloc: Any, *, level1_bound: float,
+                   time_limit_s: float, paths: list[tuple[int, np.ndarray]] | None = None) -> list[dict[str, Any]]:
+    """The reported levels with ``bound`` and ``gap``: level 1 the planner's
+    ``level1_bound`` (eq. (10)'s U), levels ≥ 2 :func:`certify_level` in level order while
+    ``time_limit_s`` lasts (each gets the time left over the levels left; a level is not
+    started with less than :data:`LEVEL_MIN_S`); a level without a finite bound gets
+    ``bound`` None and a ``bound_reason``.  ``alloc``: the final
+    :class:`~pipeline.planning.allocation.AllocationResult` (its ``levels`` and ``info``);
+    ``paths`` seed the coverage master (e.g. the plan's own flights); ``net`` None (or
+    ``time_limit_s`` 0): level 1's bound only."""
+    t0 = time.perf_counter()
+    levels = [dict(lv) for lv in (getattr(alloc, "levels", None) or [])]
+    obj = float(alloc.objective)
+    if not levels or int(levels[0].get("level", 0)) != 1:
+        levels.insert(0, {"level": 1, "value": obj})
+    info = getattr(alloc, "info", None) or {}
+    box: list[CoverageMaster | None] = [None]  # one coverage master for every level
+    for i, lv in enumerate(levels):
+        if i == 0:
+            ub = float(level1_bound)
+            lv.update(value=obj, bound=max(ub, obj) if np.isfinite(ub) else None)
+            if not np.isfinite(ub):
+                lv["bound_reason"] = "no certified bound on eq. (10)"
+        else:
+            _certify_one(instance, net, info, lv, t0, time_limit_s, len(levels) - i, paths, box)
+            if box[0] is not None:
+                paths = None  # the master keeps its columns
+        b = lv.get("bound")
+        lv["gap"] = _gap(float(lv["value"]), b)
+    return levels
+
+
+def _certify_one(instance: Instance, net: FlightNetwork | None, info: dict[str, Any], lv: dict[str, Any], t0: float,
+                 time_limit_s: float, left_levels: int, paths: list[tuple[int, np.ndarray]] | None,
+                 master_box: list[CoverageMaster | None]) -> None:
+    """Level ``lv``'s bound in place (``bound``, ``bound_reason``, ``bound_seconds``)."""
+    left = time_limit_s - (time.perf_counter() - t0)
+    lv["bound"] = None
+    if left < LEVEL_MIN_S:
+        lv["bound_reason"] = "time limit: no time left for this level's bound"
+        return
+    mult = level_multipliers(instance, info, int(lv["level"]))
+    if net is None:
+        lv["bound_reason"] = "no flight network to price the level's bound"
+        return
+    if mult is None:
+        lv["bound_reason"] = "no allocation LP duals for this level"
+        return
+    cm = master_box[0] if master_box[0] is not None else CoverageMaster(instance, net)
+    master_box[0] = cm
+    cert = certify_level(instance, net, mult, master=cm, time_limit_s=left / max(left_levels, 1),
+                         paths=paths)
+    lv["bound_seconds"] = cert.seconds
+    lv["bound_converged"] = cert.converged
+    if np.isfinite(cert.bound):
+        lv["bound"] = max(float(cert.bound), float(lv["value"]))
+    else:
+        lv["bound_reason"] = "the level's Lagrangian bound is not finite"
+
+
+def _gap(value: float, bound: float | None) -> float | None:
+    """1 − value/bound (0 when the bound is ≤ 0), None without a bound."""
+    if bound is None or not np.isfinite(bound):
+        return None
+    return 0.0 if bound <= 1e-12 else float(max(0.0, 1.0 - value / bound))
