@@ -7,6 +7,8 @@ solved exactly as a MILP on small instances (the flow MILP with the fixed pairs'
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -15,7 +17,7 @@ from pipeline.planning import highs
 from pipeline.planning.coverage_dual import CoverageMaster
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.flow_model import ROW_MAXMIN, build_model, dual_multipliers
-from pipeline.planning.lagrangian import lagrangian_bound
+from pipeline.planning.lagrangian import greedy_fleet, lagrangian_bound
 from pipeline.planning.level_bounds import (
     certify_level,
     certify_levels,
@@ -25,14 +27,26 @@ from pipeline.planning.level_bounds import (
 )
 from pipeline.planning.network import build_network
 from pipeline.planning.objectives import Objective, allocate
-from tests.instances import small
+from instances import small
 
 
-def _leximin_case(seed: int):
-    inst = small(seed)
+#: the cases: (instance, flights) where the leximin levels are the exact ones over plans
+#: (leximin_milp through plan_exact, 3-5 s each) or a greedy plan's (more levels)
+CASES = {"exact-a": (dict(seed=0, steps=6, n_areas=4, n_zones=4), "exact"),
+         "exact-b": (dict(seed=1, steps=8, n_areas=5), "exact"),
+         "greedy": (dict(seed=1), "greedy")}
+
+
+@functools.lru_cache(maxsize=None)
+def _leximin_case(name: str):
+    kw, flights = CASES[name]
+    inst = small(**kw)
     net = build_network(inst)
-    res = plan_exact(inst, objective=Objective("leximin"), time_limit_s=60)
-    alloc = allocate(inst, res.plan, Objective("leximin"))
+    if flights == "exact":
+        plan = plan_exact(inst, objective=Objective("leximin"), time_limit_s=60).plan
+    else:
+        plan = greedy_fleet(inst, net, np.ones((inst.steps, inst.n_zones)))
+    alloc = allocate(inst, plan, Objective("leximin"))
     return inst, net, alloc
 
 
@@ -73,7 +87,7 @@ def test_unnormalised_bound_is_the_scaled_lagrangian_bound():
 
 
 def test_level_bound_at_the_conditional_lp_duals_is_its_lp_value():
-    inst, net, alloc = _leximin_case(0)
+    inst, net, alloc = _leximin_case("greedy")
     checked = 0
     for lv in alloc.levels[1:4]:
         mult = level_multipliers(inst, alloc.info, int(lv["level"]))
@@ -88,11 +102,12 @@ def test_level_bound_at_the_conditional_lp_duals_is_its_lp_value():
     assert checked == 3
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_level_bounds_bound_the_exact_conditional_optimum(seed):
-    inst, net, alloc = _leximin_case(seed)
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_level_bounds_bound_the_exact_conditional_optimum(case):
+    inst, net, alloc = _leximin_case(case)
+    assert len(alloc.levels) >= 3
     cm = CoverageMaster(inst, net)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(len(case))
     srv = inst.servable()
     for lv in alloc.levels[:4]:
         mult = level_multipliers(inst, alloc.info, int(lv["level"]))
@@ -110,12 +125,12 @@ def test_level_bounds_bound_the_exact_conditional_optimum(seed):
 
 
 def test_certify_levels_reports_every_level_and_why_not():
-    inst, net, alloc = _leximin_case(0)
+    inst, net, alloc = _leximin_case("greedy")
     n = len(alloc.levels)
     assert n >= 3
-    done = certify_levels(inst, net, alloc, level1_bound=1.9, time_limit_s=60.0)
+    done = certify_levels(inst, net, alloc, level1_bound=0.7, time_limit_s=60.0)
     assert [lv["level"] for lv in done] == list(range(1, n + 1))
-    assert done[0]["bound"] == 1.9 and done[0]["gap"] == pytest.approx(1 - alloc.objective / 1.9)
+    assert done[0]["bound"] == 0.7 and done[0]["gap"] == pytest.approx(1 - alloc.objective / 0.7)
     for lv in done[1:]:
         assert lv["bound"] is not None and lv["bound"] >= lv["value"]
         assert lv["gap"] == pytest.approx(1 - lv["value"] / lv["bound"])

@@ -50,10 +50,14 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.errors import SolverError
+from pipeline.planning import highs
 from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights
-from pipeline.planning.instance import COVER, Instance
+from pipeline.planning.flow_model import ROW_MAXMIN
+from pipeline.planning.instance import COVER, Instance, Plan
 from pipeline.planning.lagrangian import capacity_value
-from pipeline.planning.network import FlightNetwork, fleet_value, longest_path
+from pipeline.planning.network import FlightNetwork, fleet_value, longest_path, plan_arcs
+from pipeline.planning.relaxation import ROW_CONVEXITY, PathMaster, price
 
 #: a level is not started with less than this many seconds left (one coverage-master
 #: solve and two path pricings at the default city's size)
@@ -106,18 +110,33 @@ class LevelMultipliers:
     w_fixed: np.ndarray
 
 
+def level_conditions(instance: Instance, info: dict[str, Any], level: int) -> tuple[np.ndarray, np.ndarray]:
+    """F_ℓ (bool (A, K)): the pairs fixed at levels < ``level`` in an allocation's
+    ``info`` (``fixed_level``, ``fixed_value``, ``pair_a``, ``pair_k``), and their values
+    t_j (float (A, K), 0 elsewhere).  ``instance`` may be the horizon cut of the
+    allocation's (every servable pair is in it)."""
+    flv = np.asarray(info["fixed_level"])
+    val = np.asarray(info["fixed_value"], dtype=float)
+    pa, pk = np.asarray(info["pair_a"]), np.asarray(info["pair_k"])
+    sel = (flv >= 1) & (flv < level) & (pk < instance.steps)
+    shape = (instance.n_areas, instance.steps)
+    fixed = np.zeros(shape, dtype=bool)
+    fixed[pa[sel], pk[sel]] = True
+    t = np.zeros(shape)
+    t[pa[sel], pk[sel]] = np.nan_to_num(val[sel], nan=0.0)
+    return fixed, t
+
+
 def level_multipliers(instance: Instance, info: dict[str, Any], level: int) -> LevelMultipliers | None:
-    """Level ``level``'s (1-based) multipliers from an allocation's ``info``
-    (:func:`~pipeline.planning.objectives.allocate`, leximin: ``level_duals``,
-    ``fixed_level``, ``fixed_value``, ``pair_a``, ``pair_k``); None when that level has
-    no LP duals (a level of structural zeros, a fallback) or no free pair with a dual.
-    ``instance`` may be the horizon cut of the allocation's (every servable pair is in it)."""
+    """Level ``level``'s (1-based) multipliers from the duals of its allocation LP
+    (flights fixed) in an allocation's ``info`` (:func:`~pipeline.planning.objectives.allocate`,
+    leximin: ``level_duals`` and :func:`level_conditions`' keys); None when that level has
+    no LP duals (a level of structural zeros, a fallback) or no free pair with a dual."""
     duals = info.get("level_duals")
     if duals is None or level < 1 or level > len(duals) or duals[level - 1] is None:
         return None
     d = np.asarray(duals[level - 1], dtype=float)
     flv = np.asarray(info["fixed_level"])
-    val = np.asarray(info["fixed_value"], dtype=float)
     pa, pk = np.asarray(info["pair_a"]), np.asarray(info["pair_k"])
     was_fixed = (flv >= 1) & (flv < level)
     free = ~was_fixed
@@ -126,15 +145,13 @@ def level_multipliers(instance: Instance, info: dict[str, Any], level: int) -> L
     tot = float(np.maximum(d[free], 0.0).sum())
     if not np.isfinite(tot) or tot <= 0:
         return None
+    fixed, t = level_conditions(instance, info, level)
     shape = (instance.n_areas, instance.steps)
     ok = pk < instance.steps
-    out = [np.zeros(shape) for _ in range(3)]
-    fixed = np.zeros(shape, dtype=bool)
-    fixed[pa[ok & was_fixed], pk[ok & was_fixed]] = True
-    out[0][pa[ok & free], pk[ok & free]] = np.maximum(d[ok & free], 0.0) / tot
-    out[1][pa[ok & was_fixed], pk[ok & was_fixed]] = np.maximum(d[ok & was_fixed], 0.0) / tot
-    out[2][pa[ok & was_fixed], pk[ok & was_fixed]] = np.nan_to_num(val[ok & was_fixed], nan=0.0)
-    return LevelMultipliers(level=level, fixed=fixed, t_fixed=out[2], w=out[0], w_fixed=out[1])
+    w, wf = np.zeros(shape), np.zeros(shape)
+    w[pa[ok & free], pk[ok & free]] = np.maximum(d[ok & free], 0.0) / tot
+    wf[pa[ok & was_fixed], pk[ok & was_fixed]] = np.maximum(d[ok & was_fixed], 0.0) / tot
+    return LevelMultipliers(level=level, fixed=fixed, t_fixed=t, w=w, w_fixed=wf)
 
 
 @dataclass
@@ -165,7 +182,8 @@ def certify_level(instance: Instance, net: FlightNetwork, mult: LevelMultipliers
 
 
 def certify_levels(instance: Instance, net: FlightNetwork | None, alloc: Any, *, level1_bound: float,
-                   time_limit_s: float, paths: list[tuple[int, np.ndarray]] | None = None) -> list[dict[str, Any]]:
+                   time_limit_s: float, paths: list[tuple[int, np.ndarray]] | None = None,
+                   master: Any = None, plan: Plan | None = None) -> list[dict[str, Any]]:
     """The reported levels with ``bound`` and ``gap``: level 1 the planner's
     ``level1_bound`` (eq. (10)'s U), levels ≥ 2 :func:`certify_level` in level order while
     ``time_limit_s`` lasts (each gets the time left over the levels left; a level is not
@@ -173,14 +191,18 @@ def certify_levels(instance: Instance, net: FlightNetwork | None, alloc: Any, *,
     ``bound`` None and a ``bound_reason``.  ``alloc``: the final
     :class:`~pipeline.planning.allocation.AllocationResult` (its ``levels`` and ``info``);
     ``paths`` seed the coverage master (e.g. the plan's own flights); ``net`` None (or
-    ``time_limit_s`` 0): level 1's bound only."""
+    ``time_limit_s`` 0): level 1's bound only.  With the planner's path ``master`` (and
+    its ``plan``), the multipliers are the conditional master's
+    (:func:`master_level_bound`; the allocation's duals when it gives none)."""
     t0 = time.perf_counter()
     levels = [dict(lv) for lv in (getattr(alloc, "levels", None) or [])]
     obj = float(alloc.objective)
     if not levels or int(levels[0].get("level", 0)) != 1:
         levels.insert(0, {"level": 1, "value": obj})
     info = getattr(alloc, "info", None) or {}
-    box: list[CoverageMaster | None] = [None]  # one coverage master for every level
+    box: list[Any] = [None, None]  # one coverage master and one conditional master for every level
+    if master is not None and plan is not None and net is not None and len(levels) > 1 and time_limit_s >= LEVEL_MIN_S:
+        box[1] = LevelMaster(master, plan_paths(master, net, plan))
     for i, lv in enumerate(levels):
         if i == 0:
             ub = float(level1_bound)
@@ -198,26 +220,37 @@ def certify_levels(instance: Instance, net: FlightNetwork | None, alloc: Any, *,
 
 def _certify_one(instance: Instance, net: FlightNetwork | None, info: dict[str, Any], lv: dict[str, Any], t0: float,
                  time_limit_s: float, left_levels: int, paths: list[tuple[int, np.ndarray]] | None,
-                 master_box: list[CoverageMaster | None]) -> None:
-    """Level ``lv``'s bound in place (``bound``, ``bound_reason``, ``bound_seconds``)."""
+                 master_box: list[Any]) -> None:
+    """Level ``lv``'s bound in place (``bound``, ``bound_reason``, ``bound_seconds``,
+    ``bound_multipliers``): the conditional master's multipliers when there is one, else
+    (or when it gives no finite bound) the allocation LP's duals."""
     left = time_limit_s - (time.perf_counter() - t0)
     lv["bound"] = None
     if left < LEVEL_MIN_S:
         lv["bound_reason"] = "time limit: no time left for this level's bound"
         return
-    mult = level_multipliers(instance, info, int(lv["level"]))
-    if net is None:
-        lv["bound_reason"] = "no flight network to price the level's bound"
+    if net is None or info.get("fixed_level") is None:
+        lv["bound_reason"] = "no flight network or no leximin levels to condition on"
         return
-    if mult is None:
-        lv["bound_reason"] = "no allocation LP duals for this level"
-        return
+    t_start = time.perf_counter()
     cm = master_box[0] if master_box[0] is not None else CoverageMaster(instance, net)
     master_box[0] = cm
-    cert = certify_level(instance, net, mult, master=cm, time_limit_s=left / max(left_levels, 1),
-                         paths=paths)
+    limit = left / max(left_levels, 1)
+    level = int(lv["level"])
+    cert = None
+    if master_box[1] is not None:
+        fixed, t_fixed = level_conditions(instance, info, level)
+        cert = master_level_bound(master_box[1], instance, net, fixed, t_fixed, time_limit_s=limit, coverage=cm)
+        lv["bound_multipliers"] = f"conditional master ({cert.rounds} rounds)"
+    mult = level_multipliers(instance, info, level)
+    if (cert is None or not np.isfinite(cert.bound)) and mult is not None:
+        rest = max(limit - (time.perf_counter() - t_start), 0.01)
+        cert = certify_level(instance, net, mult, master=cm, time_limit_s=rest, paths=paths)
+        lv["bound_multipliers"] = "allocation LP duals"
+    if cert is None:
+        lv["bound_reason"] = "no multipliers for this level (no conditional master, no allocation LP duals)"
+        return
     lv["bound_seconds"] = cert.seconds
-    lv["bound_converged"] = cert.converged
     if np.isfinite(cert.bound):
         lv["bound"] = max(float(cert.bound), float(lv["value"]))
     else:
@@ -229,3 +262,108 @@ def _gap(value: float, bound: float | None) -> float | None:
     if bound is None or not np.isfinite(bound):
         return None
     return 0.0 if bound <= 1e-12 else float(max(0.0, 1.0 - value / bound))
+
+
+# ---------------------------------------------------------------------------------------
+# multipliers from P_ℓ's LP relaxation: the path master with the fixed pairs' rows
+# ---------------------------------------------------------------------------------------
+#: a fixed pair's row in the conditional master is μ̄ ≥ t_j·(1 − FIXED_RTOL): the
+#: planner's own flights stay feasible whatever the allocation's tolerances (the bound
+#: is evaluated at the exact t_j: the multipliers need not be optimal)
+FIXED_RTOL = 1e-6
+#: the conditional master's pricing rounds per level at most
+MASTER_ROUNDS = 3
+
+
+class LevelMaster:
+    """The LP relaxation of P_ℓ over path columns: the planner's
+    :class:`~pipeline.planning.relaxation.PathMaster` after the search (its columns, every
+    share open), objective max t again, and for each pair of F_ℓ the row ``maxmin_eq9_10``
+    without t and with μ̄ ≥ t_j (:meth:`fix`).  Its duals (α, w on the free rows, w' on
+    the fixed) are multipliers for :func:`level_bound`; the master's own value is never
+    reported.  The planner's flights are added as columns, so the LP is feasible."""
+
+    def __init__(self, master: PathMaster, plan_paths: list[tuple[int, np.ndarray]]) -> None:
+        self.master = master
+        h, model = master.h, master.model
+        if master.pool is not None:  # every share open (the integer phase may have done it)
+            master.add_shares(np.arange(master.pool.n_shares))
+        master.add_paths(plan_paths)
+        n = h.getNumCol()
+        cost = np.zeros(n)
+        cost[model.t_col] = 1.0
+        h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
+        h.changeColBounds(model.t_col, 0.0, highs._INF)
+        master.use_solver("auto")
+        r0, _ = master.rows[ROW_MAXMIN]
+        srv_a, srv_k = np.nonzero(master.instance.servable())
+        self.row = np.full(master.instance.N.shape, -1, dtype=np.int64)
+        self.row[srv_a, srv_k] = r0 + np.arange(len(srv_a))
+        self.fixed = np.zeros(master.instance.N.shape, dtype=bool)
+
+    def fix(self, fixed: np.ndarray, t_fixed: np.ndarray) -> None:
+        """The pairs of ``fixed`` not fixed yet: their rows become μ̄ ≥ t_j·(1 − FIXED_RTOL)."""
+        h, t_col = self.master.h, self.master.model.t_col
+        new = fixed & ~self.fixed & (self.row >= 0)
+        for a, k in zip(*np.nonzero(new)):
+            r = int(self.row[a, k])
+            h.changeCoeff(r, t_col, 0.0)
+            h.changeRowBounds(r, max(float(t_fixed[a, k]) * (1 - FIXED_RTOL), 0.0), highs._INF)
+        self.fixed |= new
+
+    def round(self, time_limit_s: float) -> tuple[Any, int] | None:
+        """Solve, then add the paths that price out: (duals, paths added) or None."""
+        r = self.master.solve(time_limit_s)
+        if r.row_dual is None or r.x is None or not r.optimal:
+            return None
+        d = self.master.block_duals(r.row_dual, ROW_CONVEXITY)
+        pr = price(self.master, d)
+        new = [p for p, rc in zip(pr.paths, pr.reduced_cost) if rc > 1e-9 * max(abs(r.objective), 1e-12)]
+        return d, self.master.add_paths(new)
+
+
+def master_level_bound(lm: LevelMaster, instance: Instance, net: FlightNetwork, fixed: np.ndarray,
+                       t_fixed: np.ndarray, *, time_limit_s: float, coverage: CoverageMaster | None = None
+                       ) -> LevelCertificate:
+    """U_ℓ at the conditional master's duals (:class:`LevelMaster`, up to
+    :data:`MASTER_ROUNDS` rounds within ``time_limit_s``; the smallest U_ℓ of the rounds),
+    then at the best α for the best round's v = w + w' (``coverage``, the time left)."""
+    t0 = time.perf_counter()
+    lm.fix(fixed, t_fixed)
+    best, best_alpha, best_d, rounds = float("inf"), None, None, 0
+    while rounds < MASTER_ROUNDS and time.perf_counter() - t0 < time_limit_s:
+        out = lm.round(time_limit_s - (time.perf_counter() - t0))
+        if out is None:
+            break
+        d, added = out
+        rounds += 1
+        U = level_bound(instance, net, d.alpha, np.where(fixed, 0.0, d.w), np.where(fixed, d.w, 0.0), fixed, t_fixed)
+        if U < best:
+            best, best_alpha, best_d = U, d.alpha, d
+        if added == 0:
+            break
+    left = time_limit_s - (time.perf_counter() - t0)
+    if coverage is not None and best_d is not None and left > 0:
+        w, wf = np.where(fixed, 0.0, best_d.w), np.where(fixed & (t_fixed > 0), best_d.w, 0.0)
+        tot = float(w.sum())
+        if tot > 0:
+            mult = LevelMultipliers(level=0, fixed=fixed, t_fixed=t_fixed, w=w / tot, w_fixed=wf / tot)
+            cert = certify_level(instance, net, mult, master=coverage, time_limit_s=left)
+            if cert.bound < best:
+                best, best_alpha = cert.bound, cert.alpha
+    return LevelCertificate(bound=best, alpha=best_alpha, rounds=rounds, converged=False,
+                            seconds=time.perf_counter() - t0)
+
+
+def plan_paths(master: Any, net: FlightNetwork, plan: Plan) -> list[tuple[int, np.ndarray]]:
+    """(site index, arcs) of each UAV of ``plan`` cut to the network's steps (none when a
+    step leaves the network)."""
+    K = net.steps
+    cut = Plan(action=plan.action[:, :K], zone=plan.zone[:, :K], to_zone=plan.to_zone[:, :K],
+               battery_after=plan.battery_after[:, :K])
+    try:
+        arcs = plan_arcs(net, cut)
+    except SolverError:
+        return []
+    site_index = {int(z): i for i, z in enumerate(master.sites)}
+    return [(site_index[int(net.start_zone[d])], arcs[d]) for d in range(len(arcs))]

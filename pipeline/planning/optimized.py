@@ -884,7 +884,7 @@ def plan_optimized(
     st.mark("allocation", t)
     plan, alloc, how = _keep_floor(instance, plan, alloc, floor, how, objective)
     t = time.perf_counter()  # a certified bound for every leximin level, with the time left
-    levels = certify_levels(cut, net, alloc, level1_bound=bound, time_limit_s=st.total_left())
+    levels = certify_levels(cut, net, alloc, level1_bound=bound, time_limit_s=st.total_left(), master=master, plan=plan)
     st.mark("level_bounds", t)
     size: dict[str, Any] = {"steps_cut": K_cut, "arcs": net.n_arcs, "states": net.n_states,
                             "share_vars": int(floor.result.size.get("share_vars", 0)),
