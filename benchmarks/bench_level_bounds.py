@@ -5,7 +5,7 @@ on a published plan: per level t_ℓ, U_ℓ, gap_ℓ and seconds.
 
 The plan is read from the build's ``plans.parquet``; its flights get the leximin
 allocation (no time limit), then every level is certified with ``--level-seconds``
-each (HiGHS one thread).  Prints figures only (no assertions)."""
+each (HiGHS one thread); ``--master``: the multipliers of a fresh path master.  Prints figures only (no assertions)."""
 
 from __future__ import annotations
 
@@ -34,6 +34,7 @@ def main() -> None:
     p.add_argument("--strategy", default="optimized")
     p.add_argument("--level-seconds", type=float, default=30.0)
     p.add_argument("--level1-bound", type=float, default=float("inf"))
+    p.add_argument("--master", action="store_true", help="a fresh path master (phase-1 columns) for the multipliers")
     args = p.parse_args()
     inst = load_case("city", instance_dir=args.instance, size="full")
     plans = pd.read_parquet(os.path.join(args.instance, "plans.parquet"))
@@ -44,13 +45,22 @@ def main() -> None:
     cut, _ = cut_horizon(inst)
     net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
     t0 = time.perf_counter()
+    master = None
+    if args.master:
+        from pipeline.planning.relaxation import build_master
+
+        master, _ = build_master(cut, net, "path", share_pool="auto")
+        master.h.setOptionValue("threads", 1)
+    t_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
     levels = certify_levels(cut, net, alloc, level1_bound=args.level1_bound,
-                            time_limit_s=args.level_seconds * len(alloc.levels))
-    print(json.dumps({"allocation_s": round(t_alloc, 1), "levels_s": round(time.perf_counter() - t0, 1),
+                            time_limit_s=args.level_seconds * len(alloc.levels), master=master, plan=plan)
+    print(json.dumps({"allocation_s": round(t_alloc, 1), "master_build_s": round(t_build, 1),
+                      "levels_s": round(time.perf_counter() - t0, 1),
                       "load": os.getloadavg()[0]}))
     for lv in levels:
         print(json.dumps({k: lv.get(k) for k in ("level", "value", "bound", "gap", "bound_seconds",
-                                                 "bound_converged", "pairs", "bound_reason")}))
+                                                 "bound_multipliers", "pairs", "bound_reason")}))
 
 
 if __name__ == "__main__":

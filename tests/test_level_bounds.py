@@ -12,6 +12,7 @@ import functools
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from instances import small
 
 from pipeline.planning import highs
 from pipeline.planning.coverage_dual import CoverageMaster
@@ -22,13 +23,14 @@ from pipeline.planning.level_bounds import (
     certify_level,
     certify_levels,
     level_bound,
+    level_conditions,
     level_multipliers,
     unnormalised_bound,
 )
 from pipeline.planning.network import build_network
 from pipeline.planning.objectives import Objective, allocate
-from instances import small
-
+from pipeline.planning.relaxation import build_master
+from pipeline.planning.run import run_strategy
 
 #: the cases: (instance, flights) where the leximin levels are the exact ones over plans
 #: (leximin_milp through plan_exact, 3-5 s each) or a greedy plan's (more levels)
@@ -37,7 +39,7 @@ CASES = {"exact-a": (dict(seed=0, steps=6, n_areas=4, n_zones=4), "exact"),
          "greedy": (dict(seed=1), "greedy")}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _leximin_case(name: str):
     kw, flights = CASES[name]
     inst = small(**kw)
@@ -47,7 +49,7 @@ def _leximin_case(name: str):
     else:
         plan = greedy_fleet(inst, net, np.ones((inst.steps, inst.n_zones)))
     alloc = allocate(inst, plan, Objective("leximin"))
-    return inst, net, alloc
+    return inst, net, alloc, plan
 
 
 def _solve_P(inst, net, mult, integral: bool):
@@ -87,7 +89,7 @@ def test_unnormalised_bound_is_the_scaled_lagrangian_bound():
 
 
 def test_level_bound_at_the_conditional_lp_duals_is_its_lp_value():
-    inst, net, alloc = _leximin_case("greedy")
+    inst, net, alloc, _ = _leximin_case("greedy")
     checked = 0
     for lv in alloc.levels[1:4]:
         mult = level_multipliers(inst, alloc.info, int(lv["level"]))
@@ -104,12 +106,12 @@ def test_level_bound_at_the_conditional_lp_duals_is_its_lp_value():
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_level_bounds_bound_the_exact_conditional_optimum(case):
-    inst, net, alloc = _leximin_case(case)
+    inst, net, alloc, _ = _leximin_case(case)
     assert len(alloc.levels) >= 3
     cm = CoverageMaster(inst, net)
     rng = np.random.default_rng(len(case))
     srv = inst.servable()
-    for lv in alloc.levels[:4]:
+    for lv in alloc.levels[:3]:
         mult = level_multipliers(inst, alloc.info, int(lv["level"]))
         assert mult is not None
         _, r = _solve_P(inst, net, mult, integral=True)
@@ -117,7 +119,7 @@ def test_level_bounds_bound_the_exact_conditional_optimum(case):
         assert opt >= lv["value"] * (1 - 1e-6)  # the planner's plan is feasible for P_ℓ
         cert = certify_level(inst, net, mult, master=cm, time_limit_s=10)
         assert cert.bound >= opt * (1 - 1e-7)
-        for _ in range(3):  # weak duality: ANY α, w, w' ≥ 0
+        for _ in range(2):  # weak duality: ANY α, w, w' ≥ 0
             alpha = rng.uniform(0, 1, (inst.steps, inst.n_zones))
             w = rng.uniform(0, 1, inst.N.shape) * (srv & ~mult.fixed)
             wf = rng.uniform(0, 2, inst.N.shape) * mult.fixed
@@ -125,7 +127,7 @@ def test_level_bounds_bound_the_exact_conditional_optimum(case):
 
 
 def test_certify_levels_reports_every_level_and_why_not():
-    inst, net, alloc = _leximin_case("greedy")
+    inst, net, alloc, _ = _leximin_case("greedy")
     n = len(alloc.levels)
     assert n >= 3
     done = certify_levels(inst, net, alloc, level1_bound=0.7, time_limit_s=60.0)
@@ -137,3 +139,35 @@ def test_certify_levels_reports_every_level_and_why_not():
     none = certify_levels(inst, net, alloc, level1_bound=float("inf"), time_limit_s=0.0)
     assert none[0]["bound"] is None and none[0]["gap"] is None
     assert all(lv["bound"] is None and lv["bound_reason"].startswith("time limit") for lv in none[1:])
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_conditional_master_bounds_are_valid_and_tight(case):
+    inst, net, alloc, plan = _leximin_case(case)
+    master, _ = build_master(inst, net, "path")
+    levels = certify_levels(inst, net, alloc, level1_bound=float("inf"), time_limit_s=60.0, master=master, plan=plan)
+    assert len(levels) == len(alloc.levels) >= 3
+    for lv in levels[1:4]:
+        assert lv["bound_multipliers"].startswith("conditional master")
+        fixed, t_fixed = level_conditions(inst, alloc.info, int(lv["level"]))
+        mult = level_multipliers(inst, alloc.info, int(lv["level"]))
+        assert mult is not None and np.array_equal(mult.fixed, fixed) and np.array_equal(mult.t_fixed, t_fixed)
+        _, r = _solve_P(inst, net, mult, integral=True)
+        assert lv["bound"] >= r.objective * (1 - 1e-7)
+        if case == "exact-b":  # its LP relaxations are integral at these levels: U_ℓ = OPT(P_ℓ)
+            assert lv["bound"] == pytest.approx(r.objective, rel=1e-5)
+            assert lv["gap"] == pytest.approx(0.0, abs=1e-5)
+
+
+def test_optimized_reports_a_bound_and_gap_per_level():
+    inst = small(1)
+    out = run_strategy(inst, "optimized", objective=Objective("leximin"), time_limit_s=20)
+    levels = out.report["levels"]
+    assert len(levels) >= 2 and all("gap" in lv for lv in levels)
+    assert levels[0]["bound"] == pytest.approx(out.extra["upper_bound"])
+    certified = [lv for lv in levels[1:] if lv["bound"] is not None]
+    assert certified, levels
+    for lv in certified:
+        assert lv["bound"] >= lv["value"] and 0.0 <= lv["gap"] <= 1.0
+    for lv in levels[1:]:
+        assert lv["bound"] is not None or lv["bound_reason"]

@@ -32,14 +32,27 @@ so Ũ(α, v) = S·U(α/S, v/S) with S = Σ v (:func:`unnormalised_bound` is test
 it); with w' = 0, U_ℓ is U(α, w).  Raising w' on a pair with t_j = 0 only raises Ũ
 (m_v is non-decreasing in v), so w' is 0 there.
 
-**Multipliers** (:func:`level_multipliers`): w and w' are the max-min rows' duals of the
-allocation LP that found t_ℓ (flights fixed; ``LeximinRun.level_duals``), signed so that
-the free rows' duals are ≥ 0 and scaled so that they sum to 1; a fixed row's dual of
-the other sign is 0 (its pin is an equality).  α: the best α for v = w + w',
-:func:`~pipeline.planning.coverage_dual.alpha_for_weights` on v/S (column generation on
-the coverage LP, one :class:`~pipeline.planning.coverage_dual.CoverageMaster` for all
-levels: only its costs change), scaled by S.  Every U_ℓ is evaluated exactly by
-:func:`level_bound`, never read off a restricted master.
+**Multipliers.**  Weak duality holds for any multipliers; their quality is what varies.
+
+* The conditional master (:class:`LevelMaster`, :func:`master_level_bound`; the
+  default in ``optimized``): the planner's path master after its search, objective max t
+  again, every share open, the planner's flights added as columns, and for each pair of
+  F_ℓ the max-min row without t and with μ̄ ≥ t_j: the LP relaxation of P_ℓ over the
+  master's columns.  Its duals (α, w on the free rows, w' on the fixed) and a few
+  pricing rounds (:data:`MASTER_ROUNDS`; F grows level by level in the same HiGHS
+  object, so each level starts from the last basis); then the best α for that v by the
+  coverage LP.  At P_ℓ's LP duals U_ℓ equals the LP optimum of P_ℓ (tested).
+* The allocation LP's duals (:func:`level_multipliers`, the fallback without a
+  master): the max-min rows' duals of the LP that found t_ℓ (flights fixed;
+  ``LeximinRun.level_duals``), signed so that the free rows' duals are ≥ 0 and scaled
+  to sum to 1, a fixed row's dual of the other sign set to 0 (its pin is an equality);
+  α by :func:`~pipeline.planning.coverage_dual.alpha_for_weights` on v/S, scaled by S.
+  Valid but loose: with the flights fixed these duals concentrate on the pairs that
+  compete for those flights' spectrum, and over free flights Σ v·μ̄ can be made far
+  larger (measured: 10-1000 × t_ℓ on San Francisco's levels 2-12).
+
+Every U_ℓ is evaluated exactly by :func:`level_bound` (all paths, all (a,z) pairs),
+never read off a restricted master.
 """
 
 from __future__ import annotations
@@ -60,7 +73,8 @@ from pipeline.planning.network import FlightNetwork, fleet_value, longest_path, 
 from pipeline.planning.relaxation import ROW_CONVEXITY, PathMaster, price
 
 #: a level is not started with less than this many seconds left (one coverage-master
-#: solve and two path pricings at the default city's size)
+#: solve and two path pricings at the default city's size); half of it is kept back for
+#: the evaluations that follow a solve's time limit
 LEVEL_MIN_S = 1.0
 
 
@@ -235,7 +249,7 @@ def _certify_one(instance: Instance, net: FlightNetwork | None, info: dict[str, 
     t_start = time.perf_counter()
     cm = master_box[0] if master_box[0] is not None else CoverageMaster(instance, net)
     master_box[0] = cm
-    limit = left / max(left_levels, 1)
+    limit = (left - LEVEL_MIN_S / 2) / max(left_levels, 1)  # room for the last evaluation past a solve's limit
     level = int(lv["level"])
     cert = None
     if master_box[1] is not None:
@@ -294,6 +308,8 @@ class LevelMaster:
         cost[model.t_col] = 1.0
         h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
         h.changeColBounds(model.t_col, 0.0, highs._INF)
+        cols = np.asarray(master.path_cols, dtype=np.int32)  # λ free again (a dive's fixings are undone)
+        h.changeColsBounds(len(cols), cols, np.zeros(len(cols)), np.full(len(cols), highs._INF))
         master.use_solver("auto")
         r0, _ = master.rows[ROW_MAXMIN]
         srv_a, srv_k = np.nonzero(master.instance.servable())
