@@ -254,13 +254,18 @@ def _certify_one(instance: Instance, net: FlightNetwork | None, info: dict[str, 
     cert = None
     if master_box[1] is not None:
         fixed, t_fixed = level_conditions(instance, info, level)
-        cert = master_level_bound(master_box[1], instance, net, fixed, t_fixed, time_limit_s=limit, coverage=cm)
+        # in level order: a level gets the time of one more master solve than it has measured
+        lm_limit = min(left - LEVEL_MIN_S / 2, max(limit, 1.5 * master_box[1].solve_s or left))
+        cert = master_level_bound(master_box[1], instance, net, fixed, t_fixed, time_limit_s=lm_limit, coverage=cm,
+                                  value=float(lv["value"]))
         lv["bound_multipliers"] = f"conditional master ({cert.rounds} rounds)"
     mult = level_multipliers(instance, info, level)
     if (cert is None or not np.isfinite(cert.bound)) and mult is not None:
         rest = max(limit - (time.perf_counter() - t_start), 0.01)
         cert = certify_level(instance, net, mult, master=cm, time_limit_s=rest, paths=paths)
-        lv["bound_multipliers"] = "allocation LP duals"
+        lv["bound_multipliers"] = "allocation LP duals" + (
+            f" (conditional master: {master_box[1].status}, {master_box[1].plan_columns} plan columns)"
+            if master_box[1] is not None else "")
     if cert is None:
         lv["bound_reason"] = "no multipliers for this level (no conditional master, no allocation LP duals)"
         return
@@ -285,8 +290,10 @@ def _gap(value: float, bound: float | None) -> float | None:
 #: planner's own flights stay feasible whatever the allocation's tolerances (the bound
 #: is evaluated at the exact t_j: the multipliers need not be optimal)
 FIXED_RTOL = 1e-6
-#: the conditional master's pricing rounds per level at most
+#: the conditional master's pricing rounds per level at most, and the level's gap at
+#: which no more rounds are made (the time goes to the next levels)
 MASTER_ROUNDS = 3
+LEVEL_GAP_STOP = 0.01
 
 
 class LevelMaster:
@@ -316,6 +323,9 @@ class LevelMaster:
         self.row = np.full(master.instance.N.shape, -1, dtype=np.int64)
         self.row[srv_a, srv_k] = r0 + np.arange(len(srv_a))
         self.fixed = np.zeros(master.instance.N.shape, dtype=bool)
+        self.solve_s = 0.0  # the longest solve so far (what a next level needs at least)
+        self.status = "not solved"
+        self.plan_columns = len(plan_paths)
 
     def fix(self, fixed: np.ndarray, t_fixed: np.ndarray) -> None:
         """The pairs of ``fixed`` not fixed yet: their rows become μ̄ ≥ t_j·(1 − FIXED_RTOL)."""
@@ -329,7 +339,10 @@ class LevelMaster:
 
     def round(self, time_limit_s: float) -> tuple[Any, int] | None:
         """Solve, then add the paths that price out: (duals, paths added) or None."""
+        t0 = time.perf_counter()
         r = self.master.solve(time_limit_s)
+        self.solve_s = max(self.solve_s, time.perf_counter() - t0)
+        self.status = f"{r.status} in {time.perf_counter() - t0:.1f} s"
         if r.row_dual is None or r.x is None or not r.optimal:
             return None
         d = self.master.block_duals(r.row_dual, ROW_CONVEXITY)
@@ -339,11 +352,12 @@ class LevelMaster:
 
 
 def master_level_bound(lm: LevelMaster, instance: Instance, net: FlightNetwork, fixed: np.ndarray,
-                       t_fixed: np.ndarray, *, time_limit_s: float, coverage: CoverageMaster | None = None
-                       ) -> LevelCertificate:
+                       t_fixed: np.ndarray, *, time_limit_s: float, coverage: CoverageMaster | None = None,
+                       value: float = 0.0) -> LevelCertificate:
     """U_ℓ at the conditional master's duals (:class:`LevelMaster`, up to
-    :data:`MASTER_ROUNDS` rounds within ``time_limit_s``; the smallest U_ℓ of the rounds),
-    then at the best α for the best round's v = w + w' (``coverage``, the time left)."""
+    :data:`MASTER_ROUNDS` rounds within ``time_limit_s``, fewer once 1 − ``value``/U_ℓ ≤
+    :data:`LEVEL_GAP_STOP`; the smallest U_ℓ of the rounds), then at the best α for the
+    best round's v = w + w' (``coverage``, the time left)."""
     t0 = time.perf_counter()
     lm.fix(fixed, t_fixed)
     best, best_alpha, best_d, rounds = float("inf"), None, None, 0
@@ -356,7 +370,7 @@ def master_level_bound(lm: LevelMaster, instance: Instance, net: FlightNetwork, 
         U = level_bound(instance, net, d.alpha, np.where(fixed, 0.0, d.w), np.where(fixed, d.w, 0.0), fixed, t_fixed)
         if U < best:
             best, best_alpha, best_d = U, d.alpha, d
-        if added == 0:
+        if added == 0 or best * (1 - LEVEL_GAP_STOP) <= value:
             break
     left = time_limit_s - (time.perf_counter() - t0)
     if coverage is not None and best_d is not None and left > 0:
