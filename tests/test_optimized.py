@@ -57,7 +57,10 @@ def test_bound_never_below_the_exact_optimum_and_the_plan_is_feasible(case):
     assert contract_violations(inst, res.plan, res.allocation) == []
     assert res.gap == pytest.approx(1 - res.objective / res.upper_bound if res.upper_bound > 1e-12 else 0.0,
                                     abs=1e-9)
-    assert res.levels[0] == {"level": 1, "value": res.objective, "bound": res.upper_bound}
+    first = res.levels[0]
+    assert {k: first[k] for k in ("level", "value", "bound")} == {"level": 1, "value": res.objective,
+                                                                  "bound": res.upper_bound}
+    assert first["gap"] == pytest.approx(res.gap, abs=1e-12)
     assert res.bound_reason == ""
 
 
