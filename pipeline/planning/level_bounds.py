@@ -294,6 +294,8 @@ FIXED_RTOL = 1e-6
 #: which no more rounds are made (the time goes to the next levels)
 MASTER_ROUNDS = 3
 LEVEL_GAP_STOP = 0.01
+#: the share of a level's time kept for the best α of the master's v (the coverage LP)
+COVERAGE_SHARE = 0.2
 
 
 class LevelMaster:
@@ -361,8 +363,11 @@ def master_level_bound(lm: LevelMaster, instance: Instance, net: FlightNetwork, 
     t0 = time.perf_counter()
     lm.fix(fixed, t_fixed)
     best, best_alpha, best_d, rounds = float("inf"), None, None, 0
-    while rounds < MASTER_ROUNDS and time.perf_counter() - t0 < time_limit_s:
-        out = lm.round(time_limit_s - (time.perf_counter() - t0))
+    # the coverage LP's α is kept its share of the time: the restricted master's own α
+    # price columns it lacks (SF, level 2: U 67.8 at its α against t 19.2)
+    master_s = time_limit_s * (1 - COVERAGE_SHARE) if coverage is not None else time_limit_s
+    while rounds < MASTER_ROUNDS and time.perf_counter() - t0 < master_s:
+        out = lm.round(master_s - (time.perf_counter() - t0))
         if out is None:
             break
         d, added = out
