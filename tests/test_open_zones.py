@@ -148,6 +148,16 @@ def test_stage1_opens_the_zones_when_two_opened_masters_are_left_or_at_a_stall()
     hook = optimized._Stage1Stop(m, st, time.perf_counter() + 1.5 * grow, 3)
     assert not hook([row]) and hook.opened and m.pool.n_open > n
     assert st.history[-1]["stage"] == "open-zones"
+    # an opened master (grow x 10 s) would not fit but a pooled one (10 s) does: the
+    # pooled rounds go on, nothing opened, no stop
+    _, _, m3 = _master(inst)
+    m3.add_paths(_initial_paths(cut, net, m3)[:1])
+    grow3 = m3.open_after(3) / m3.pool.n_open
+    assert grow3 > 1.1
+    slow = dict(row, master_seconds=10.0)
+    hook = optimized._Stage1Stop(m3, st, time.perf_counter() + 10.0 * (1.0 + grow3) / 2, 3)
+    n = m3.pool.n_open
+    assert not hook([slow]) and not hook.opened and m3.pool.n_open == n
     # a stalled pooled stage 1 opens the zones instead of stopping
     _, _, m2 = _master(inst)
     m2.add_paths(_initial_paths(cut, net, m2)[:1])

@@ -372,7 +372,8 @@ class _Stage1Stop:
     2 and the dive.  With ``zones`` (a share-pooled master), first the cheap pooled rounds
     (many columns: 9 rounds in 236 s on the default city, where the zones open from round 1
     gave 4), then, once the time left holds :data:`OPEN_ZONES_MASTERS` masters with the zones
-    open, or at a stall, :func:`_open_zones` and stage 1 goes on (no stop that round)."""
+    open, or at a stall, :func:`_open_zones` and stage 1 goes on (no stop that round) —
+    provided one opened master fits in the time left; else the pooled rounds go on."""
 
     def __init__(self, master: PathMaster, st: _State, deadline: float, zones: int | None) -> None:
         self.master, self.st, self.deadline = master, st, deadline
@@ -387,13 +388,15 @@ class _Stage1Stop:
         next_s = float(last.get("master_seconds", 0.0))
         left = self.deadline - time.perf_counter()
         if self.zones is not None and not self.opened and self.master.pool is not None:
-            grow = self.master.open_after(self.zones) / max(self.master.pool.n_open, 1)
-            if stage1_stalled(history) or left <= OPEN_ZONES_MASTERS * next_s * grow:
+            opened_s = next_s * self.master.open_after(self.zones) / max(self.master.pool.n_open, 1)
+            # only when an opened master fits: opening the zones and then stopping would
+            # leave stage 1's time unused (waves:0, 600 s: stopped after 3 rounds at 99 s
+            # of its 240 s, bound 2.95; the pooled rounds go on instead)
+            if opened_s <= left and (stage1_stalled(history) or left <= OPEN_ZONES_MASTERS * opened_s):
                 _open_zones(self.master, self.st, self.zones)
                 self.opened = True
                 self.opened_from = len(self.st.w_rounds) + 1  # this round's w joins next, then the opened ones
-                next_s *= grow
-                return self._late(next_s, left)
+                return False
         if stage1_stalled(history):
             return True
         return self._late(next_s, left)
