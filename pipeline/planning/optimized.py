@@ -328,11 +328,19 @@ def _opened_weights(master: PathMaster, st: _State, r: Any, hook: _Stage1Stop) -
 STAGE2_MASTERS = 2.0
 
 
+def _stage1_masters(st: _State, *, solved: bool = False) -> list[dict[str, Any]]:
+    """Stage 1's history rows that timed a master solve, in order (``solved``: only those
+    that ended with an LP value): the measure the later steps size themselves by (stage 2,
+    the spread LP, the dive, the MILP's root)."""
+    return [h for h in st.history if h.get("stage") == 1 and "master_seconds" in h
+            and (not solved or "objective" in h)]
+
+
 def _stage2_fits(st: _State, seconds: float) -> bool:
     """Whether stage 2 (the tie-break) can solve a master in ``seconds``
     (:data:`STAGE2_MASTERS` x stage 1's last master); if not it is skipped (recorded) and
     its time goes to the integer phase."""
-    secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "objective" in h]
+    secs = [float(h["master_seconds"]) for h in _stage1_masters(st, solved=True)]
     if not secs or seconds >= STAGE2_MASTERS * secs[-1]:
         return True
     st.history.append({"stage": 2, "skipped": "no master fits", "limit_s": seconds,
@@ -373,8 +381,7 @@ def _last_master_s(st: _State) -> float:
     """Seconds of stage 1's longest master solve so far (0 before the first): the masters
     grow with the columns (waves:0: 36, 58, 92 s), and the last row may be a solve cut
     by the deadline (a 600 s run: 46 s, below the 92 s before it)."""
-    secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "master_seconds" in h]
-    return max(secs, default=0.0)
+    return max((float(h["master_seconds"]) for h in _stage1_masters(st)), default=0.0)
 
 
 def _spread_fits(st: _State, seconds: float, *, record: bool = True) -> bool:
@@ -598,7 +605,7 @@ def _dive_round(master: PathMaster, lam: np.ndarray, time_limit_s: float) -> int
 def _dive_lps(st: _State, limit_s: float) -> int:
     """How many interior-point master LPs fit in ``limit_s``: each is taken to cost
     :data:`DIVE_LP_MARGIN` x stage 1's last master solve (measured this run)."""
-    secs = [float(h["master_seconds"]) for h in st.history if h.get("stage") == 1 and "master_seconds" in h]
+    secs = [float(h["master_seconds"]) for h in _stage1_masters(st)]
     return int(limit_s // (DIVE_LP_MARGIN * secs[-1])) if secs and secs[-1] > 0 else 1
 
 
@@ -633,7 +640,7 @@ def _milp_root_fits(master: PathMaster, st: _State, limit_s: float) -> bool:
     (54k shares) 33 s, ratio 5.0 for 4.8x the shares).  A MILP whose root LP is cut
     returns its start: on the default city 63 s for the dive's plan unchanged.  False
     is recorded in the history."""
-    rows = [h for h in st.history if h.get("stage") == 1 and "master_seconds" in h and "objective" in h]
+    rows = _stage1_masters(st, solved=True)
     if not rows:
         return True
     last = rows[-1]
