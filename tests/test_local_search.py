@@ -316,3 +316,31 @@ def test_the_thin_cover_repairs_values_are_within_the_exact_optimum(case):
     inst = evacuation_waves(**dict(WAVES_SMALL, seed=seed, window_steps=H))
     exact = plan_exact(inst, time_limit_s=120)
     assert max(THIN_CASES[case]) <= exact.objective + 1e-6
+
+
+def test_a_rounding_with_unserved_pairs_is_compared_repaired_and_thin_repair_runs_without_zeros():
+    """``optimized._repaired``: a candidate with structural zeros is replaced by its cover
+    repair (here the greedy first flights of the small wave instance: 2 pairs unserved,
+    one move), so the candidates compare it repaired, and a zero-free candidate still gets
+    the thin-cover repair in ``_improve`` (seed 6, H 3: the thin repair raises eq. (10)
+    from 0.1294 to 0.3857, :data:`THIN_CASES`)."""
+    from pipeline.planning.optimized import _improve, _repaired, _State
+
+    inst = evacuation_waves(**WAVES_SMALL)
+    cut, net, first = setup(inst)
+    scorer = PlanScorer(cut, net, secondary="none")
+    st = _State(t0=time.perf_counter(), budget=60.0)
+    arcs, how = _repaired(scorer, (first, "paper rounding of the LP"), st)
+    assert how == "paper rounding of the LP + cover repair (2 -> 0 unserved pairs)"
+    assert structural_zeros(cut, cover_of(net, arcs)).sum() == 0 and eq10(inst, net, arcs) > 0
+    same = _repaired(scorer, (arcs, how), st)  # nothing to repair: the candidate as it was
+    assert same[0] is arcs and same[1] == how
+    inst6 = evacuation_waves(**dict(WAVES_SMALL, seed=6, window_steps=3))
+    cut6, net6, first6 = setup(inst6)
+    scorer6 = PlanScorer(cut6, net6, secondary="none")
+    plain, _ = repair_cover(cut6, net6, first6, deadline=time.perf_counter() + 10)
+    start = scorer6.score(plain)
+    assert start.zeros == 0
+    st6 = _State(t0=time.perf_counter(), budget=4.0)  # the local search may follow: it never lowers eq. (10)
+    out, how6, _ = _improve(scorer6, plain, "x", start, st6)
+    assert how6.startswith("x + thin-cover repair") and eq10(inst6, net6, out) >= 0.3857 - 1e-4

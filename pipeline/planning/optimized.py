@@ -837,7 +837,7 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
             if better(sc, best):
                 arcs, best, how = fixed, sc, how + f" + cover repair ({rep['zeros_before']} -> {rep['zeros_after']} "\
                     "unserved pairs)"
-        arcs, best, how = _thin_repair(scorer, arcs, best, how, st)
+    arcs, best, how = _thin_repair(scorer, arcs, best, how, st)  # also when the candidate came repaired (_repaired)
     t = time.perf_counter()
     deadline = st.t0 + st.budget - st.reserve
     if deadline - t > 2.0 * max(best.seconds, 0.5):
@@ -923,13 +923,31 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     st.known.update(known)
     if _sparse_cover(master, known):  # the repairs and the local search get the integer phase's time
         st.history.append({"stage": "integer-phase", "skipped": "the rounding leaves servable pairs unserved"})
-        return r, bound, converged, None, -1.0, "integer phase skipped (sparse cover)", rounded
+        return r, bound, converged, None, -1.0, "integer phase skipped (sparse cover)", _repaired(scorer, rounded, st)
     arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
                                       tie_break=tie_break if r is not None else "none",
                                       milp_share=milp_share, keep_s=search_share * st.budget, threads=threads,
                                       verbose=verbose,
                                       lam=master.path_flows(r.x) if r is not None and r.x is not None else None)
     return r, bound, converged, arcs, milp_t, how, rounded
+
+
+def _repaired(scorer: PlanScorer, rounded: tuple[np.ndarray, str], st: _State) -> tuple[np.ndarray, str]:
+    """The rounding with its unserved pairs covered (:func:`~pipeline.planning.local_search.repair_cover`,
+    no LP) as the candidate in its place, so that the candidates compare it, not the
+    unrepaired rounding, against the greedy first columns (which serve every pair and
+    so always beat a rounding with a structural zero).  Measured on the default city
+    (600 s, main c064b71, load 2.4-3.3): the rounding left a pair unserved, the greedy
+    columns (0.0790) were chosen over it and 11 local-search moves took them to 0.2649,
+    where the LP dive's plans had scored 0.29-0.31."""
+    arcs, how = rounded
+    t = time.perf_counter()
+    fixed, rep = repair_cover(scorer.inst, scorer.net, arcs, deadline=t + max(5.0, 0.1 * st.left()))
+    st.history.append({"stage": "repair", "of": how, **rep})
+    st.mark("repair", t)
+    if not rep["moves"]:
+        return rounded
+    return fixed, f"{how} + cover repair ({rep['zeros_before']} -> {rep['zeros_after']} unserved pairs)"
 
 
 def _sparse_cover(master: PathMaster, known: dict[int, Score]) -> bool:
