@@ -119,3 +119,37 @@ def test_floor_bound_is_never_below_the_exact_optimum(seed):
     assert floor_bound(inst, net, floor.w) >= exact.objective - 1e-6 * max(1.0, exact.objective)
     assert floor.objective == pytest.approx(reference_objective(inst, floor.result.allocation), rel=1e-9)
     assert floor.objective <= exact.objective * (1 + 1e-6) + 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_the_masters_first_lp_is_never_below_the_stay_floor(seed):
+    """The stay flights are path columns of the master (``optimized._add_stay_columns``):
+    its first LP is at least the floor's eq. (10) LP.  Over the greedy and phase-1 columns
+    alone it was 0.211 (seed 0) and 0.138 (seed 3) against the floor's 0.313 and 0.336."""
+    from pipeline.planning.optimized import _add_stay_columns
+    from pipeline.planning.relaxation import build_master, cut_horizon
+    from pipeline.planning.stay_floor import stay_arcs
+
+    inst = small(seed, **MID)
+    cut, _ = cut_horizon(inst)
+    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
+    floor = stay_floor(inst, time_limit_s=30)
+    assert floor.optimal
+    plain, _ = build_master(cut, net, "path")
+    before = plain.solve(60).objective
+    assert before < floor.objective * (1 - 0.1)  # the instance shows what the columns change
+    master, _ = build_master(cut, net, "path")
+    assert _add_stay_columns(master, net, stay_arcs(floor.plan, net)) >= 1
+    r = master.solve(60)
+    assert r.optimal and r.objective >= floor.objective * (1 - REL)
+
+
+@pytest.mark.slow
+def test_stay_optimal_instance_is_certified_in_one_round():
+    """MID seed 0: the stay plan is the LP optimum (0.3133); with the stay columns stage 1
+    converges on its first master and the gap is closed at 20 s (without them: bound
+    0.5468, gap 43 %)."""
+    inst = small(0, **MID)
+    res = plan_optimized(inst, time_limit_s=20)
+    assert res.objective >= stay_value(inst, "leximin") * (1 - REL)
+    assert res.gap <= 1e-6

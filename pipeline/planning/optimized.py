@@ -891,6 +891,23 @@ def _floor_candidate(scorer: PlanScorer, floor: StayFloor, st: _State) -> tuple[
     return floor.arcs, "stay plan"
 
 
+def _add_stay_columns(master: PathMaster, net: Any, arcs: np.ndarray | None) -> int:
+    """The stay flights (one path per UAV, every UAV hovering at its start site) as path
+    columns of the master, their (k,z)'s shares open: the restricted LP is then at least
+    the stay plan's eq. (10) LP from the first solve (the master holds its flights at
+    λ = 1), and the duals w price the pairs the stay plan leaves worst served.  Measured
+    on four 30-area instances (``tests/test_optimized_floor.py``'s MID, seeds 0-3): the
+    first LP over the greedy and phase-1 columns was 0.211, 0.319, 0.179, 0.138 against
+    the floor's 0.313, 0.469, 0.221, 0.336; on ``late-decay:0`` at 600 s the master after
+    2 rounds was 0.031 against the floor's 0.0415.  Returns the columns added."""
+    if arcs is None:
+        return 0
+    site = {int(z): i for i, z in enumerate(master.sites)}
+    n = master.add_paths([(site[int(net.start_zone[d])], arcs[d]) for d in range(len(arcs))])
+    master.open_covered_shares(list(arcs))
+    return n
+
+
 def _short_limit(st: _State, floor: StayFloor) -> bool:
     """True when the planning time left (the allocation's reserve excluded) cannot hold
     :data:`SEARCH_MIN_LPS` allocation LPs of the stay plan's size (its floor LP, measured
@@ -1055,6 +1072,7 @@ def plan_optimized(
         master = built
         _set_threads(master.h, threads)
         first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
+        st.history.append({"stage": "stay-columns", "paths": _add_stay_columns(master, net, floor.arcs)})
         st.mark("build", t)
     r: Any = None
     rounded: tuple[np.ndarray, str] | None = None
