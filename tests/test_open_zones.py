@@ -89,6 +89,9 @@ def test_optimized_with_open_zones_runs_no_spread_lp_and_stays_valid(monkeypatch
 
     monkeypatch.setattr(optimized, "relaxation_cg", two_rounds)
     monkeypatch.setattr(optimized, "OPEN_ZONES_MASTERS", 1e9)
+    # the stay plan is this instance's optimum (1.5194): with its columns the first master
+    # converges and certifies it, so no zone would be opened; without them, two rounds
+    monkeypatch.setattr(optimized, "_add_stay_columns", lambda *a: 0)
     res = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.1, share_pool=1,
                                    open_zones=2)
     hist = res.report["history"]

@@ -168,6 +168,9 @@ def test_optimized_with_a_pool_tries_the_spread_w_first_and_stays_valid(monkeypa
         return cg(master, stage=stage, deadline=time.perf_counter() if stage == 1 else deadline, **kw)
 
     monkeypatch.setattr(optimized, "relaxation_cg", one_round)
+    # the stay plan is this instance's optimum: with its columns the first master certifies
+    # it and no spread LP is needed (tests/test_open_zones.py)
+    monkeypatch.setattr(optimized, "_add_stay_columns", lambda *a: 0)
     res = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.1, share_pool=1,
                                    open_zones=None)
     hist = res.report["history"]
