@@ -83,9 +83,13 @@ def test_a_fallen_back_final_allocation_returns_the_stay_plan(monkeypatch, name)
     """small(0)'s chosen flights (1.674 with their LP at 10 s, above stay's
     1.617) get the equal split when the final allocation's LPs hit the time limit; the
     stay plan with the floor's shares is returned instead, and the report says so."""
+    from pipeline.planning import optimized
+
     inst = small(0)
     stay = stay_value(inst, name)
     calls = _cut_short(monkeypatch)
+    # without the scorer's shares of the flights (next test): the floor's are the best left
+    monkeypatch.setattr(optimized, "_keep_scored", lambda inst, scorer, arcs, alloc, how, objective: (alloc, how))
     res = plan_optimized(inst, objective=Objective(name), time_limit_s=10)
     assert calls
     assert res.report["integer_plan"].startswith("stay plan (the floor): the final allocation of ")
@@ -98,6 +102,26 @@ def test_a_fallen_back_final_allocation_returns_the_stay_plan(monkeypatch, name)
     assert res.allocation.info["objective"] == name  # run_strategy keeps these shares
     assert res.upper_bound >= res.objective
     assert res.gap == pytest.approx(1 - res.objective / res.upper_bound, abs=1e-9)
+
+
+@pytest.mark.parametrize("name", ["leximin", "paper"])
+def test_a_fallen_back_final_allocation_keeps_the_scorers_shares_of_the_flights(monkeypatch, name):
+    """Same cut: the chosen flights' eq. (10) shares from the scorer (their LP solved during
+    the search) replace the equal split, above the stay plan (late-decay:0 at 600 s: a
+    rounding the scorer had at 0.1690 was returned as the stay plan's 0.0415)."""
+    inst = small(0)
+    stay = stay_value(inst, name)
+    calls = _cut_short(monkeypatch)
+    res = plan_optimized(inst, objective=Objective(name), time_limit_s=10)
+    assert calls
+    assert "the scorer's eq. (10) shares kept" in res.report["integer_plan"]
+    assert not res.report["floor"]["returned"]
+    assert res.objective > stay * (1 + 1e-3)
+    assert reference_objective(inst, res.allocation) == pytest.approx(res.objective, rel=1e-9)
+    assert contract_violations(inst, res.plan, res.allocation) == []
+    assert checker_problems(inst, res.plan, res.allocation, "optimized") == []
+    assert res.allocation.info["objective"] == name  # run_strategy keeps these shares
+    assert res.upper_bound >= res.objective
 
 
 def test_a_completed_final_allocation_is_kept():

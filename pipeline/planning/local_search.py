@@ -130,6 +130,7 @@ class Score:
     lp: object = field(default=None, repr=False)  # the allocation LP, kept for a later secondary
     cap: np.ndarray | None = field(default=None, repr=False)  # min(1, c(k,z)): the LP is built from it when needed
     lex: np.ndarray | None = field(default=None, repr=False)  # ``leximin``: the certified sorted μ̄ prefix
+    x: np.ndarray | None = field(default=None, repr=False)  # the eq. (10) LP's solution (of ``lp``)
 
     def ties(self, other: Score) -> bool:
         """Same structural zeros and eq. (10) equal within :data:`REL_TOL`."""
@@ -196,6 +197,10 @@ class PlanScorer:
         self.max_lp_seconds = 0.0  # the longest eq. (10) evaluation: what one allocation LP costs here
         self._cache: dict[bytes, Score] = {}  # scores by flights: a candidate met twice costs nothing
 
+    def known(self, arcs: np.ndarray) -> Score | None:
+        """The score of flights scored before (None if not)."""
+        return self._cache.get(np.ascontiguousarray(arcs, dtype=np.int64).tobytes())
+
     def zeros(self, arcs: np.ndarray) -> int:
         return int(structural_zeros(self.inst, cover_of(self.net, arcs)).sum())
 
@@ -241,7 +246,7 @@ class PlanScorer:
         w = np.zeros(self.inst.N.shape)
         if r.row_dual is not None:
             w[lp.pair_a, lp.pair_k] = np.abs(lp.row_block(r.row_dual, ROW_MAXMIN))
-        sc = Score(zeros=zeros, t=t, w=w, mubar=lp.pair_mubar(r.x), lp=lp)
+        sc = Score(zeros=zeros, t=t, w=w, mubar=lp.pair_mubar(r.x), lp=lp, x=r.x)
         sc.seconds = time.perf_counter() - t0
         self.lp_seconds += sc.seconds
         self.max_lp_seconds = max(self.max_lp_seconds, sc.seconds)

@@ -78,7 +78,16 @@ from pipeline.planning.relaxation import _column_generation as relaxation_cg
 from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
 from pipeline.planning.spread_duals import SPREAD_ZONES, spread_weights
 from pipeline.planning.start import start_sites
-from pipeline.planning.stay_floor import StayFloor, floor_bound, floor_is_better, stay_arcs, stay_floor
+from pipeline.planning.stay_floor import (
+    SAME,
+    StayFloor,
+    eq10_result,
+    fell_back,
+    floor_bound,
+    floor_is_better,
+    stay_arcs,
+    stay_floor,
+)
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
@@ -983,6 +992,29 @@ def _sparse_cover(master: PathMaster, known: dict[int, Score]) -> bool:
     return any(sc.zeros > 0 for sc in known.values())
 
 
+def _keep_scored(instance: Instance, scorer: PlanScorer, arcs: np.ndarray | None, alloc: Any, how: str,
+                 objective: Any) -> tuple[Any, str]:
+    """The final allocation's result, or, when it fell back (its first LP cut by the time
+    limit: :func:`~pipeline.planning.stay_floor.fell_back`), the scorer's eq. (10) shares
+    of the same flights if they score higher (the candidates and the local search solved
+    that LP already).  Measured on ``late-decay:0`` at 600 s (main dea853a, load 2): the
+    paper rounding scored 0.1690, the final allocation's first leximin level did not
+    finish in its 123 s (equal split: 0.0153), and the stay plan's 0.0415 was returned.
+    ``alpha-fair`` keeps its own result (the scorer's shares are not chosen for it)."""
+    if arcs is None or getattr(objective, "name", "paper") == "alpha-fair" or not fell_back(alloc):
+        return alloc, how
+    sc = scorer.known(arcs)
+    if sc is None or sc.x is None or sc.lp is None or sc.zeros:
+        return alloc, how
+    lp: Any = sc.lp
+    res = eq10_result(instance, lp.shares(sc.x), objective, status="the scorer's eq. (10) LP of the flights",
+                      optimal=True, seconds=sc.seconds, size=lp.size, rule="the scorer's eq. (10) LP")
+    if res.objective <= float(alloc.objective) + SAME * max(abs(res.objective), 1e-12):
+        return alloc, how
+    return res, (f"{how}; the final allocation fell back ({alloc.status}: {float(alloc.objective):.6g}), "
+                 f"the scorer's eq. (10) shares kept ({res.objective:.6g})")
+
+
 def _keep_floor(instance: Instance, plan: Plan, alloc: Any, floor: StayFloor, how: str, objective: Any
                 ) -> tuple[Plan, Any, str]:
     """The final allocation's result, or the stay floor's when that is strictly better
@@ -1116,6 +1148,8 @@ def plan_optimized(
     t = time.perf_counter()
     alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()))
     st.mark("allocation", t)
+    if not is_stay:
+        alloc, how = _keep_scored(instance, scorer, arcs, alloc, how, objective)
     plan, alloc, how = _keep_floor(instance, plan, alloc, floor, how, objective)
     t = time.perf_counter()  # a certified bound for every leximin level, with the time left
     levels = certify_levels(cut, net, alloc, level1_bound=bound, time_limit_s=st.total_left(), master=master, plan=plan)

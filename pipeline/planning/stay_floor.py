@@ -179,24 +179,35 @@ def stay_floor(instance: Instance, net: FlightNetwork | None = None, *, objectiv
                 alloc, value, rule = lp_alloc, v_lp, "eq. (10) LP"
         else:
             rule += f" (eq. (10) LP {lp_status})"
-    status = f"stay floor: {rule}"
-    levels = [{"level": 1, "value": value, "bound": value, "pairs": None, "rule": "stay floor (eq. 10 LP)"}] \
-        if optimal else []
+    seconds = time.perf_counter() - t0
+    res = eq10_result(instance, alloc, objective, status=f"stay floor: {rule}", optimal=optimal, seconds=seconds,
+                      size=lp.size, rule="stay floor (eq. 10 LP)")
+    return StayFloor(plan=plan, arcs=arcs, result=res, optimal=optimal, seconds=seconds, w=w)
+
+
+def eq10_result(instance: Instance, alloc: Allocation, objective: object, *, status: str, optimal: bool,
+                seconds: float, size: dict, rule: str) -> AllocationResult:
+    """The :class:`~pipeline.planning.allocation.AllocationResult` of shares chosen for
+    eq. (10) alone (the stay floor's; the scorer's of the planner's flights when the final
+    allocation fell back): eq. (10) recomputed from the shares; leximin's level 1 is
+    certified when the shares are the LP's optimum (``optimal``), no later level is
+    claimed; ``info`` is the objective's manifest (so that
+    :func:`pipeline.planning.run.run_strategy` does not re-allocate them)."""
+    value = min_avg_per_vehicle_mbps(instance, alloc)
+    levels = [{"level": 1, "value": value, "bound": value, "pairs": None, "rule": rule}] if optimal else []
     name = getattr(objective, "name", "paper")
     own = value  # the objective's own scalar: eq. (10) for paper and leximin, Σ utility for alpha-fair
     if name == "alpha-fair" and hasattr(objective, "utility"):
         mubar = instance.mubar_mbps(alloc.throughput_mbps(instance))
         own = float(objective.utility(mubar[instance.servable()]))
-    seconds = time.perf_counter() - t0
     alloc.info = {**(objective.manifest() if hasattr(objective, "manifest") else {}),
                   "levels": levels, "objective_value": own, "status": status, "seconds": seconds}
-    res = AllocationResult(
+    return AllocationResult(
         allocation=alloc, objective=value,
         total_throughput_mbps=float(np.sum(instance.T_mbps[alloc.area, alloc.zone] * alloc.share)),
-        solve_seconds=seconds, size=lp.size, status=status, stage1_objective=value, info=alloc.info,
+        solve_seconds=seconds, size=size, status=status, stage1_objective=value, info=alloc.info,
         levels=levels, objective_value=own, objective_name=str(name),
     )
-    return StayFloor(plan=plan, arcs=arcs, result=res, optimal=optimal, seconds=seconds, w=w)
 
 
 def floor_bound(cut: Instance, net: FlightNetwork, w_ak: np.ndarray | None) -> float:
@@ -251,5 +262,5 @@ def floor_is_better(instance: Instance, floor: StayFloor, res: AllocationResult,
     return ta > tb + SAME * max(abs(ta), abs(tb), 1e-12)
 
 
-__all__ = ["FLOOR_LP_DEFAULT_S", "StayFloor", "fell_back", "floor_bound", "floor_is_better", "stay_arcs", "stay_floor",
-           "step_allocation"]
+__all__ = ["FLOOR_LP_DEFAULT_S", "StayFloor", "eq10_result", "fell_back", "floor_bound", "floor_is_better",
+           "stay_arcs", "stay_floor", "step_allocation"]
