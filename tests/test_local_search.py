@@ -184,9 +184,36 @@ def test_optimized_is_never_below_its_candidates(seed):
     inst = small(seed, n_areas=10, n_zones=8, steps=12, drones=3, battery_steps=5)
     res = plan_optimized(inst, time_limit_s=15)
     row = next(h for h in res.report["history"] if h.get("stage") == "candidates")
-    values = [v for k, v in row.items() if k not in ("stage", "chosen")]
+    values = [v for k, v in row.items() if isinstance(v, float)]  # skipped candidates: a string
     assert any(k.startswith("paper rounding") for k in row)
     assert res.objective >= max(values) * (1 - 1e-6) - 1e-9
+
+
+def test_flights_with_more_unserved_pairs_than_the_best_are_not_solved():
+    """The greedy first flights of the small wave instance leave 2 servable pairs
+    unserved, the repaired ones none: against the repaired score the greedy costs no LP
+    (eq. 10 = 0 there whatever the shares) and still loses; against a score with as many
+    zeros it is solved."""
+    from pipeline.planning.optimized import _best_candidate, _State
+
+    inst = evacuation_waves(**WAVES_SMALL)
+    cut, net, first = setup(inst)
+    fixed, _ = repair_cover(cut, net, first, deadline=time.perf_counter() + 10)
+    scorer = PlanScorer(cut, net)
+    best = scorer.score(fixed)
+    assert best.zeros == 0 and best.t > 0 and scorer.evaluations == 1
+    sc = scorer.score(first, beat=best)
+    assert (sc.zeros, sc.t, sc.lp, scorer.evaluations, scorer.skipped) == (2, 0.0, None, 1, 1)
+    assert better(best, sc) and not better(sc, best)
+    assert scorer.score(first, beat=Score(zeros=2, t=0.0)).lp is not None and scorer.evaluations == 2
+    # the candidates: the greedy is listed first but not solved, the repaired one wins
+    scorer = PlanScorer(cut, net)
+    st = _State(t0=time.perf_counter(), budget=30.0, reserve=0.0)
+    arcs, how, got = _best_candidate(scorer, [(first, "greedy"), (fixed, "repaired")], st)
+    assert how == "repaired" and np.array_equal(arcs, fixed) and got.t == pytest.approx(best.t)
+    assert scorer.evaluations == 1
+    row = next(h for h in st.history if h.get("stage") == "candidates")
+    assert row["greedy"] == "skipped: 2 unserved pairs" and row["chosen"] == "repaired"
 
 
 def test_lex_prefix_and_lex_better_by_hand():

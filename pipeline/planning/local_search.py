@@ -196,6 +196,7 @@ class PlanScorer:
         self.lp_seconds = 0.0
         self.max_lp_seconds = 0.0  # the longest eq. (10) evaluation: what one allocation LP costs here
         self._cache: dict[bytes, Score] = {}  # scores by flights: a candidate met twice costs nothing
+        self.skipped = 0  # flights not solved: more structural zeros than the score to beat
 
     def known(self, arcs: np.ndarray) -> Score | None:
         """The score of flights scored before (None if not)."""
@@ -209,11 +210,21 @@ class PlanScorer:
             return "simplex", {}
         return "ipm", {"run_crossover": False}
 
-    def score(self, arcs: np.ndarray, *, with_second: bool = False, time_limit_s: float | None = None) -> Score:
+    def score(self, arcs: np.ndarray, *, with_second: bool = False, time_limit_s: float | None = None,
+              beat: Score | None = None) -> Score:
         """The :class:`Score` of ``arcs``: eq. (10) by the allocation LP, then (when
         ``with_second``) the secondary LP (else later, by :meth:`second`, on a tie).
-        Flights scored before are not solved again."""
+        Flights scored before are not solved again.  ``beat``: flights with more
+        structural zeros than it cannot beat it (:func:`better` counts zeros first), and
+        their eq. (10) is 0 whatever the shares: no LP, a :class:`Score` with ``t`` = 0
+        and no shares or duals (``lp`` None; not cached)."""
         key = np.ascontiguousarray(arcs, dtype=np.int64).tobytes()
+        if beat is not None and key not in self._cache:
+            t0 = time.perf_counter()
+            zeros = self.zeros(arcs)
+            if zeros > beat.zeros:
+                self.skipped += 1
+                return Score(zeros=zeros, t=0.0, seconds=time.perf_counter() - t0)
         if key in self._cache:
             sc = self._cache[key]
             if with_second:
@@ -492,7 +503,7 @@ def _ranked_moves(net: FlightNetwork, arcs: np.ndarray, value_kz: np.ndarray) ->
 
 def _try(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float) -> tuple[Score, bool]:
     """Score ``trial`` and say whether it beats ``best`` (secondary LPs on a tie)."""
-    sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()))
+    sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()), beat=best)
     ok = better(sc, best)
     if not ok and sc.ties(best) and scorer.secondary != "none":
         scorer.second(best, time_limit_s=max(1.0, deadline - time.perf_counter()))

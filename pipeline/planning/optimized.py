@@ -802,16 +802,24 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
     """The candidate with the best score (:func:`~pipeline.planning.local_search.better`:
     fewer structural zeros, then eq. (10), then the build's next criterion); a full tie:
     the MILP's plan, else the earlier one.  Each candidate costs one allocation LP (the
-    city: 16-50 s) unless ``known`` has its score (by ``id`` of its arcs)."""
+    city: 16-50 s; late-decay:0 40-60 s) unless ``known`` has its score (by ``id`` of its
+    arcs) or it leaves more servable pairs unserved than another candidate (it cannot win:
+    no LP, its eq. (10) is 0; the row says ``"skipped: n unserved pairs"``)."""
     t = time.perf_counter()
     known = known or {}
+    zeros = [known[id(a)].zeros if id(a) in known else scorer.zeros(a) for a, _ in cands]
+    fewest = Score(zeros=min(zeros), t=0.0)
 
     def score(arcs: np.ndarray) -> Score:
-        return known[id(arcs)] if id(arcs) in known else scorer.score(arcs, time_limit_s=max(1.0, st.left()))
+        return known[id(arcs)] if id(arcs) in known else scorer.score(arcs, time_limit_s=max(1.0, st.left()),
+                                                                        beat=fewest)
 
-    best_i, best = 0, score(cands[0][0])
-    row: dict[str, Any] = {"stage": "candidates", cands[0][1]: best.t}
-    for i in range(1, len(cands)):
+    order = [i for i in range(len(cands)) if zeros[i] == fewest.zeros]  # the first of them leads
+    row: dict[str, Any] = {"stage": "candidates"}
+    row.update({cands[i][1]: f"skipped: {zeros[i]} unserved pairs" for i in range(len(cands)) if i not in order})
+    best_i, best = order[0], score(cands[order[0]][0])
+    row[cands[best_i][1]] = best.t
+    for i in order[1:]:
         sc = score(cands[i][0])
         if sc.ties(best):
             scorer.second(best, time_limit_s=max(1.0, st.left()))
