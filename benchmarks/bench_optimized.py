@@ -90,6 +90,7 @@ def run_one(case: str, args) -> dict:
         "servable_pairs": rep["size"]["servable_pairs"], "columns": rep["size"]["path_columns"],
         "phase_seconds": {k: round(v, 1) for k, v in rep["seconds"].items()}, "bound_reason": res.bound_reason,
         "candidates": next((h for h in rep["history"] if h.get("stage") == "candidates"), None),
+        "floor_bound": next((h for h in rep["history"] if h.get("stage") == "floor-bound"), None),
         "stage1_rounds": [(round(h["seconds"], 1), h.get("objective"), h.get("bound")) for h in rep["history"]
                           if h.get("stage") == 1],
         "repair": rep.get("repair"), "local_search": rep.get("local_search"), "levels": len(res.levels or []),

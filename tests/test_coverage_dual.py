@@ -144,7 +144,7 @@ def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeyp
     """``plan_optimized(alpha_share > 0)``: after a stage 1 cut short (one master round),
     the best α for its w gives a certified bound ≤ the master's U, ≥ the LP optimum and
     ≥ the exact optimum; the bound reported is the least of the master's, the α bound's
-    and the stay floor's; alpha_share = 0 runs no coverage LP."""
+    and the stay floor's (both at its w); alpha_share = 0 runs no stage-1 coverage LP."""
     from pipeline.planning import optimized
 
     inst = evacuation_waves(n_areas=6, n_zones=5, n_sites=2, steps=12, drones=2, battery_steps=4, window_steps=3,
@@ -164,8 +164,10 @@ def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeyp
     assert len(rows) == 1 and rows[0]["rounds"] >= 1
     assert rows[0]["converged"] and rows[0]["bound"] < master_bounds[0]
     # the stay floor's U at its w is a bound candidate after the search too (sparse8)
-    floor_rows = [h["bound"] for h in res.report["history"] if h.get("stage") == "floor-bound"]
-    assert len(floor_rows) == 1
+    # (and the best α at that w: 1.2146 here, below the floor's 1.2739 and the α bound's)
+    floor_rows = [b for h in res.report["history"] if h.get("stage") == "floor-bound"
+                  for b in (h["bound"], h["alpha_bound"])]
+    assert len(floor_rows) == 2
     assert res.report["lp_bound"] == pytest.approx(min(master_bounds[0], rows[0]["bound"], *floor_rows))
     assert res.report["lp_bound"] >= flow_lp_value(inst) * (1 - 1e-9)
     assert res.report["lp_bound"] >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)

@@ -16,7 +16,7 @@ from pipeline.planning.objectives import Objective
 from pipeline.planning.optimized import plan_optimized
 from pipeline.planning.start import start_sites
 from pipeline.planning.stay import plan_stay, stay_plan
-from pipeline.planning.stay_floor import floor_bound, stay_floor
+from pipeline.planning.stay_floor import floor_alpha_bound, floor_bound, stay_floor
 
 #: 30 areas, 40 steps, 5 UAVs: before the floor, optimized scored 0.054 here at 0.5-5 s
 #: (greedy first columns) against stay's 0.313
@@ -133,6 +133,25 @@ def test_a_completed_final_allocation_is_kept():
     assert res.objective > stay_value(inst, "leximin") * (1 + 1e-3)
 
 
+@pytest.mark.parametrize("seed", [1, pytest.param(2, marks=pytest.mark.slow)])
+def test_the_best_alpha_at_the_stay_duals_certifies_a_stay_optimal_instance(seed):
+    """On MID the stay plan is the optimum (seed 2: the exact MILP proves it in ~40 s;
+    seed 1: the master's bound agrees): α = m(w) at the stay LP's duals leaves the bound
+    60-80 % above it; the best α for the same w (one coverage LP, < 0.1 s) reaches it."""
+    inst = small(seed, **MID)
+    net = build_network(inst, start_zone=start_sites(inst))
+    floor = stay_floor(inst, net, time_limit_s=10)
+    crude = floor_bound(inst, net, floor.w)
+    b_alpha, info = floor_alpha_bound(inst, net, floor.w, time_limit_s=30)
+    assert info["converged"]
+    assert crude > 1.5 * floor.objective
+    assert b_alpha >= floor.objective * (1 - 1e-6)  # the stay plan is feasible: no valid bound is below it
+    assert b_alpha == pytest.approx(floor.objective, rel=1e-5)
+    if seed == 2:
+        exact = plan_exact(inst, time_limit_s=120)
+        assert exact.proven_optimal and b_alpha >= exact.objective * (1 - 1e-6)
+
+
 @pytest.mark.parametrize("seed", [1, pytest.param(0, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_floor_bound_is_never_below_the_exact_optimum(seed):
     inst = small(seed)
@@ -141,6 +160,10 @@ def test_floor_bound_is_never_below_the_exact_optimum(seed):
     exact = plan_exact(inst, time_limit_s=60)
     assert exact.proven_optimal
     assert floor_bound(inst, net, floor.w) >= exact.objective - 1e-6 * max(1.0, exact.objective)
+    # the best α for the same w: between the optimum and floor_bound's α = m(w)
+    b_alpha, info = floor_alpha_bound(inst, net, floor.w, time_limit_s=30)
+    assert info["converged"]
+    assert exact.objective - 1e-6 * max(1.0, exact.objective) <= b_alpha <= floor_bound(inst, net, floor.w) + 1e-12
     assert floor.objective == pytest.approx(reference_objective(inst, floor.result.allocation), rel=1e-9)
     assert floor.objective <= exact.objective * (1 + 1e-6) + 1e-9
 

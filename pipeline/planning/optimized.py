@@ -79,10 +79,12 @@ from pipeline.planning.rounding import plan_from_arcs, round_paper, tail_plan
 from pipeline.planning.spread_duals import SPREAD_ZONES, spread_weights
 from pipeline.planning.start import start_sites
 from pipeline.planning.stay_floor import (
+    FLOOR_ALPHA_SHARE,
     SAME,
     StayFloor,
     eq10_result,
     fell_back,
+    floor_alpha_bound,
     floor_bound,
     floor_is_better,
     stay_arcs,
@@ -908,6 +910,12 @@ def _floor_candidate(scorer: PlanScorer, floor: StayFloor, st: _State) -> tuple[
     return floor.arcs, "stay plan"
 
 
+def _stay_columns(master: PathMaster, net: Any, arcs: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """The stay flights as (site index, arcs) columns: UAV d's from its start site."""
+    site = {int(z): i for i, z in enumerate(master.sites)}
+    return [(site[int(net.start_zone[d])], arcs[d]) for d in range(len(arcs))]
+
+
 def _add_stay_columns(master: PathMaster, net: Any, arcs: np.ndarray | None) -> int:
     """The stay flights (one path per UAV, every UAV hovering at its start site) as path
     columns of the master, their (k,z)'s shares open: the restricted LP is then at least
@@ -919,8 +927,7 @@ def _add_stay_columns(master: PathMaster, net: Any, arcs: np.ndarray | None) -> 
     2 rounds was 0.031 against the floor's 0.0415.  Returns the columns added."""
     if arcs is None:
         return 0
-    site = {int(z): i for i, z in enumerate(master.sites)}
-    n = master.add_paths([(site[int(net.start_zone[d])], arcs[d]) for d in range(len(arcs))])
+    n = master.add_paths(_stay_columns(master, net, arcs))
     master.open_covered_shares(list(arcs))
     return n
 
@@ -1132,8 +1139,15 @@ def plan_optimized(
         # U was 0.841 where stage 1's after one round was 1.48
         t = time.perf_counter()
         b_floor = floor_bound(cut, net, floor.w)
-        st.history.append({"stage": "floor-bound", "bound": b_floor, "seconds": time.perf_counter() - t})
-        bound = min(bound, b_floor)
+        # and the best α for that w (a coverage LP; on late-decay:0 0.6220 in 0.8 s where
+        # α = m(w) gave 0.8408), seeded with the stay flights and the master's last columns
+        seed = [] if floor.arcs is None else _stay_columns(master, net, floor.arcs)
+        seed += list(zip(master.path_site, master.path_arcs))[-ALPHA_SEED_PATHS:]
+        b_alpha, info = floor_alpha_bound(cut, net, floor.w, paths=seed,
+                                          time_limit_s=max(0.5, min(FLOOR_ALPHA_SHARE * st.budget, 0.5 * st.left())))
+        st.history.append({"stage": "floor-bound", "bound": b_floor, "alpha_bound": b_alpha, **info,
+                           "seconds": time.perf_counter() - t})
+        bound = min(bound, b_floor, b_alpha)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         bound, converged, milp_t, how = 0.0, True, 0.0, "nothing servable"
     search: dict[str, Any] = {}

@@ -19,7 +19,8 @@ servable pair is in reach of a site) — its eq. (10) LP takes 12.7 s by the int
 :func:`floor_bound` is a certified bound U(α, w)
 (:func:`~pipeline.planning.lagrangian.lagrangian_bound`, valid for any α, w ≥ 0) at the
 stay LP's pair duals w and α = m(w) (their capacity values): what a run reports when
-its time limit leaves no room for the column generation.
+its time limit leaves no room for the column generation; :func:`floor_alpha_bound` the
+best α for the same w (a small coverage LP), never above it.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from pipeline.errors import SolverError
 from pipeline.planning import highs
 from pipeline.planning.allocation import AllocationResult, min_avg_per_vehicle_mbps
 from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, plan_capacity
+from pipeline.planning.coverage_dual import alpha_for_weights
 from pipeline.planning.flow_model import ROW_MAXMIN
 from pipeline.planning.instance import Allocation, Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, lagrangian_bound, normalise_weights
@@ -226,6 +228,32 @@ def floor_bound(cut: Instance, net: FlightNetwork, w_ak: np.ndarray | None) -> f
     return float(lagrangian_bound(cut, net, m, wn)["bound"])
 
 
+#: :func:`floor_alpha_bound`'s share of the planning budget (its coverage LP converged in
+#: 0.8 s on late-decay:0, 2 rounds)
+FLOOR_ALPHA_SHARE = 0.02
+
+
+def floor_alpha_bound(cut: Instance, net: FlightNetwork, w_ak: np.ndarray | None, *,
+                      paths: list[tuple[int, np.ndarray]] | None = None,
+                      time_limit_s: float | None = 10.0) -> tuple[float, dict]:
+    """U*(w) = min_α U(α, w) at the same w as :func:`floor_bound` (the stay LP's pair
+    duals, uniform without them), by the coverage LP of
+    :func:`~pipeline.planning.coverage_dual.alpha_for_weights` (``paths``: its first
+    columns): a certified bound on eq. (10) over all plans, never above
+    :func:`floor_bound`'s (its α = m(w) is one of the α it evaluates).  Measured on
+    late-decay:0 (43,144 servable pairs): 0.6220 in 0.8 s (converged, 2 rounds) where
+    :func:`floor_bound` gives 0.8408.  Returns (bound, the run's figures)."""
+    srv = cut.servable()
+    if not srv.any():
+        return 0.0, {"rounds": 0, "converged": True, "seconds": 0.0}
+    w = np.zeros(cut.N.shape) if w_ak is None else np.asarray(w_ak, dtype=float)[:, : cut.steps]
+    if not (w[srv] > 0).any():
+        w = srv.astype(float)
+    res = alpha_for_weights(cut, net, normalise_weights(cut, w, srv), paths=paths, time_limit_s=time_limit_s)
+    return float(res.bound), {"rounds": res.rounds, "converged": res.converged, "seconds": res.seconds,
+                              "coverage_lp": res.lp_value}
+
+
 def _sorted_mubar(instance: Instance, res: AllocationResult) -> np.ndarray:
     mubar = instance.mubar_mbps(res.allocation.throughput_mbps(instance))
     return np.sort(mubar[instance.servable()])
@@ -262,5 +290,6 @@ def floor_is_better(instance: Instance, floor: StayFloor, res: AllocationResult,
     return ta > tb + SAME * max(abs(ta), abs(tb), 1e-12)
 
 
-__all__ = ["FLOOR_LP_DEFAULT_S", "StayFloor", "eq10_result", "fell_back", "floor_bound", "floor_is_better",
+__all__ = ["FLOOR_ALPHA_SHARE", "FLOOR_LP_DEFAULT_S", "StayFloor", "eq10_result", "fell_back", "floor_alpha_bound",
+           "floor_bound", "floor_is_better",
            "stay_arcs", "stay_floor", "step_allocation"]
