@@ -217,15 +217,21 @@ def floor_bound(cut: Instance, net: FlightNetwork, w_ak: np.ndarray | None) -> f
     them) and α = m(w), the capacity values (:func:`~pipeline.planning.lagrangian.capacity_value`):
     a certified bound on eq. (10) over all plans (any α, w ≥ 0), one longest path per
     site.  ``cut``: the planner's cut instance (its steps are ``net``'s)."""
-    srv = cut.servable()
-    if not srv.any():
+    if not cut.servable().any():
         return 0.0
+    wn = _floor_weights(cut, w_ak)
+    m, _ = capacity_value(cut, wn, net.coverable())
+    return float(lagrangian_bound(cut, net, m, wn)["bound"])
+
+
+def _floor_weights(cut: Instance, w_ak: np.ndarray | None) -> np.ndarray:
+    """The stay LP's pair duals on ``cut``'s steps, normalised over the servable pairs
+    (uniform when they are missing or all zero there)."""
+    srv = cut.servable()
     w = np.zeros(cut.N.shape) if w_ak is None else np.asarray(w_ak, dtype=float)[:, : cut.steps]
     if not (w[srv] > 0).any():
         w = srv.astype(float)
-    wn = normalise_weights(cut, w, srv)
-    m, _ = capacity_value(cut, wn, net.coverable())
-    return float(lagrangian_bound(cut, net, m, wn)["bound"])
+    return normalise_weights(cut, w, srv)
 
 
 #: :func:`floor_alpha_bound`'s share of the planning budget (its coverage LP converged in
@@ -243,13 +249,9 @@ def floor_alpha_bound(cut: Instance, net: FlightNetwork, w_ak: np.ndarray | None
     :func:`floor_bound`'s (its α = m(w) is one of the α it evaluates).  Measured on
     late-decay:0 (43,144 servable pairs): 0.6220 in 0.8 s (converged, 2 rounds) where
     :func:`floor_bound` gives 0.8408.  Returns (bound, the run's figures)."""
-    srv = cut.servable()
-    if not srv.any():
+    if not cut.servable().any():
         return 0.0, {"rounds": 0, "converged": True, "seconds": 0.0}
-    w = np.zeros(cut.N.shape) if w_ak is None else np.asarray(w_ak, dtype=float)[:, : cut.steps]
-    if not (w[srv] > 0).any():
-        w = srv.astype(float)
-    res = alpha_for_weights(cut, net, normalise_weights(cut, w, srv), paths=paths, time_limit_s=time_limit_s)
+    res = alpha_for_weights(cut, net, _floor_weights(cut, w_ak), paths=paths, time_limit_s=time_limit_s)
     return float(res.bound), {"rounds": res.rounds, "converged": res.converged, "seconds": res.seconds,
                               "coverage_lp": res.lp_value}
 
