@@ -810,13 +810,11 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
     t = time.perf_counter()
     known = known or {}
     zeros = [known[id(a)].zeros if id(a) in known else scorer.zeros(a) for a, _ in cands]
-    fewest = Score(zeros=min(zeros), t=0.0)
 
     def score(arcs: np.ndarray) -> Score:
-        return known[id(arcs)] if id(arcs) in known else scorer.score(arcs, time_limit_s=max(1.0, st.left()),
-                                                                        beat=fewest)
+        return known[id(arcs)] if id(arcs) in known else scorer.score(arcs, time_limit_s=max(1.0, st.left()))
 
-    order = [i for i in range(len(cands)) if zeros[i] == fewest.zeros]  # the first of them leads
+    order = [i for i in range(len(cands)) if zeros[i] == min(zeros)]  # the first of them leads
     row: dict[str, Any] = {"stage": "candidates"}
     row.update({cands[i][1]: f"skipped: {zeros[i]} unserved pairs" for i in range(len(cands)) if i not in order})
     best_i, best = order[0], score(cands[order[0]][0])
