@@ -94,6 +94,7 @@ def run_one(case: str, args) -> dict:
         "stage1_rounds": [(round(h["seconds"], 1), h.get("objective"), h.get("bound")) for h in rep["history"]
                           if h.get("stage") == 1],
         "repair": rep.get("repair"), "local_search": rep.get("local_search"), "levels": len(res.levels or []),
+        "allocation_start": rep.get("allocation_start"), "allocation_status": rep.get("allocation_status"),
         "level_table": [{k: lv.get(k) for k in ("level", "value", "bound", "gap", "bound_seconds",
                                                 "bound_multipliers", "bound_reason")} for lv in res.levels or []],
     }

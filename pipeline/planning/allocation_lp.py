@@ -176,6 +176,43 @@ def _window_terms(ev_id: np.ndarray, pair_a: np.ndarray, pair_k: np.ndarray, H: 
     return cat(ps), cat(es)
 
 
+@dataclass
+class LpStart:
+    """An optimal point of one allocation LP, to start another solve of the same LP from.
+
+    ``x`` the columns, ``row_dual`` and ``col_dual`` HiGHS' duals (unscaled, the LP as
+    :func:`build_allocation_lp` wrote it), e.g. the eq. (10) LP the local search's scorer
+    solved for the flights the allocation stage now gets
+    (:class:`~pipeline.planning.local_search.PlanScorer`): the leximin levels then begin
+    with a crossover from this point to an optimal basis instead of a cold solve
+    (:func:`~pipeline.planning.leximin.leximin_shares_warm`; measured on the stay flights
+    of ``late-decay:0``: crossover 5.0 s and 0 simplex iterations where the interior
+    point took 22 s; of the default city 0.4 s where the dual simplex took 8.9 s).
+    ``source`` says where it came from (reports)."""
+
+    lp: AllocationLp
+    x: np.ndarray
+    row_dual: np.ndarray
+    col_dual: np.ndarray
+    source: str = ""
+
+    def fits(self, other: AllocationLp) -> bool:
+        """Whether ``other`` is the LP this point solves (same data, entry by entry): the
+        planner's scorer builds it on the instance cut after its last servable step, the
+        allocation stage on the whole horizon; only where the two agree is the point used."""
+        a = self.lp
+        if other is a:
+            return True
+        if a.A.shape != other.A.shape or a.A.nnz != other.A.nnz or a.cols != other.cols or a.rows != other.rows:
+            return False
+        arrays = ("c", "row_lo", "row_hi", "col_lo", "col_hi", "s_a", "s_k", "s_z", "pair_a", "pair_k")
+        if not all(np.array_equal(getattr(a, n), getattr(other, n)) for n in arrays):
+            return False
+        if len(self.x) != a.A.shape[1] or len(self.row_dual) != a.A.shape[0] or len(self.col_dual) != a.A.shape[1]:
+            return False
+        return (sp.csc_matrix(a.A) != sp.csc_matrix(other.A)).nnz == 0
+
+
 def build_allocation_lp(instance: Instance, capacity: np.ndarray) -> AllocationLp:
     """The compact allocation LP for capacity min(1, c(k,z)) (module docstring)."""
     A_, K, Z, H = instance.n_areas, instance.steps, instance.n_zones, instance.window_steps

@@ -46,7 +46,8 @@ def _left(time_limit_s: float, t0: float) -> float:
 
 
 def final_allocation(
-    instance: Instance, plan: Plan, objective: Any = None, *, time_limit_s: float | None = None
+    instance: Instance, plan: Plan, objective: Any = None, *, time_limit_s: float | None = None,
+    start: Any = None,
 ) -> AllocationResult:
     """The allocation stage every strategy ends with, on the flights of ``plan``.
 
@@ -56,11 +57,13 @@ def final_allocation(
     :func:`~pipeline.planning.allocation.allocate_spectrum` (eq. 10, then fair totals,
     then total throughput).  Never raises for lack of time: with a ``time_limit_s`` that
     the paper's LP does not meet, the capacity is split equally (as ``objectives.allocate``
-    does for every objective), so minutes of planning are never lost to the last LP."""
+    does for every objective), so minutes of planning are never lost to the last LP.
+    ``start`` (:class:`~pipeline.planning.allocation_lp.LpStart`): an optimum of these
+    flights' eq. (10) LP that a planner solved already; the leximin levels start from it."""
     if objective is not None:
         from pipeline.planning import objectives
 
-        return objectives.allocate(instance, plan, objective, time_limit_s=time_limit_s)
+        return objectives.allocate(instance, plan, objective, time_limit_s=time_limit_s, start=start)
     if time_limit_s is None:
         return allocate_spectrum(instance, plan)
     from pipeline.planning import objectives

@@ -74,11 +74,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import highspy
 import numpy as np
 import scipy.sparse as sp
 
 from pipeline.planning import highs
-from pipeline.planning.allocation_lp import AllocationLp
+from pipeline.planning.allocation_lp import AllocationLp, LpStart
 from pipeline.planning.flow_model import ROW_MAXMIN
 
 #: a row with slack ≤ TIGHT_RTOL·t* is tight; above it the pair is certified free
@@ -119,7 +120,8 @@ class LeximinRun:
     ``level_duals``: per level, the row duals of the max-min rows (one per servable pair,
     HiGHS' sign, the LP's scaling) of the LP that found its value, the multipliers of
     :mod:`pipeline.planning.level_bounds`; ``fixed_level``: the level each pair was
-    fixed at (0: still free)."""
+    fixed at (0: still free); ``start``: the crossover from a known optimum (``source``,
+    ``basis`` found, ``seconds``; warm levels given a ``start``), else None."""
 
     x: np.ndarray | None
     levels: list[dict] = field(default_factory=list)
@@ -133,6 +135,7 @@ class LeximinRun:
     first_lp_seconds: float = float("nan")
     level_duals: list[np.ndarray | None] = field(default_factory=list)
     fixed_level: np.ndarray | None = None
+    start: dict | None = None
 
 
 class _Levels:
@@ -271,11 +274,37 @@ def _verify_blocked(lv: _Levels, cand: np.ndarray, t_star: float, budget: Callab
     return cand, lps
 
 
-def _level(lv: _Levels, budget: Callable[[], float | None], unit: float
+def _start_result(lv: _Levels, start: LpStart, unit: float) -> tuple[highs.HighsResult, np.ndarray]:
+    """The first level LP's result read off ``start`` (an optimum of the same LP, no pair
+    fixed), as :meth:`_Levels.solve` returns it: x in Mbit/s units, the row duals of the
+    LP scaled by ``unit`` (a max-min row divided by ``unit`` has its dual multiplied by it),
+    the slack of the max-min rows."""
+    m = lv.model
+    dual = np.array(start.row_dual, dtype=float)
+    dual[lv.rows] *= max(float(unit), 1e-300)
+    A = lv.matrix()
+    slack = (A @ start.x)[lv.rows] - lv.row_lo[lv.rows]
+    r = highs.HighsResult(status="Optimal", x=np.array(start.x, dtype=float), row_dual=dual,
+                          col_dual=np.array(start.col_dual, dtype=float), objective=float(start.x[m.t_col]),
+                          dual_bound=float(start.x[m.t_col]), gap=0.0, algorithm="start", solve_seconds=0.0,
+                          n_rows=A.shape[0], n_cols=A.shape[1], nnz=int(A.nnz))
+    return r, slack
+
+
+def _level(lv: _Levels, budget: Callable[[], float | None], unit: float, start: LpStart | None = None
            ) -> tuple[highs.HighsResult | None, np.ndarray, str]:
-    """Solve one level; (result, newly blocked pairs, rule)."""
+    """Solve one level; (result, newly blocked pairs, rule).  ``start``: the level's LP is
+    not solved, its optimum is ``start`` (the first level only); its interior (or dual)
+    candidates go through the same saturation test."""
     m = lv.model
     free = np.flatnonzero(~lv.fixed)
+    if start is not None:
+        r0, slack0 = _start_result(lv, start, unit)
+        t0_star = max(float(start.x[m.t_col]), 0.0)
+        cand = _blocked_interior(r0, slack0, lv, free, t0_star)
+        if len(cand):
+            cand, _ = _verify_blocked(lv, cand, t0_star, budget, unit)
+            return r0, cand, ("start+verified" if len(cand) else "value only: the saturation test did not finish")
     for solver in ("ipm", "simplex"):
         r, slack = lv.solve(m.c, m.col_lo, m.col_hi, solver=solver, time_limit_s=budget(), unit=unit)
         if slack is None or r.x is None or r.status != "Optimal":
@@ -323,11 +352,16 @@ def leximin_shares(
     *,
     time_limit_s: float | None = None,
     max_levels: int | None = None,
+    start: LpStart | None = None,
 ) -> LeximinRun:
     """Progressive filling on the fixed-flight allocation LP ``model`` (module docstring).
 
     Levels run while the next one is predicted to fit in ``time_limit_s`` (the last
-    level's time, twice: the level and the tie-break).  Returns a :class:`LeximinRun`."""
+    level's time, twice: the level and the tie-break).  ``start``: an optimum of
+    ``model``'s eq. (10) LP (:class:`~pipeline.planning.allocation_lp.LpStart`, checked by
+    ``fits``; an interior one is best, e.g. the scorer's IPM): the first level's LP is not
+    solved, its pairs are read off the start and verified as every level's are.  Returns a
+    :class:`LeximinRun`."""
     t0 = time.perf_counter()
 
     def total_left() -> float | None:
@@ -350,13 +384,19 @@ def leximin_shares(
     fixed_level = np.where(zero, 1, 0)
     x_last, status, floor, last_s = None, "not run", 0.0, 0.0
     unit = first_unit(model)
+    first: LpStart | None = None
+    if start is not None:
+        usable = start.fits(model) and not zero.any()  # with zeros level 1 is 0: nothing to read
+        run.start = {"source": start.source, "basis": False, "seconds": 0.0, "used": usable}
+        first = start if usable else None
     while not lv.fixed.all() and (max_levels is None or len(run.levels) < max_levels):
         left = budget()
         if left is not None and x_last is not None and left < 2.0 * last_s:
             status = "time limit: levels left"
             break
         t_level = time.perf_counter()
-        r, newly, rule = _level(lv, budget, unit)
+        r, newly, rule = _level(lv, budget, unit, first)
+        first = None
         if r is None or r.x is None:
             status = "level LP not solved in time" if x_last is not None else "first level not solved"
             break
@@ -423,10 +463,33 @@ class _WarmModel:
         for name, value in WARM_TOLERANCES.items():
             self.h.setOptionValue(name, value)
         self.h.passModel(lp)
+        self.dr, self.As = dr, As
         self.fixed = np.zeros(model.n_pairs, dtype=bool)
         self.value = np.full(model.n_pairs, np.nan)
         self.lps = 0
         self.loosened = False
+
+    def start(self, point: LpStart, time_limit_s: float | None) -> tuple[bool, float]:
+        """A basis from ``point`` (an optimum of this LP, unscaled) by HiGHS' crossover, for
+        the first solve to start from; (whether a basis was found, seconds).  The point is
+        scaled as the loaded LP is (x/dc; row duals y/dr; reduced costs z·dc).  On failure
+        the solver is cleared and the first solve is cold, as without a point."""
+        t0 = time.perf_counter()
+        sol = highspy.HighsSolution()
+        xs = point.x / self.dc
+        sol.col_value = list(xs)
+        sol.row_value = list(self.As @ xs)
+        sol.value_valid = True
+        sol.row_dual = list(point.row_dual / self.dr)
+        sol.col_dual = list(point.col_dual * self.dc)
+        sol.dual_valid = True
+        if time_limit_s is not None:
+            self.h.setOptionValue("time_limit", float(self.h.getRunTime() + max(time_limit_s, 0.01)))
+        status = self.h.crossover(sol)
+        ok = status != highspy.HighsStatus.kError and bool(self.h.getBasis().valid)
+        if not ok:
+            self.h.clearSolver()
+        return ok, time.perf_counter() - t0
 
     def fix(self, pairs: np.ndarray, value: float) -> None:
         """Pair p is fixed at ``value``: t leaves its row (its bounds are set by :meth:`pin`)."""
@@ -505,14 +568,17 @@ def _warm_tie_break(wm: _WarmModel, floor: float, time_limit_s: float | None) ->
 
 def leximin_shares_warm(
     model: AllocationLp, *, time_limit_s: float | None = None, max_levels: int | None = None,
-    tie_break: bool = True,
+    tie_break: bool = True, start: LpStart | None = None,
 ) -> LeximinRun:
     """Progressive filling by warm-started dual simplex: each LP fixes the pairs its duals
     prove blocked (:func:`_warm_blocked`), the next LP starts from its basis; LPs at the
     same value make one level.  Same result as :func:`leximin_shares` (to the tolerances);
     the level values are exact on these flights (each LP is solved to optimality: value =
     bound).  ``tie_break=False``: no total-throughput LP at the end (the levels alone, e.g.
-    to compare flights).  Returns a :class:`LeximinRun` (``rule`` ``"dual-warm"``)."""
+    to compare flights).  ``start``: an optimum of ``model``'s eq. (10) LP
+    (:class:`~pipeline.planning.allocation_lp.LpStart`, checked by ``fits``): the first
+    LP starts from its crossover basis instead of cold (``run.start`` says how it went).
+    Returns a :class:`LeximinRun` (``rule`` ``"dual-warm"``)."""
     t0 = time.perf_counter()
 
     def left() -> float | None:
@@ -520,6 +586,10 @@ def leximin_shares_warm(
 
     run = LeximinRun(x=None)
     wm = _WarmModel(model, first_unit(model))
+    if start is not None:
+        usable = start.fits(model)
+        ok, secs = wm.start(start, left()) if usable else (False, 0.0)
+        run.start = {"source": start.source, "basis": ok, "seconds": secs, "used": usable}
     zero = model.structural_zeros()
     if zero.any():
         wm.fix(np.flatnonzero(zero), 0.0)

@@ -44,7 +44,7 @@ import scipy.sparse as sp
 
 from pipeline.planning import highs
 from pipeline.planning.allocation import SIMPLEX_MAX_SHARES
-from pipeline.planning.allocation_lp import build_allocation_lp
+from pipeline.planning.allocation_lp import AllocationLp, LpStart, build_allocation_lp
 from pipeline.planning.flow_model import ROW_MAXMIN
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.lagrangian import capacity_value, normalise_weights, path_cover
@@ -131,6 +131,15 @@ class Score:
     cap: np.ndarray | None = field(default=None, repr=False)  # min(1, c(k,z)): the LP is built from it when needed
     lex: np.ndarray | None = field(default=None, repr=False)  # ``leximin``: the certified sorted μ̄ prefix
     x: np.ndarray | None = field(default=None, repr=False)  # the eq. (10) LP's solution (of ``lp``)
+    row_dual: np.ndarray | None = field(default=None, repr=False)  # and its duals (HiGHS', unscaled)
+    col_dual: np.ndarray | None = field(default=None, repr=False)
+
+    def start(self) -> LpStart | None:
+        """The eq. (10) LP's optimum as a start for the allocation stage (None without one)."""
+        if not isinstance(self.lp, AllocationLp) or self.x is None or self.row_dual is None or self.col_dual is None:
+            return None
+        return LpStart(lp=self.lp, x=self.x, row_dual=self.row_dual, col_dual=self.col_dual,
+                       source="the scorer's eq. (10) LP of these flights")
 
     def ties(self, other: Score) -> bool:
         """Same structural zeros and eq. (10) equal within :data:`REL_TOL`."""
@@ -257,7 +266,8 @@ class PlanScorer:
         w = np.zeros(self.inst.N.shape)
         if r.row_dual is not None:
             w[lp.pair_a, lp.pair_k] = np.abs(lp.row_block(r.row_dual, ROW_MAXMIN))
-        sc = Score(zeros=zeros, t=t, w=w, mubar=lp.pair_mubar(r.x), lp=lp, x=r.x)
+        sc = Score(zeros=zeros, t=t, w=w, mubar=lp.pair_mubar(r.x), lp=lp, x=r.x, row_dual=r.row_dual,
+                   col_dual=r.col_dual)
         sc.seconds = time.perf_counter() - t0
         self.lp_seconds += sc.seconds
         self.max_lp_seconds = max(self.max_lp_seconds, sc.seconds)
@@ -291,7 +301,7 @@ class PlanScorer:
         lp = sc.lp
         if self.secondary == "leximin":
             run = leximin_shares_warm(lp, time_limit_s=time_limit_s, max_levels=LEX_LEVELS,  # type: ignore[arg-type]
-                                      tie_break=False)
+                                      tie_break=False, start=sc.start())
             sc.lex = lex_prefix(run.levels)
             sc.second = float(sc.lex.mean()) if len(sc.lex) else float("nan")
         else:

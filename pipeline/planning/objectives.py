@@ -34,7 +34,7 @@ import numpy as np
 
 from pipeline.errors import ConfigError, SolverError
 from pipeline.planning.allocation import AllocationResult, allocate_spectrum, min_avg_per_vehicle_mbps
-from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, plan_capacity
+from pipeline.planning.allocation_lp import AllocationLp, LpStart, build_allocation_lp, plan_capacity
 from pipeline.planning.alpha_fair import allocate_alpha_fair, alpha_utility
 from pipeline.planning.instance import Allocation, Instance, Plan
 from pipeline.planning.leximin import LeximinRun, leximin_shares, leximin_shares_warm
@@ -75,6 +75,7 @@ def allocate(
     *,
     time_limit_s: float | None = None,
     leximin_method: str = "auto",
+    start: LpStart | None = None,
 ) -> AllocationResult:
     """Share the spectrum of ``plan``'s flights for ``objective`` (default leximin).
 
@@ -82,13 +83,14 @@ def allocate(
     ``objective`` is eq. (10)'s value, ``objective_value`` the chosen objective's own
     scalar, ``levels`` the leximin levels reached (as many as ``time_limit_s`` allows;
     ``paper``: its one level; ``leximin_method``: ``"warm"``, ``"interior"`` or
-    ``"auto"``, see :func:`_allocate_leximin`).  Never raises for lack of time: when not even the first
+    ``"auto"``, see :func:`_allocate_leximin`; ``start``: an optimum of these flights'
+    eq. (10) LP, for the leximin levels to start from).  Never raises for lack of time: when not even the first
     LP finishes, the capacity is split equally (``status`` says so)."""
     objective = Objective() if objective is None else objective
     if objective.name == "paper":
         res = _allocate_paper(instance, plan, time_limit_s)
     elif objective.name == "leximin":
-        res = _allocate_leximin(instance, plan, time_limit_s, leximin_method)
+        res = _allocate_leximin(instance, plan, time_limit_s, leximin_method, start)
     else:
         res = allocate_alpha_fair(instance, plan, objective.alpha, time_limit_s=time_limit_s)
     res.allocation.info = {
@@ -133,17 +135,23 @@ LEXIMIN_INTERIOR_MIN_PAIRS = 10_000
 
 
 def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None,
-                      method: str = "auto") -> AllocationResult:
+                      method: str = "auto", start: LpStart | None = None) -> AllocationResult:
     """Progressive filling: ``method`` ``"warm"`` the warm-started dual simplex
     (:func:`~pipeline.planning.leximin.leximin_shares_warm`), ``"interior"`` one
     interior-point LP per level (:func:`~pipeline.planning.leximin.leximin_shares`),
     ``"auto"`` (default) the interior point from :data:`LEXIMIN_INTERIOR_MIN_PAIRS`
-    pairs, else warm."""
+    pairs, else warm.  ``start`` (an optimum of this LP, e.g. the planner's scorer's):
+    warm, the first LP starts from its crossover basis; interior, the first level's LP is
+    not solved (its pairs are read off the start and verified).  Measured on ``late-decay:0``'s
+    stay flights (43k pairs): the crossover 5 s where the cold LP took 22 s (IPM) to
+    over 295 s (dual simplex), but the next warm LP ran over 4 minutes, hence the interior
+    levels there."""
     t0 = time.perf_counter()
     model = build_allocation_lp(instance, plan_capacity(instance, plan))
     if method == "auto":
         method = "interior" if model.n_pairs >= LEXIMIN_INTERIOR_MIN_PAIRS else "warm"
-    run = (leximin_shares_warm if method == "warm" else leximin_shares)(model, time_limit_s=_left(time_limit_s, t0))
+    levels = leximin_shares_warm if method == "warm" else leximin_shares
+    run = levels(model, time_limit_s=_left(time_limit_s, t0), start=start)
     if run.x is None:
         return _leximin_fallback(instance, plan, model, run, time_limit_s, t0)
     status = "Optimal" if run.complete else f"levels: {run.status}"
@@ -155,6 +163,7 @@ def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None
     res.stage1_objective = float(run.levels[0]["value"]) if run.levels else res.objective
     res.info.update({"algorithm": f"{method}-levels", "lps": run.lps, "complete": run.complete,
                      "floor": run.floor, "window_duals": w,
+                     "start": run.start,
                      # each level's LP duals and who was fixed when: pipeline.planning.level_bounds
                      "level_duals": run.level_duals, "fixed_level": run.fixed_level,
                      "fixed_value": run.fixed_value, "pair_a": model.pair_a, "pair_k": model.pair_k})

@@ -1166,7 +1166,9 @@ def plan_optimized(
     is_stay = stay_cand is not None and arcs is stay_cand[0]
     plan = floor.plan if is_stay else tail_plan(instance, plan_from_arcs(net, arcs))
     t = time.perf_counter()
-    alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()))
+    known = None if is_stay else scorer.known(arcs)
+    alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()),
+                             start=None if known is None else known.start())
     st.mark("allocation", t)
     if not is_stay:
         alloc, how = _keep_scored(instance, scorer, arcs, alloc, how, objective)
@@ -1212,7 +1214,10 @@ def _result(instance: Instance, plan: Plan, alloc: Any, st: _State, *, bound: fl
         report={"method": "optimized-cg-milp", "integer_plan": how, "lp_value": lp_value, "lp_bound": bound,
                 "lp_converged": converged, "milp_value": milp_t, "floor": floor or {},
                 **search, "seconds": dict(st.seconds), "size": size,
-                "history": st.history, "allocation_seconds": float(getattr(alloc, "solve_seconds", 0.0))},
+                "history": st.history, "allocation_seconds": float(getattr(alloc, "solve_seconds", 0.0)),
+                # the final allocation's start from the scorer's LP of the same flights (None: none given)
+                "allocation_start": getattr(alloc, "info", {}).get("start"),
+                "allocation_status": str(getattr(alloc, "status", ""))},
     )
 
 

@@ -1,0 +1,102 @@
+"""The allocation stage started from an eq. (10) optimum the planner solved already.
+
+``optimized``'s scorer solves the allocation LP of every candidate flights; the final
+allocation of the chosen flights is the same LP.  An :class:`LpStart` carries that
+optimum: the warm leximin levels begin from its crossover basis, the interior levels read
+the first level's pairs off it.  The leximin vector must not change (checked against
+tests/leximin_check.py's textbook filling, independent of the planner), and the LP is
+used only where it is the same LP.
+"""
+
+from __future__ import annotations
+
+import leximin_check as lc
+import numpy as np
+import pytest
+import reference as ref
+from instances import RADIOS, small
+
+from pipeline.planning import highs
+from pipeline.planning.allocation_lp import LpStart, build_allocation_lp, plan_capacity
+from pipeline.planning.instance import Instance
+from pipeline.planning.leximin import leximin_shares, leximin_shares_warm
+from pipeline.planning.objectives import Objective, allocate
+from pipeline.planning.stay import stay_plan
+
+
+def _filling(inst: Instance, plan) -> np.ndarray:
+    srv = ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
+                       inst.battery_steps, inst.window_steps)
+    cover = np.minimum(1, plan.coverage_count(inst.n_zones)).astype(float)
+    return np.asarray(lc.leximin_vector_filling(inst.T_mbps, inst.N, inst.window_steps, cover, srv))
+
+
+def _start(inst: Instance, plan, solver: str) -> LpStart:
+    """Eq. (10)'s optimum of the flights as the scorer solves it (its own LP object)."""
+    lp = build_allocation_lp(inst, plan_capacity(inst, plan))
+    kw = {"run_crossover": False} if solver == "ipm" else {}
+    r = highs.solve(lp.c, lp.A, lp.row_lo, lp.row_hi, lp.col_lo, lp.col_hi, solver=solver, **kw)
+    assert r.optimal and r.x is not None and r.row_dual is not None and r.col_dual is not None
+    return LpStart(lp=lp, x=r.x, row_dual=r.row_dual, col_dual=r.col_dual, source=f"test {solver}")
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3])
+@pytest.mark.parametrize("solver", ["ipm", "simplex"])
+def test_warm_levels_from_a_start_give_the_filling(seed: int, solver: str) -> None:
+    """From the crossover basis of an interior or a vertex optimum, the warm levels reach
+    the same leximin vector as the textbook filling; the first LP starts from that basis
+    (no more simplex iterations than a cold first LP)."""
+    inst = small(seed, radio=RADIOS["decay"])
+    plan = stay_plan(inst)
+    model = build_allocation_lp(inst, plan_capacity(inst, plan))
+    start = _start(inst, plan, solver)
+    run = leximin_shares_warm(model, start=start)
+    assert run.start is not None and run.start["used"] and run.start["basis"]
+    assert run.complete
+    want = _filling(inst, plan)
+    assert np.allclose(np.sort(run.fixed_value), want, rtol=1e-5, atol=1e-9)
+    cold = leximin_shares_warm(model)
+    assert cold.start is None
+    assert np.allclose(np.sort(cold.fixed_value), np.sort(run.fixed_value), rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_interior_levels_read_the_first_level_off_an_interior_start(seed: int) -> None:
+    """The interior levels given an interior optimum solve no LP for the first level's
+    value (one interior-point LP fewer), fix the same pairs there after the saturation
+    test, and end with the same leximin vector as without the start."""
+    inst = small(seed, radio=RADIOS["decay"])
+    plan = stay_plan(inst)
+    model = build_allocation_lp(inst, plan_capacity(inst, plan))
+    run = leximin_shares(model, start=_start(inst, plan, "ipm"))
+    cold = leximin_shares(model)
+    assert run.start is not None and run.start["used"]
+    assert run.levels[0]["rule"] == "start+verified"
+    assert run.levels[0]["value"] == pytest.approx(cold.levels[0]["value"], rel=1e-6)
+    first_pairs = np.flatnonzero(run.fixed_level == 1)
+    assert np.array_equal(first_pairs, np.flatnonzero(cold.fixed_level == 1))
+    if cold.complete and run.complete:
+        assert np.allclose(np.sort(run.fixed_value), np.sort(cold.fixed_value), rtol=1e-6, atol=1e-9)
+        assert run.lps <= cold.lps - 1
+
+
+def test_a_start_of_another_lp_is_not_used_and_changes_nothing() -> None:
+    """A start whose LP differs from the allocation's (other flights: another capacity)
+    is left out, and the allocation is the one without a start; the same LP rebuilt fits."""
+    inst = small(0, radio=RADIOS["decay"])
+    plan = stay_plan(inst)
+    start = _start(inst, plan, "ipm")
+    assert start.fits(build_allocation_lp(inst, plan_capacity(inst, plan)))
+    other_cap = plan_capacity(inst, plan).copy()
+    other_cap[other_cap > 0] *= 0.5
+    other = build_allocation_lp(inst, other_cap)
+    assert not start.fits(other)
+    bare = allocate(inst, plan, Objective("leximin"))
+    half = LpStart(lp=other, x=np.zeros(other.A.shape[1]), row_dual=np.zeros(other.A.shape[0]),
+                   col_dual=np.zeros(other.A.shape[1]), source="other flights")
+    res = allocate(inst, plan, Objective("leximin"), start=half)
+    assert res.info["start"] == {"source": "other flights", "basis": False, "seconds": 0.0, "used": False}
+    assert res.objective == pytest.approx(bare.objective, rel=1e-9)
+    seeded = allocate(inst, plan, Objective("leximin"), start=start)
+    assert seeded.info["start"]["used"] and seeded.info["start"]["basis"]
+    assert seeded.objective == pytest.approx(bare.objective, rel=1e-6)
