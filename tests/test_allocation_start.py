@@ -100,3 +100,59 @@ def test_a_start_of_another_lp_is_not_used_and_changes_nothing() -> None:
     seeded = allocate(inst, plan, Objective("leximin"), start=start)
     assert seeded.info["start"]["used"] and seeded.info["start"]["basis"]
     assert seeded.objective == pytest.approx(bare.objective, rel=1e-6)
+
+
+def test_interior_levels_with_no_time_for_an_lp_keep_the_starts_first_level() -> None:
+    """When the start's LP took longer than the time left, the interior levels solve no
+    LP at all (neither the saturation test nor the tie-break, which could not finish):
+    the first level is the start's value and shares."""
+    inst = small(2, radio=RADIOS["decay"])
+    plan = stay_plan(inst)
+    model = build_allocation_lp(inst, plan_capacity(inst, plan))
+    start = _start(inst, plan, "ipm")
+    start.seconds = 1e4  # what the start's LP is taken to have cost
+    run = leximin_shares(model, start=start, time_limit_s=5.0)
+    assert run.lps == 0
+    assert run.x is not None and len(run.levels) == 1
+    assert run.levels[0]["value"] == pytest.approx(float(start.x[model.t_col]), rel=1e-9)
+    assert "no time for the tie-break" in run.status
+    want = _filling(inst, plan)
+    assert min(model.pair_mubar(model.exact_point(model.feasible_shares(run.x)))) == pytest.approx(want[0], rel=1e-5)
+
+
+def test_no_level_lp_in_time_but_a_start_gives_its_first_level(monkeypatch) -> None:
+    """The warm levels' first LP cut by the limit (no shares) with a start of this LP: the
+    allocation is the start's optimum, level 1 certified at eq. (10)'s value, instead of the
+    paper LP or the equal split of the no-start fallback."""
+    from pipeline.planning import objectives
+    from pipeline.planning.leximin import LeximinRun
+
+    inst = small(3, radio=RADIOS["decay"])
+    plan = stay_plan(inst)
+    start = _start(inst, plan, "simplex")
+
+    def cut(model, *, time_limit_s=None, start=None, **kw):
+        used = None if start is None else {"source": start.source, "basis": False, "seconds": 0.0, "used": True}
+        return LeximinRun(x=None, status="first level LP: Time limit reached", start=used)
+
+    monkeypatch.setattr(objectives, "leximin_shares_warm", cut)
+    res = allocate(inst, plan, Objective("leximin"), start=start, time_limit_s=1.0)
+    want = _filling(inst, plan)
+    assert res.info["algorithm"] == "start"
+    assert res.levels[0]["value"] == pytest.approx(want[0], rel=1e-6)
+    assert res.objective == pytest.approx(want[0], rel=1e-6)
+    bare = allocate(inst, plan, Objective("leximin"), time_limit_s=1.0)  # without it: the no-start fallback
+    assert bare.info["algorithm"] in ("equal-split", "paper-fallback")
+
+
+def test_optimized_starts_its_final_allocation_from_the_scorers_lp() -> None:
+    """``optimized`` (leximin) hands the final allocation the scorer's optimum of the
+    chosen flights: the report says it was used, and the plan's level 1 is that LP's."""
+    from pipeline.planning.optimized import plan_optimized
+
+    inst = small(0, n_areas=30, n_zones=16, n_sites=3, steps=40, drones=5, battery_steps=8, window_steps=6)
+    res = plan_optimized(inst, objective=Objective("leximin"), time_limit_s=15)
+    st = res.report["allocation_start"]
+    assert st is not None and st["used"] and st["source"].startswith("the scorer's")
+    if not res.report["floor"]["returned"]:
+        assert st["basis"]  # warm levels (below 10,000 pairs): a crossover basis

@@ -195,6 +195,7 @@ class LpStart:
     row_dual: np.ndarray
     col_dual: np.ndarray
     source: str = ""
+    seconds: float = 0.0  # what that LP took: the next LP of this size is expected to take as long
 
     def fits(self, other: AllocationLp) -> bool:
         """Whether ``other`` is the LP this point solves (same data, entry by entry): the

@@ -158,11 +158,16 @@ class _Levels:
         self.value = np.full(model.n_pairs, np.nan)
         self.lps = 0
         self.lp_seconds: list[float] = []
+        self.expected_s = 0.0  # one LP's seconds before any is solved here (a start's LP: its solve time)
         n_rows, n_cols = A.shape
         self.scaled_rows = np.zeros(n_rows, dtype=bool)  # the max-min rows
         self.scaled_rows[r0:r1] = True
         self.scaled_cols = np.zeros(n_cols, dtype=bool)  # t
         self.scaled_cols[model.t_col] = True
+
+    def lp_estimate(self) -> float:
+        """What the next LP is taken to cost: the last one solved here, else ``expected_s``."""
+        return self.lp_seconds[-1] if self.lp_seconds else self.expected_s
 
     def fix(self, pairs: np.ndarray, value: float) -> None:
         """Pair p is fixed at the level value (its row is pinned by :meth:`pin`)."""
@@ -260,7 +265,7 @@ def _verify_blocked(lv: _Levels, cand: np.ndarray, t_star: float, budget: Callab
         cost = np.zeros(m.A.shape[1])
         cost[: m.t_col] = np.asarray(lv.A0[lv.rows[cand]].sum(axis=0)).ravel()
         left = budget()
-        if left is not None and lv.lp_seconds and left < lv.lp_seconds[-1]:
+        if left is not None and lv.lp_estimate() > 0 and left < lv.lp_estimate():
             return np.zeros(0, np.int64), lps  # no time to finish the test: block nothing (safe)
         r, slack = lv.solve(cost, col_lo, col_hi, solver="ipm", time_limit_s=left, unit=unit)
         lps += 1
@@ -369,7 +374,7 @@ def leximin_shares(
 
     def budget() -> float | None:  # the levels' budget: the tie-break's time kept back
         left = total_left()
-        reserve = 1.5 * lv.lp_seconds[0] if lv.lp_seconds else 0.0
+        reserve = 1.5 * (lv.lp_seconds[0] if lv.lp_seconds else lv.expected_s)
         return None if left is None else left - reserve
 
     run = LeximinRun(x=None)
@@ -389,6 +394,7 @@ def leximin_shares(
         usable = start.fits(model) and not zero.any()  # with zeros level 1 is 0: nothing to read
         run.start = {"source": start.source, "basis": False, "seconds": 0.0, "used": usable}
         first = start if usable else None
+        lv.expected_s = float(start.seconds) if usable else 0.0
     while not lv.fixed.all() and (max_levels is None or len(run.levels) < max_levels):
         left = budget()
         if left is not None and x_last is not None and left < 2.0 * last_s:
@@ -420,7 +426,11 @@ def leximin_shares(
         run.level_duals.append(None if r.row_dual is None else r.row_dual[lv.rows].copy())
         fixed_level[newly] = len(run.levels)
     run.complete = bool(lv.fixed.all())
-    if x_last is not None or run.complete:
+    left = total_left()
+    if x_last is not None and left is not None and not lv.lp_seconds and left < lv.expected_s:
+        # no LP solved here, and the start's took longer than the time left: not started
+        status = f"{status}; no time for the tie-break (the start's LP took {lv.expected_s:.0f} s)"
+    elif x_last is not None or run.complete:
         tb = _tie_break(lv, floor, total_left, unit)
         if tb is not None:
             x_last = tb.x

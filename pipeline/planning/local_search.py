@@ -139,7 +139,7 @@ class Score:
         if not isinstance(self.lp, AllocationLp) or self.x is None or self.row_dual is None or self.col_dual is None:
             return None
         return LpStart(lp=self.lp, x=self.x, row_dual=self.row_dual, col_dual=self.col_dual,
-                       source="the scorer's eq. (10) LP of these flights")
+                       source="the scorer's eq. (10) LP of these flights", seconds=self.seconds)
 
     def ties(self, other: Score) -> bool:
         """Same structural zeros and eq. (10) equal within :data:`REL_TOL`."""

@@ -152,6 +152,8 @@ def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None
         method = "interior" if model.n_pairs >= LEXIMIN_INTERIOR_MIN_PAIRS else "warm"
     levels = leximin_shares_warm if method == "warm" else leximin_shares
     run = levels(model, time_limit_s=_left(time_limit_s, t0), start=start)
+    if run.x is None and run.start is not None and run.start.get("used") and start is not None:
+        return _start_level(instance, model, start, run, t0)
     if run.x is None:
         return _leximin_fallback(instance, plan, model, run, time_limit_s, t0)
     status = "Optimal" if run.complete else f"levels: {run.status}"
@@ -167,6 +169,18 @@ def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None
                      # each level's LP duals and who was fixed when: pipeline.planning.level_bounds
                      "level_duals": run.level_duals, "fixed_level": run.fixed_level,
                      "fixed_value": run.fixed_value, "pair_a": model.pair_a, "pair_k": model.pair_k})
+    return res
+
+
+def _start_level(instance: Instance, model: AllocationLp, start: LpStart, run: LeximinRun,
+                 t0: float) -> AllocationResult:
+    """No level LP finished, but ``start`` is an optimum of this LP: its shares, leximin's
+    first level certified (eq. 10 is that LP's value), no later level claimed."""
+    res = _result(instance, model.shares(start.x), model, "leximin", t0,
+                  f"levels: {run.status}; the first level is the start's optimum ({start.source})")
+    res.levels = [{"level": 1, "value": float(res.objective), "bound": float(res.objective), "pairs": None,
+                   "rule": "the start's optimum"}]
+    res.info.update({"algorithm": "start", "start": run.start})
     return res
 
 

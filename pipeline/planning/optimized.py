@@ -101,6 +101,13 @@ ALLOC_LPS = 2.0
 ALLOC_OVERHEAD_S = 0.5
 ALLOC_OVERHEAD_SHARE = 0.01  # building the LPs and the tables: ~5 s at full size
 ALLOC_MAX_SHARE = 0.5
+#: with the scorer's optimum of the final flights as the allocation's start (leximin, the
+#: LP the same: :meth:`_State.need_allocation`), the allocation's first level costs no LP;
+#: the levels beyond it are held back for only while ALLOC_LPS LPs fit in this share of
+#: the budget.  Measured on late-decay:0/1 at 600 s (session 11, load 2): the scorer's LP
+#: 145-195 s, a reserve of 300 s, the allocation 192-240 s for the first level alone
+#: (the saturation test and the tie-break cut by the limit) and no local search
+ALLOC_START_MAX_SHARE = 0.2
 #: the column generation, the rounding and the MILP (steps 1-3) run only when the planning
 #: time left after the stay floor's LP, the allocation's reserve excluded, holds this many
 #: LPs of the stay plan's size (a master solve, the greedy and the rounded flights' LPs)
@@ -141,6 +148,8 @@ class _State:
     t0: float
     budget: float
     reserve: float = 0.0  # seconds held back for the allocation stage
+    start_only: bool = False  # the allocation gets the overhead only: its first level is the scorer's
+    start_ok: bool = False  # the final allocation can start from the scorer's LP (leximin, no cut)
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     w_rounds: list[np.ndarray] = field(default_factory=list)  # stage 1's pair duals w_M, per round
@@ -153,15 +162,24 @@ class _State:
     def total_left(self) -> float:
         return self.t0 + self.budget - time.perf_counter()
 
-    def need_allocation(self, lp_seconds: float) -> None:
+    def need_allocation(self, lp_seconds: float, *, start: bool = False) -> None:
         """Hold back at least what the allocation stage is measured to need: one
         allocation LP of these flights takes ``lp_seconds`` (the scorer's longest eq. (10)
         LP, measured in this run), the allocation solves :data:`ALLOC_LPS` of them (its
         first level cold, the tie-break, the build) plus :data:`ALLOC_OVERHEAD_S` and
         :data:`ALLOC_OVERHEAD_SHARE` of the budget; never
         more than :data:`ALLOC_MAX_SHARE` of the budget (beyond that the allocation's own
-        fallbacks keep the limit: the levels so far, the paper's LP, the equal split)."""
-        need = ALLOC_LPS * max(float(lp_seconds), 0.0) + ALLOC_OVERHEAD_S + ALLOC_OVERHEAD_SHARE * self.budget
+        fallbacks keep the limit: the levels so far, the paper's LP, the equal split).
+        ``start``: the allocation will start from the scorer's optimum of the final flights
+        (its first level is read off it): when ALLOC_LPS LPs exceed
+        :data:`ALLOC_START_MAX_SHARE` of the budget, only the overhead is held back (from
+        then on), and the time goes to the search."""
+        overhead = ALLOC_OVERHEAD_S + ALLOC_OVERHEAD_SHARE * self.budget
+        need = ALLOC_LPS * max(float(lp_seconds), 0.0) + overhead
+        if self.start_only or (start and need > ALLOC_START_MAX_SHARE * self.budget):
+            self.start_only = True
+            self.reserve = overhead
+            return
         self.reserve = max(self.reserve, min(need, ALLOC_MAX_SHARE * self.budget))
 
     def mark(self, name: str, since: float) -> float:
@@ -951,7 +969,7 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
         t = time.perf_counter()
         first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
-        st.need_allocation(scorer.max_lp_seconds)
+        st.need_allocation(scorer.max_lp_seconds, start=st.start_ok)
         st.mark("candidates", t)
     # with a share pool (above 60k shares) the greedy first columns are not scored here:
     # on the default city their LP took 75 s of the 600 s for 0.079 (the LP's 0.33), the
@@ -1101,6 +1119,8 @@ def plan_optimized(
                        "shares": int(floor.result.size.get("share_vars", 0))})
     t = st.mark("stay_floor", t0)
     cut, K_cut = cut_horizon(instance)
+    # the scorer's LP (on the cut) is the final allocation's only without a cut (LpStart.fits)
+    st.start_ok = getattr(objective, "name", None) == "leximin" and K_cut == instance.steps
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
     floor.arcs = stay_arcs(floor.plan, net)
     st.mark("network", t)
@@ -1158,7 +1178,7 @@ def plan_optimized(
         cands += [stay_cand] if stay_cand is not None else []
         arcs, how_best, start = _best_candidate(scorer, cands, st, st.known)
         how = f"{how_best} ({how})" if short else how_best
-        st.need_allocation(scorer.max_lp_seconds)
+        st.need_allocation(scorer.max_lp_seconds, start=st.start_ok)
         arcs, how, search = _improve(scorer, arcs, how, start, st)
     if arcs is None:
         assert master is not None and first is not None  # not short: nothing servable
