@@ -156,3 +156,33 @@ def test_optimized_starts_its_final_allocation_from_the_scorers_lp() -> None:
     assert st is not None and st["used"] and st["source"].startswith("the scorer's")
     if not res.report["floor"]["returned"]:
         assert st["basis"]  # warm levels (below 10,000 pairs): a crossover basis
+
+
+def test_with_interior_levels_optimized_holds_back_only_the_allocations_overhead(monkeypatch) -> None:
+    """From LEXIMIN_INTERIOR_MIN_PAIRS pairs (here every instance: the threshold set to 1)
+    the final allocation reads its first level off the scorer's start, so ``optimized``
+    keeps only the allocation's overhead back for it; the plan's eq. (10) is that start's
+    value, certified as leximin's level 1, and the plan passes the contract."""
+    from instances import contract_violations, reference_objective
+
+    from pipeline.planning import objectives, optimized
+
+    monkeypatch.setattr(objectives, "LEXIMIN_INTERIOR_MIN_PAIRS", 1)
+    monkeypatch.setattr(optimized, "LEXIMIN_INTERIOR_MIN_PAIRS", 1)
+    inst = small(4, n_areas=30, n_zones=16, n_sites=3, steps=40, drones=5, battery_steps=8, window_steps=6)
+    reserves: list[float] = []
+    orig = optimized._State.need_allocation
+
+    def spy(self, lp_seconds):
+        orig(self, lp_seconds)
+        reserves.append(self.reserve)
+
+    monkeypatch.setattr(optimized._State, "need_allocation", spy)
+    res = optimized.plan_optimized(inst, objective=Objective("leximin"), time_limit_s=15)
+    overhead = optimized.ALLOC_OVERHEAD_S + optimized.ALLOC_OVERHEAD_SHARE * 15
+    assert reserves and all(r == pytest.approx(overhead) for r in reserves)
+    if not res.report["floor"]["returned"]:
+        assert res.report["allocation_start"]["used"]
+    assert res.levels[0]["value"] == pytest.approx(res.objective, rel=1e-12)
+    assert reference_objective(inst, res.allocation) == pytest.approx(res.objective, rel=1e-6, abs=1e-9)
+    assert contract_violations(inst, res.plan, res.allocation) == []

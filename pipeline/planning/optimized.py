@@ -66,6 +66,7 @@ from pipeline.planning.level_bounds import certify_levels
 from pipeline.planning.local_search import PlanScorer, Score, better, cover_of, local_search, repair_cover
 from pipeline.planning.master_lp import MASTER_IPM_MIN_SHARES, SharePoolArg
 from pipeline.planning.network import build_network, plan_arcs
+from pipeline.planning.objectives import LEXIMIN_INTERIOR_MIN_PAIRS
 from pipeline.planning.relaxation import (
     MasterDuals,
     PathMaster,
@@ -101,13 +102,6 @@ ALLOC_LPS = 2.0
 ALLOC_OVERHEAD_S = 0.5
 ALLOC_OVERHEAD_SHARE = 0.01  # building the LPs and the tables: ~5 s at full size
 ALLOC_MAX_SHARE = 0.5
-#: with the scorer's optimum of the final flights as the allocation's start (leximin, the
-#: LP the same: :meth:`_State.need_allocation`), the allocation's first level costs no LP;
-#: the levels beyond it are held back for only while ALLOC_LPS LPs fit in this share of
-#: the budget.  Measured on late-decay:0/1 at 600 s (session 11, load 2): the scorer's LP
-#: 145-195 s, a reserve of 300 s, the allocation 192-240 s for the first level alone
-#: (the saturation test and the tie-break cut by the limit) and no local search
-ALLOC_START_MAX_SHARE = 0.2
 #: the column generation, the rounding and the MILP (steps 1-3) run only when the planning
 #: time left after the stay floor's LP, the allocation's reserve excluded, holds this many
 #: LPs of the stay plan's size (a master solve, the greedy and the rounded flights' LPs)
@@ -148,8 +142,8 @@ class _State:
     t0: float
     budget: float
     reserve: float = 0.0  # seconds held back for the allocation stage
-    start_only: bool = False  # the allocation gets the overhead only: its first level is the scorer's
     start_ok: bool = False  # the final allocation can start from the scorer's LP (leximin, no cut)
+    start_only: bool = False  # and it gets only its overhead: its first level is the scorer's
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     w_rounds: list[np.ndarray] = field(default_factory=list)  # stage 1's pair duals w_M, per round
@@ -162,7 +156,7 @@ class _State:
     def total_left(self) -> float:
         return self.t0 + self.budget - time.perf_counter()
 
-    def need_allocation(self, lp_seconds: float, *, start: bool = False) -> None:
+    def need_allocation(self, lp_seconds: float) -> None:
         """Hold back at least what the allocation stage is measured to need: one
         allocation LP of these flights takes ``lp_seconds`` (the scorer's longest eq. (10)
         LP, measured in this run), the allocation solves :data:`ALLOC_LPS` of them (its
@@ -170,17 +164,29 @@ class _State:
         :data:`ALLOC_OVERHEAD_SHARE` of the budget; never
         more than :data:`ALLOC_MAX_SHARE` of the budget (beyond that the allocation's own
         fallbacks keep the limit: the levels so far, the paper's LP, the equal split).
-        ``start``: the allocation will start from the scorer's optimum of the final flights
-        (its first level is read off it): when ALLOC_LPS LPs exceed
-        :data:`ALLOC_START_MAX_SHARE` of the budget, only the overhead is held back (from
-        then on), and the time goes to the search."""
+        With :attr:`start_only` (:meth:`start_allocation`) only the overhead is held back."""
         overhead = ALLOC_OVERHEAD_S + ALLOC_OVERHEAD_SHARE * self.budget
-        need = ALLOC_LPS * max(float(lp_seconds), 0.0) + overhead
-        if self.start_only or (start and need > ALLOC_START_MAX_SHARE * self.budget):
-            self.start_only = True
+        if self.start_only:
             self.reserve = overhead
             return
+        need = ALLOC_LPS * max(float(lp_seconds), 0.0) + overhead
         self.reserve = max(self.reserve, min(need, ALLOC_MAX_SHARE * self.budget))
+
+    def start_allocation(self, objective: Any, K_cut: int, instance: Instance) -> None:
+        """Whether the final allocation will start from the scorer's optimum of the final
+        flights (:class:`~pipeline.planning.allocation_lp.LpStart`: leximin, and the
+        scorer's LP on the cut instance is the allocation's, no horizon cut), and whether
+        the allocation then needs only its overhead (:attr:`start_only`): with the interior
+        levels (from :data:`~pipeline.planning.objectives.LEXIMIN_INTERIOR_MIN_PAIRS`
+        pairs) the first level is read off the start, and the saturation test that would
+        certify its pairs never finished in the reserve (session 11, 600 s, load 1-2:
+        ``waves:0`` 92 s, ``waves60:1`` 66 s, ``late-decay:1`` 198 s of allocation for the
+        first level alone, the local search 0 s on ``late-decay:1``); the warm levels below
+        it keep their reserve (the default city: 5 levels in 126 s from the start)."""
+        self.start_ok = getattr(objective, "name", None) == "leximin" and K_cut == instance.steps
+        self.start_only = self.start_ok and int(instance.servable().sum()) >= LEXIMIN_INTERIOR_MIN_PAIRS
+        if self.start_only:
+            self.need_allocation(0.0)
 
     def mark(self, name: str, since: float) -> float:
         now = time.perf_counter()
@@ -969,7 +975,7 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
         t = time.perf_counter()
         first_t = scorer.score(first, time_limit_s=max(1.0, st.left())).t
-        st.need_allocation(scorer.max_lp_seconds, start=st.start_ok)
+        st.need_allocation(scorer.max_lp_seconds)
         st.mark("candidates", t)
     # with a share pool (above 60k shares) the greedy first columns are not scored here:
     # on the default city their LP took 75 s of the 600 s for 0.079 (the LP's 0.33), the
@@ -1119,8 +1125,7 @@ def plan_optimized(
                        "shares": int(floor.result.size.get("share_vars", 0))})
     t = st.mark("stay_floor", t0)
     cut, K_cut = cut_horizon(instance)
-    # the scorer's LP (on the cut) is the final allocation's only without a cut (LpStart.fits)
-    st.start_ok = getattr(objective, "name", None) == "leximin" and K_cut == instance.steps
+    st.start_allocation(objective, K_cut, instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
     floor.arcs = stay_arcs(floor.plan, net)
     st.mark("network", t)
@@ -1178,7 +1183,7 @@ def plan_optimized(
         cands += [stay_cand] if stay_cand is not None else []
         arcs, how_best, start = _best_candidate(scorer, cands, st, st.known)
         how = f"{how_best} ({how})" if short else how_best
-        st.need_allocation(scorer.max_lp_seconds, start=st.start_ok)
+        st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st)
     if arcs is None:
         assert master is not None and first is not None  # not short: nothing servable
