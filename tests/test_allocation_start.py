@@ -186,3 +186,29 @@ def test_with_interior_levels_optimized_holds_back_only_the_allocations_overhead
     assert res.levels[0]["value"] == pytest.approx(res.objective, rel=1e-12)
     assert reference_objective(inst, res.allocation) == pytest.approx(res.objective, rel=1e-6, abs=1e-9)
     assert contract_violations(inst, res.plan, res.allocation) == []
+
+
+@pytest.mark.parametrize("start_only", [True, False])
+def test_the_local_search_needs_one_lp_of_time_when_the_allocation_reads_the_start(monkeypatch,
+                                                                                  start_only: bool) -> None:
+    """With 100 s left and a 60 s LP per move, the local search starts when the allocation
+    only reads its first level off the start (nothing else would use the time), not when
+    the allocation's levels could use it (two LPs asked for)."""
+    import time
+
+    from pipeline.planning import optimized
+    from pipeline.planning.local_search import Score, SearchReport
+
+    calls: list[dict] = []
+
+    def fake_search(scorer, arcs, **kw):
+        calls.append(kw)
+        return arcs, SearchReport(start=kw["start"], best=kw["start"])
+
+    monkeypatch.setattr(optimized, "local_search", fake_search)
+    monkeypatch.setattr(optimized, "_thin_repair", lambda scorer, arcs, best, how, st: (arcs, best, how))
+    st = optimized._State(t0=time.perf_counter(), budget=100.0)
+    st.start_only = start_only
+    best = Score(zeros=0, t=1.0, seconds=60.0)
+    optimized._improve(None, np.zeros((1, 1), np.int64), "plan", best, st)  # type: ignore[arg-type]
+    assert len(calls) == (1 if start_only else 0)

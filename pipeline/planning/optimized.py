@@ -42,7 +42,11 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    (``search_share`` of the budget is kept for steps 4-5).
 6. After the last step with a servable pair, the tail hovers and goes home
    (:func:`~pipeline.planning.rounding.tail_plan`); the allocation is
-   :func:`~pipeline.planning.exact.final_allocation` for the build's objective.
+   :func:`~pipeline.planning.exact.final_allocation` for the build's objective, started
+   (leximin) from the scorer's optimum of the same LP
+   (:class:`~pipeline.planning.allocation_lp.LpStart`: the warm levels from its crossover
+   basis, the interior levels read the first level off it; :meth:`_State.start_allocation`
+   says how much time is held back for it).
 
 ``gap`` = 1 − objective/bound.  An unknown bound (no duals within the time limit) gives
 ``upper_bound`` = nan, ``gap`` = nan and a ``bound_reason``; never a crash.
@@ -881,7 +885,11 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
     arcs, best, how = _thin_repair(scorer, arcs, best, how, st)  # also when the candidate came repaired (_repaired)
     t = time.perf_counter()
     deadline = st.t0 + st.budget - st.reserve
-    if deadline - t > 2.0 * max(best.seconds, 0.5):
+    # a move costs about one LP of these flights; two are asked for when the allocation
+    # could use what is left (its levels), one when it reads its first level off the start
+    # (late-decay:1, session 11: 233 s left, a 119 s LP, no move tried, the allocation's
+    # saturation test then cut after 161 s)
+    if deadline - t > (1.0 if st.start_only else 2.0) * max(best.seconds, 0.5):
         arcs, srep = local_search(scorer, arcs, deadline=deadline, start=best)
         st.history.extend(srep.history)
         info["local_search"] = srep.as_dict()
