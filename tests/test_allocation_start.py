@@ -212,3 +212,26 @@ def test_the_local_search_needs_one_lp_of_time_when_the_allocation_reads_the_sta
     best = Score(zeros=0, t=1.0, seconds=60.0)
     optimized._improve(None, np.zeros((1, 1), np.int64), "plan", best, st)  # type: ignore[arg-type]
     assert len(calls) == (1 if start_only else 0)
+
+
+def test_a_warm_level_lp_that_fails_is_reported_by_its_status_not_as_a_time_limit(monkeypatch) -> None:
+    """The warm levels stop at a level LP HiGHS does not solve; the status names what
+    happened (measured on San Francisco's flights: "Infeasible" after ~640 pinned pairs,
+    reported as "time limit: levels left" before), and the levels so far are kept."""
+    from pipeline.planning import leximin
+
+    inst = small(0, radio=RADIOS["decay"])
+    plan = stay_plan(inst)
+    model = build_allocation_lp(inst, plan_capacity(inst, plan))
+    orig = leximin._WarmModel.solve
+
+    def solve(self, time_limit_s):
+        r = orig(self, time_limit_s)
+        if self.lps == 2:  # the second LP "fails"
+            r.status = "Infeasible"
+        return r
+
+    monkeypatch.setattr(leximin._WarmModel, "solve", solve)
+    run = leximin_shares_warm(model)
+    assert run.status.startswith("level LP: Infeasible")
+    assert len(run.levels) == 1 and run.x is not None

@@ -576,6 +576,16 @@ def _warm_tie_break(wm: _WarmModel, floor: float, time_limit_s: float | None) ->
     return r if r.x is not None and r.status == "Optimal" else None
 
 
+def _stop_status(lp_status: str, *, first: bool) -> str:
+    """Why the warm levels stopped at an LP HiGHS did not solve: the first level's, or a
+    later one cut by the time limit, or failing numerically (measured on San Francisco's
+    flights: "Infeasible" after ~640 of 1,497 pairs pinned, the pins met by their own
+    levels' points but not together)."""
+    if first:
+        return f"first level LP: {lp_status}"
+    return "time limit: levels left" if lp_status == "Time limit reached" else f"level LP: {lp_status}"
+
+
 def leximin_shares_warm(
     model: AllocationLp, *, time_limit_s: float | None = None, max_levels: int | None = None,
     tie_break: bool = True, start: LpStart | None = None,
@@ -618,7 +628,7 @@ def leximin_shares_warm(
         # shares: the caller falls back); later ones keep the tie-break's time back
         r = wm.solve(budget if budget is None or x_last is None else budget - reserve)
         if r.x is None or r.status != "Optimal" or r.row_dual is None:
-            status = "time limit: levels left" if x_last is not None else f"first level LP: {r.status}"
+            status = _stop_status(r.status, first=x_last is None)
             break
         if x_last is None:  # the tie-break's time, kept back: the first (cold) LP's
             reserve = r.solve_seconds
