@@ -146,8 +146,7 @@ class _State:
     t0: float
     budget: float
     reserve: float = 0.0  # seconds held back for the allocation stage
-    start_ok: bool = False  # the final allocation can start from the scorer's LP (leximin, no cut)
-    start_only: bool = False  # and it gets only its overhead: its first level is the scorer's
+    start_only: bool = False  # the allocation gets only its overhead: its first level is the scorer's
     history: list[dict[str, Any]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     w_rounds: list[np.ndarray] = field(default_factory=list)  # stage 1's pair duals w_M, per round
@@ -187,8 +186,8 @@ class _State:
         ``waves:0`` 92 s, ``waves60:1`` 66 s, ``late-decay:1`` 198 s of allocation for the
         first level alone, the local search 0 s on ``late-decay:1``); the warm levels below
         it keep their reserve (the default city: 5 levels in 126 s from the start)."""
-        self.start_ok = getattr(objective, "name", None) == "leximin" and K_cut == instance.steps
-        self.start_only = self.start_ok and int(instance.servable().sum()) >= LEXIMIN_INTERIOR_MIN_PAIRS
+        start_ok = getattr(objective, "name", None) == "leximin" and K_cut == instance.steps
+        self.start_only = start_ok and int(instance.servable().sum()) >= LEXIMIN_INTERIOR_MIN_PAIRS
         if self.start_only:
             self.need_allocation(0.0)
 
