@@ -215,8 +215,9 @@ def test_the_local_search_needs_one_lp_of_time_when_the_allocation_reads_the_sta
 
 
 def test_a_warm_level_lp_that_fails_is_reported_by_its_status_not_as_a_time_limit(monkeypatch) -> None:
-    """The warm levels stop at a level LP HiGHS does not solve; the status names what
-    happened (measured on San Francisco's flights: "Infeasible" after ~640 pinned pairs,
+    """The warm levels stop at a level LP HiGHS does not solve, after one re-pin and one
+    cold solve failed too (tests/test_leximin_repin.py: where they succeed); the status
+    names what happened (San Francisco's flights: "Infeasible" after ~640 pinned pairs,
     reported as "time limit: levels left" before), and the levels so far are kept."""
     from pipeline.planning import leximin
 
@@ -227,11 +228,12 @@ def test_a_warm_level_lp_that_fails_is_reported_by_its_status_not_as_a_time_limi
 
     def solve(self, time_limit_s):
         r = orig(self, time_limit_s)
-        if self.lps == 2:  # the second LP "fails"
+        if self.lps >= 2:  # every LP after the first "fails"
             r.status = "Infeasible"
         return r
 
     monkeypatch.setattr(leximin._WarmModel, "solve", solve)
     run = leximin_shares_warm(model)
     assert run.status.startswith("level LP: Infeasible")
+    assert run.repins == 1 and run.lps == 5  # level 1; the failed LP, re-pinned, cold; the tie-break
     assert len(run.levels) == 1 and run.x is not None

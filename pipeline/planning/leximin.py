@@ -97,6 +97,10 @@ TEST_RTOL = 1e-9
 DUAL_TOL = 1e-9
 #: warm levels: a vertex meets its tight rows to ~1e-12, so a row is tight below this
 WARM_TIGHT_RTOL = 1e-7
+#: warm levels: an LP whose t* is below the last level's value by at most this much
+#: (relative) found that level again, not a lower one (after re-pins the LPs' t* fell by
+#: up to 2.5e-9 on the waves instances of tests/test_leximin_repin.py)
+WARM_SAME_BELOW_RTOL = 1e-7
 #: the tie-break keeps the free pairs ≥ the last level·(1 − WARM_FIX_RTOL)
 WARM_FIX_RTOL = 1e-9
 #: HiGHS tolerances of the warm levels: at the defaults (1e-7) the dual simplex stopped
@@ -121,7 +125,9 @@ class LeximinRun:
     HiGHS' sign, the LP's scaling) of the LP that found its value, the multipliers of
     :mod:`pipeline.planning.level_bounds`; ``fixed_level``: the level each pair was
     fixed at (0: still free); ``start``: the crossover from a known optimum (``source``,
-    ``basis`` found, ``seconds``; warm levels given a ``start``), else None."""
+    ``basis`` found, ``seconds``; warm levels given a ``start``), else None;
+    ``repins``: how often the warm levels re-pinned every fixed pair at one point after
+    an infeasible level LP (:meth:`_WarmModel.repin`)."""
 
     x: np.ndarray | None
     levels: list[dict] = field(default_factory=list)
@@ -136,6 +142,7 @@ class LeximinRun:
     level_duals: list[np.ndarray | None] = field(default_factory=list)
     fixed_level: np.ndarray | None = None
     start: dict | None = None
+    repins: int = 0
 
 
 class _Levels:
@@ -522,6 +529,21 @@ class _WarmModel:
         free = ~self.fixed
         return float(mub[free].min()) if free.any() else 0.0
 
+    def repin(self, x: np.ndarray) -> None:
+        """Every fixed pair's row becomes μ̄_p = its value at the exact point of ``x`` (the
+        last level's optimum): pins taken from different levels' points are met by each
+        level's point to the solver's tolerance but, after hundreds of levels, not by any
+        one point together (San Francisco's flights: "Infeasible" after ~640 of 1,497
+        pairs); one point's values are met together, by that point.  Each pin moves by
+        what ``x`` missed it by (the primal feasibility tolerance), not more: equalities
+        still leave the fixed pairs no room to lift a free one."""
+        m = self.model
+        mub = m.pair_mubar(m.exact_point(m.feasible_shares(x)))
+        fixed = np.flatnonzero(self.fixed)
+        b = np.maximum(mub[fixed], 0.0) / self.unit
+        if len(fixed):
+            self.h.changeRowsBounds(len(fixed), self.rows[fixed].astype(np.int32), b, b)  # type: ignore[attr-defined]
+
     def solve(self, time_limit_s: float | None) -> highs.HighsResult:
         """Run from the current basis; x in Mbit/s units (t unscaled)."""
         self.lps += 1
@@ -576,11 +598,59 @@ def _warm_tie_break(wm: _WarmModel, floor: float, time_limit_s: float | None) ->
     return r if r.x is not None and r.status == "Optimal" else None
 
 
+def _same_level(levels: list[dict], t_star: float) -> float | None:
+    """The last warm level's value when an LP's ``t_star`` is that level again (equal to
+    1e-9, or below it by at most :data:`WARM_SAME_BELOW_RTOL`: t* never falls in exact
+    arithmetic), else None (a new level)."""
+    if not levels or levels[-1]["rule"] != "dual-warm":
+        return None
+    v = float(levels[-1]["value"])
+    return v if -WARM_SAME_BELOW_RTOL * v <= t_star - v <= 1e-9 * max(t_star, 1e-300) else None
+
+
+#: the level LP statuses after which the warm levels re-pin (then solve cold) and go on
+_REPIN_STATUSES = ("Infeasible", "Unknown")
+
+
+def _solve_level(wm: _WarmModel, x_last: np.ndarray | None, run: LeximinRun,
+                 limit: Callable[[], float | None]) -> highs.HighsResult:
+    """One level LP from the last basis.  When it fails as drifted pins make it fail
+    (:data:`_REPIN_STATUSES`; measured: "Infeasible" or "Unknown" after some levels on
+    San Francisco's and the waves instances' flights), every fixed pair is re-pinned at
+    the last level's point (:meth:`_WarmModel.repin`) and the LP solved again, and, when
+    that fails too, solved cold (the basis itself may be the trouble)."""
+    r = wm.solve(limit())
+    if r.status not in _REPIN_STATUSES or x_last is None:
+        return r
+    wm.repin(x_last)
+    run.repins += 1
+    r = wm.solve(limit())
+    if r.status in _REPIN_STATUSES:
+        wm.h.clearSolver()
+        r = wm.solve(limit())
+    return r
+
+
+def _warm_tie_break_or_cold(wm: _WarmModel, x_last: np.ndarray, floor: float, left: Callable[[], float | None],
+                            reserve: float) -> highs.HighsResult | None:
+    """The warm tie-break; when it fails and more than ``reserve`` (the first LP's
+    seconds, at least 1 s) is left, a cold interior-point one from ``x_last``'s pins."""
+    tb = _warm_tie_break(wm, floor, left())
+    lt = left()
+    if tb is None and (lt is None or lt > max(1.0, reserve)):
+        cold = _Levels(wm.model)
+        cold.fix(np.flatnonzero(wm.fixed), 0.0)
+        cold.value[:] = wm.value
+        cold.pin(x_last)
+        tb = _tie_break(cold, floor, left, max(floor, first_unit(wm.model)))
+    return tb
+
+
 def _stop_status(lp_status: str, *, first: bool) -> str:
     """Why the warm levels stopped at an LP HiGHS did not solve: the first level's, or a
-    later one cut by the time limit, or failing numerically (measured on San Francisco's
-    flights: "Infeasible" after ~640 of 1,497 pairs pinned, the pins met by their own
-    levels' points but not together)."""
+    later one cut by the time limit, or failing even after its re-pin and cold solve
+    (:func:`_solve_level`; before the re-pin, San Francisco's flights stopped at
+    "Infeasible" after ~640 of 1,497 pairs pinned)."""
     if first:
         return f"first level LP: {lp_status}"
     return "time limit: levels left" if lp_status == "Time limit reached" else f"level LP: {lp_status}"
@@ -604,6 +674,12 @@ def leximin_shares_warm(
     def left() -> float | None:
         return None if time_limit_s is None else time_limit_s - (time.perf_counter() - t0)
 
+    def level_limit() -> float | None:
+        # the first (cold) LP gets all the time there is (a truncated one returns no
+        # shares: the caller falls back); later ones keep the tie-break's time back
+        budget = left()
+        return budget if budget is None or x_last is None else budget - reserve
+
     run = LeximinRun(x=None)
     wm = _WarmModel(model, first_unit(model))
     if start is not None:
@@ -624,9 +700,7 @@ def leximin_shares_warm(
         if budget is not None and x_last is not None and budget - reserve < 0.05 * reserve:
             status = "time limit: levels left"
             break
-        # the first (cold) LP gets all the time there is (a truncated one returns no
-        # shares: the caller falls back); later ones keep the tie-break's time back
-        r = wm.solve(budget if budget is None or x_last is None else budget - reserve)
+        r = _solve_level(wm, x_last, run, level_limit)
         if r.x is None or r.status != "Optimal" or r.row_dual is None:
             status = _stop_status(r.status, first=x_last is None)
             break
@@ -638,17 +712,19 @@ def leximin_shares_warm(
         if run.level1_duals is None:
             run.level1_duals = np.abs(r.row_dual[wm.rows]) * np.where(wm.fixed, 0.0, 1.0)
         blocked = _warm_blocked(wm, r, t_star)
+        same = _same_level(run.levels, t_star)
+        if same is None and max_levels is not None and len(run.levels) >= max_levels:
+            status = "max levels"
+            break
+        t_star = t_star if same is None else same
         wm.fix(blocked, t_star)
         free_min = wm.pin(r.x, blocked)
-        lv = run.levels[-1] if run.levels else None
-        if lv is not None and lv["rule"] == "dual-warm" and abs(t_star - lv["value"]) <= 1e-9 * max(t_star, 1e-300):
+        if same is not None:
+            lv = run.levels[-1]
             lv["pairs"] += int(len(blocked))
             lv["lps"] += 1
             lv["seconds"] = time.perf_counter() - t_level
         else:
-            if max_levels is not None and len(run.levels) >= max_levels:
-                status = "max levels"
-                break
             t_level = time.perf_counter()
             run.levels.append({"level": len(run.levels) + 1, "value": t_star, "bound": t_star,
                                "pairs": int(len(blocked)), "rule": "dual-warm", "lps": 1, "seconds": 0.0})
@@ -657,14 +733,7 @@ def leximin_shares_warm(
         floor = min(t_star, free_min)
     run.complete = bool(wm.fixed.all())
     if x_last is not None and tie_break:
-        tb = _warm_tie_break(wm, floor, left())
-        lt = left()
-        if tb is None and (lt is None or lt > max(1.0, reserve)):  # a cold interior-point tie-break
-            cold = _Levels(model)
-            cold.fix(np.flatnonzero(wm.fixed), 0.0)
-            cold.value[:] = wm.value
-            cold.pin(x_last)
-            tb = _tie_break(cold, floor, left, max(floor, first_unit(model)))
+        tb = _warm_tie_break_or_cold(wm, x_last, floor, left, reserve)
         if tb is not None and tb.x is not None:
             x_last = tb.x
         else:

@@ -165,7 +165,7 @@ def _allocate_leximin(instance: Instance, plan: Plan, time_limit_s: float | None
     res.stage1_objective = float(run.levels[0]["value"]) if run.levels else res.objective
     res.info.update({"algorithm": f"{method}-levels", "lps": run.lps, "complete": run.complete,
                      "floor": run.floor, "window_duals": w,
-                     "start": run.start,
+                     "start": run.start, "repins": run.repins,
                      # each level's LP duals and who was fixed when: pipeline.planning.level_bounds
                      "level_duals": run.level_duals, "fixed_level": run.fixed_level,
                      "fixed_value": run.fixed_value, "pair_a": model.pair_a, "pair_k": model.pair_k})
