@@ -237,3 +237,23 @@ def test_a_warm_level_lp_that_fails_is_reported_by_its_status_not_as_a_time_limi
     assert run.status.startswith("level LP: Infeasible")
     assert run.repins == 1 and run.lps == 5  # level 1; the failed LP, re-pinned, cold; the tie-break
     assert len(run.levels) == 1 and run.x is not None
+
+
+def test_warm_levels_from_a_start_keep_the_start_lps_time_for_the_tie_break() -> None:
+    """From a start the first LP is the crossover's (~0 s), so the tie-break's reserve is
+    at least the start's own LP: a limit only 4 % above the start's seconds stops the
+    levels after the first and the tie-break is solved (the default city's build on
+    c618a61: the levels ran to the limit, "tie-break not solved", total throughput 704
+    Mbit/s where the solved tie-break gave 1,068)."""
+    import dataclasses
+
+    inst = small(0, radio=RADIOS["decay"])
+    plan = stay_plan(inst)
+    model = build_allocation_lp(inst, plan_capacity(inst, plan))
+    start = dataclasses.replace(_start(inst, plan, "ipm"), seconds=5.0)
+    full = leximin_shares_warm(model, start=start)
+    assert full.complete and len(full.levels) > 1  # with no limit: every level
+    run = leximin_shares_warm(model, start=start, time_limit_s=5.2)
+    assert run.status == "time limit: levels left", run.status  # no "tie-break not solved"
+    assert len(run.levels) == 1 and not run.complete
+    assert run.x is not None and np.isclose(run.levels[0]["value"], full.levels[0]["value"], rtol=1e-6)

@@ -633,8 +633,8 @@ def _solve_level(wm: _WarmModel, x_last: np.ndarray | None, run: LeximinRun,
 
 def _warm_tie_break_or_cold(wm: _WarmModel, x_last: np.ndarray, floor: float, left: Callable[[], float | None],
                             reserve: float) -> highs.HighsResult | None:
-    """The warm tie-break; when it fails and more than ``reserve`` (the first LP's
-    seconds, at least 1 s) is left, a cold interior-point one from ``x_last``'s pins."""
+    """The warm tie-break; when it fails and more than ``reserve`` (the longest level
+    LP's seconds, at least 1 s) is left, a cold interior-point one from ``x_last``'s pins."""
     tb = _warm_tie_break(wm, floor, left())
     lt = left()
     if tb is None and (lt is None or lt > max(1.0, reserve)):
@@ -693,7 +693,11 @@ def leximin_shares_warm(
                            "rule": "no share in the window", "seconds": 0.0})
         run.level_duals.append(None)
     fixed_level = np.where(zero, 1, 0)
-    x_last, floor, status, reserve = None, 0.0, "not run", 0.0
+    x_last, floor, status = None, 0.0, "not run"
+    # the tie-break's time, kept back: the longest level LP so far, and at least the
+    # start's own LP (from a start the first LP is the crossover's, ~0 s: the levels ran
+    # to the limit and the default city's tie-break was never solved)
+    reserve = float(start.seconds) if run.start is not None and run.start["used"] and start is not None else 0.0
     t_level = time.perf_counter()
     while not wm.fixed.all():
         budget = left()
@@ -704,9 +708,9 @@ def leximin_shares_warm(
         if r.x is None or r.status != "Optimal" or r.row_dual is None:
             status = _stop_status(r.status, first=x_last is None)
             break
-        if x_last is None:  # the tie-break's time, kept back: the first (cold) LP's
-            reserve = r.solve_seconds
+        if x_last is None:
             run.first_lp_seconds = r.solve_seconds
+        reserve = max(reserve, r.solve_seconds)
         x_last, status = r.x, r.status
         t_star = max(float(r.x[model.t_col]), 0.0)
         if run.level1_duals is None:
