@@ -531,18 +531,13 @@ class _WarmModel:
 
     def repin(self, x: np.ndarray) -> None:
         """Every fixed pair's row becomes μ̄_p = its value at the exact point of ``x`` (the
-        last level's optimum): pins taken from different levels' points are met by each
-        level's point to the solver's tolerance but, after hundreds of levels, not by any
-        one point together (San Francisco's flights: "Infeasible" after ~640 of 1,497
-        pairs); one point's values are met together, by that point.  Each pin moves by
-        what ``x`` missed it by (the primal feasibility tolerance), not more: equalities
-        still leave the fixed pairs no room to lift a free one."""
-        m = self.model
-        mub = m.pair_mubar(m.exact_point(m.feasible_shares(x)))
-        fixed = np.flatnonzero(self.fixed)
-        b = np.maximum(mub[fixed], 0.0) / self.unit
-        if len(fixed):
-            self.h.changeRowsBounds(len(fixed), self.rows[fixed].astype(np.int32), b, b)  # type: ignore[attr-defined]
+        last level's optimum; :meth:`pin` on all of them): pins taken from different
+        levels' points are met by each level's point to the solver's tolerance but, after
+        some levels, not by any one point together (San Francisco's flights: "Infeasible"
+        after ~640 of 1,497 pairs); one point's values are met together, by that point.
+        Each pin moves by what ``x`` missed it by (the primal feasibility tolerance), not
+        more: equalities still leave the fixed pairs no room to lift a free one."""
+        self.pin(x, np.flatnonzero(self.fixed))
 
     def solve(self, time_limit_s: float | None) -> highs.HighsResult:
         """Run from the current basis; x in Mbit/s units (t unscaled)."""
@@ -682,6 +677,7 @@ def leximin_shares_warm(
 
     run = LeximinRun(x=None)
     wm = _WarmModel(model, first_unit(model))
+    usable = False
     if start is not None:
         usable = start.fits(model)
         ok, secs = wm.start(start, left()) if usable else (False, 0.0)
@@ -697,7 +693,7 @@ def leximin_shares_warm(
     # the tie-break's time, kept back: the longest level LP so far, and at least the
     # start's own LP (from a start the first LP is the crossover's, ~0 s: the levels ran
     # to the limit and the default city's tie-break was never solved)
-    reserve = float(start.seconds) if run.start is not None and run.start["used"] and start is not None else 0.0
+    reserve = float(start.seconds) if start is not None and usable else 0.0
     t_level = time.perf_counter()
     while not wm.fixed.all():
         budget = left()
