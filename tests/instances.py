@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 
+import leximin_check as lc
 import numpy as np
 import reference as ref
 from plan_checker import check_dataset_plans, tables_from_arrays
@@ -114,3 +115,15 @@ def checker_problems(inst: Instance, plan: Plan, alloc: Allocation, strategy: st
         battery_steps=inst.battery_steps,
         window_steps=inst.window_steps,
     )
+
+
+def servable_ref(inst: Instance) -> np.ndarray:
+    """The servable pairs by tests/reference.py's definitions (independent of the planner)."""
+    return ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
+                        inst.battery_steps, inst.window_steps)
+
+
+def leximin_filling(inst: Instance, plan: Plan) -> np.ndarray:
+    """The leximin vector of ``plan``'s coverage by tests/leximin_check.py's textbook filling."""
+    cover = np.minimum(1, plan.coverage_count(inst.n_zones)).astype(float)
+    return np.asarray(lc.leximin_vector_filling(inst.T_mbps, inst.N, inst.window_steps, cover, servable_ref(inst)))

@@ -10,11 +10,9 @@ used only where it is the same LP.
 
 from __future__ import annotations
 
-import leximin_check as lc
 import numpy as np
 import pytest
-import reference as ref
-from instances import RADIOS, small
+from instances import RADIOS, leximin_filling, small
 
 from pipeline.planning import highs
 from pipeline.planning.allocation_lp import LpStart, build_allocation_lp, plan_capacity
@@ -22,13 +20,6 @@ from pipeline.planning.instance import Instance
 from pipeline.planning.leximin import leximin_shares, leximin_shares_warm
 from pipeline.planning.objectives import Objective, allocate
 from pipeline.planning.stay import stay_plan
-
-
-def _filling(inst: Instance, plan) -> np.ndarray:
-    srv = ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
-                       inst.battery_steps, inst.window_steps)
-    cover = np.minimum(1, plan.coverage_count(inst.n_zones)).astype(float)
-    return np.asarray(lc.leximin_vector_filling(inst.T_mbps, inst.N, inst.window_steps, cover, srv))
 
 
 def _start(inst: Instance, plan, solver: str) -> LpStart:
@@ -53,7 +44,7 @@ def test_warm_levels_from_a_start_give_the_filling(seed: int, solver: str) -> No
     run = leximin_shares_warm(model, start=start)
     assert run.start is not None and run.start["used"] and run.start["basis"]
     assert run.complete
-    want = _filling(inst, plan)
+    want = leximin_filling(inst, plan)
     assert np.allclose(np.sort(run.fixed_value), want, rtol=1e-5, atol=1e-9)
     cold = leximin_shares_warm(model)
     assert cold.start is None
@@ -116,7 +107,7 @@ def test_interior_levels_with_no_time_for_an_lp_keep_the_starts_first_level() ->
     assert run.x is not None and len(run.levels) == 1
     assert run.levels[0]["value"] == pytest.approx(float(start.x[model.t_col]), rel=1e-9)
     assert "no time for the tie-break" in run.status
-    want = _filling(inst, plan)
+    want = leximin_filling(inst, plan)
     assert min(model.pair_mubar(model.exact_point(model.feasible_shares(run.x)))) == pytest.approx(want[0], rel=1e-5)
 
 
@@ -137,7 +128,7 @@ def test_no_level_lp_in_time_but_a_start_gives_its_first_level(monkeypatch) -> N
 
     monkeypatch.setattr(objectives, "leximin_shares_warm", cut)
     res = allocate(inst, plan, Objective("leximin"), start=start, time_limit_s=1.0)
-    want = _filling(inst, plan)
+    want = leximin_filling(inst, plan)
     assert res.info["algorithm"] == "start"
     assert res.levels[0]["value"] == pytest.approx(want[0], rel=1e-6)
     assert res.objective == pytest.approx(want[0], rel=1e-6)

@@ -14,10 +14,10 @@ of the published allocation.
 
 from __future__ import annotations
 
-import leximin_check as lc
 import numpy as np
 import pytest
 import reference as ref
+from instances import leximin_filling, servable_ref
 
 from pipeline.planning.allocation_lp import build_allocation_lp, plan_capacity
 from pipeline.planning.leximin import leximin_shares_warm
@@ -35,20 +35,13 @@ def _instance(n_areas: int, n_zones: int, steps: int):
                             window_steps=4, seed=0)
 
 
-def _filling(inst, plan) -> np.ndarray:
-    srv = ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
-                       inst.battery_steps, inst.window_steps)
-    cover = np.minimum(1, plan.coverage_count(inst.n_zones)).astype(float)
-    return np.asarray(lc.leximin_vector_filling(inst.T_mbps, inst.N, inst.window_steps, cover, srv))
-
-
 @pytest.mark.parametrize(("n_areas", "n_zones", "steps"), CASES)
 def test_warm_levels_reach_the_whole_vector_past_drifted_pins(n_areas: int, n_zones: int, steps: int) -> None:
     """The levels re-pin at least once and then fix every pair, at the textbook values;
     the published allocation's own leximin vector is the same."""
     inst = _instance(n_areas, n_zones, steps)
     plan = stay_plan(inst)
-    want = _filling(inst, plan)
+    want = leximin_filling(inst, plan)
     run = leximin_shares_warm(build_allocation_lp(inst, plan_capacity(inst, plan)))
     assert run.repins >= 1, "the instance no longer needs a re-pin: pick one that does"
     assert run.complete and run.status == "Optimal", run.status
@@ -60,7 +53,5 @@ def test_warm_levels_reach_the_whole_vector_past_drifted_pins(n_areas: int, n_zo
     assert res.status == "Optimal" and res.info["repins"] >= 1
     thr = ref.area_throughput(inst.T_mbps, zip(res.allocation.step, res.allocation.zone, res.allocation.area,
                                                res.allocation.share), inst.n_areas, inst.steps)
-    srv = ref.servable(inst.T_mbps, inst.N, [tuple(x) for x in inst.links.tolist()], list(inst.is_recharge),
-                       inst.battery_steps, inst.window_steps)
-    got = np.asarray(ref.leximin_vector(ref.mubar(thr, inst.N, inst.window_steps), srv))
+    got = np.asarray(ref.leximin_vector(ref.mubar(thr, inst.N, inst.window_steps), servable_ref(inst)))
     assert np.allclose(got, want, rtol=1e-5, atol=1e-9)
