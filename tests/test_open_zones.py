@@ -115,8 +115,10 @@ def test_milp_root_fits_scales_the_last_master_by_the_shares():
     st.history += [{"stage": 1, "objective": 0.1, "master_seconds": 99.0, "shares_open": n},
                    {"stage": 1, "objective": 0.2, "master_seconds": 10.0, "shares_open": n // 4}]
     need = 10.0 * n / (n // 4)  # ~40 s: the last master times 4x its shares
-    assert optimized._milp_root_fits(m, st, need + 0.5)
-    assert not optimized._milp_root_fits(m, st, need - 0.5)
+    margin = optimized.MILP_ROOT_MARGIN  # the root, then time to branch
+    assert margin >= 1.0
+    assert optimized._milp_root_fits(m, st, margin * need + 0.5)
+    assert not optimized._milp_root_fits(m, st, margin * need - 0.5)
     assert st.history[-1]["skipped"] == "its root LP does not fit"
     assert st.history[-1]["need_s"] == pytest.approx(need)
 

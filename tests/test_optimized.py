@@ -71,7 +71,7 @@ def test_on_small_instances_the_restricted_milp_finds_the_optimum(case):
     exact = plan_exact(inst, time_limit_s=60)
     res = plan_optimized(inst, time_limit_s=10)
     assert res.objective == pytest.approx(exact.objective, rel=1e-6, abs=1e-9)
-    assert res.report["integer_plan"].startswith("restricted MILP")
+    assert "restricted MILP" in res.report["integer_plan"]
 
 
 @pytest.mark.parametrize("seed", [0, 4])

@@ -133,6 +133,9 @@ DIVE_LARGE = {"per_site": True, "solver": "auto", "max_lps": 2}
 #: default city the dive's plan scored 0.2876 where the paper rounding's 0.2509 (same
 #: LP), and the local search tries one or two moves of 10-50 s
 DIVE_KEEP = 0.5
+#: :func:`_milp_root_fits`: the restricted MILP runs when this many times its root LP's
+#: estimated seconds fit in its time: the root, then at least as long again to branch
+MILP_ROOT_MARGIN = 2.0
 #: :func:`_dive_lps`: a dive LP is taken to cost this many times stage 1's last master LP
 #: (the dive's LPs have bounds on λ and more open shares; measured on the default city:
 #: 57 and 61 s against stage 1's 40-45 s)
@@ -590,6 +593,12 @@ def _counts_from_arcs(master: PathMaster, arcs: np.ndarray) -> np.ndarray:
     return lam
 
 
+def _same_counts(lam: np.ndarray, start: np.ndarray) -> bool:
+    """Whether λ per path column equals ``start`` (columns added since: at 0)."""
+    n = min(len(lam), len(start))
+    return bool(np.all(lam[:n] == start[:n]) and not lam[n:].any() and not start[n:].any())
+
+
 def _tie_break_cost(master: PathMaster, tie_break: str) -> np.ndarray | None:
     """Stage 2's costs of the master's columns (set by relaxation._stage2_objective)."""
     if tie_break == "none":
@@ -676,8 +685,12 @@ def _milp_root_fits(master: PathMaster, st: _State, limit_s: float) -> bool:
     solve times the shares of the full master over those that master had open (the
     LP's size; measured on the default city's columns: every share 165 s, 8 zones
     (54k shares) 33 s, ratio 5.0 for 4.8x the shares).  A MILP whose root LP is cut
-    returns its start: on the default city 63 s for the dive's plan unchanged.  False
-    is recorded in the history."""
+    returns its start: on the default city 63 s for the dive's plan unchanged.  The
+    MILP runs only when :data:`MILP_ROOT_MARGIN` x that estimate fits: a root LP just
+    solved leaves the branch-and-cut no time to improve on its start (session 13, the
+    default city at load 2: estimates 110-129 s, the MILP given 107 s returned the
+    dive's plan, its start, as in every city run since session 11).  False is recorded
+    in the history."""
     rows = _stage1_masters(st, solved=True)
     if not rows:
         return True
@@ -685,7 +698,7 @@ def _milp_root_fits(master: PathMaster, st: _State, limit_s: float) -> bool:
     n_all = len(master.model.s_a)
     n_open = int(last.get("shares_open", n_all)) or n_all
     need = float(last["master_seconds"]) * n_all / n_open
-    if need <= limit_s:
+    if MILP_ROOT_MARGIN * need <= limit_s:
         return True
     st.history.append({"stage": "milp", "skipped": "its root LP does not fit", "need_s": need, "limit_s": limit_s})
     return False
@@ -746,16 +759,14 @@ def _integer_plan(
         limit = min(st.left() - keep_s - 2.0, milp_s if rounds == 0 else 0.1 * st.budget)
         r = milp.solve(limit, start=start)
         t = st.mark("milp", t)
+        lam = None if r.x is None else milp.counts(r.x)
         st.history.append({"stage": "milp", "round": rounds, "status": r.status, "objective": r.objective,
                            "dual_bound": r.dual_bound, "columns": len(master.path_cols),
-                           "seconds": r.solve_seconds})
-        if r.x is None:
+                           "seconds": r.solve_seconds,
+                           "start_returned": lam is not None and best is not None and _same_counts(lam, start)})
+        if lam is None:
             break
-        lam = milp.counts(r.x)
-        if r.objective > best_t + 1e-9 * max(1.0, abs(best_t)):
-            arcs = primal.arcs_from_counts(master, lam)
-            if arcs is not None:
-                best, best_t, how = arcs, float(r.objective), f"restricted MILP ({r.status})"
+        best, best_t, how = _milp_incumbent(master, r, lam, start, best, best_t, how)
         start = _counts_from_arcs(master, best) if best is not None else lam
         rounds += 1
         if st.left() - keep_s < 0.15 * st.budget or r.status != "Optimal" and rounds > 1:
@@ -776,6 +787,24 @@ def _integer_plan(
             arcs = primal.arcs_from_counts(master, milp.counts(r.x))
             if arcs is not None:
                 best, how = arcs, how + f" + tie-break {tie_break} ({r.status})"
+    return best, best_t, how
+
+
+def _milp_incumbent(master: PathMaster, r: Any, lam: np.ndarray, start: np.ndarray, best: np.ndarray | None,
+                    best_t: float, how: str) -> tuple[np.ndarray | None, float, str]:
+    """The incumbent after a restricted MILP solve with integer λ ``lam`` from ``start``:
+    its plan when its eq. (10) is higher; the incumbent itself returned (a MILP cut in its
+    root returns its start: the default city, 110 s, session 12) keeps its label, with
+    the MILP's word on it, and the MILP's value for it."""
+    value = float(r.objective)
+    if best is not None and _same_counts(lam, start):
+        if best_t < value - 1e-9 * max(1.0, abs(best_t)) or r.status == "Optimal":
+            how = f"{how}, kept by the restricted MILP ({r.status})"
+        return best, max(best_t, value), how
+    if value > best_t + 1e-9 * max(1.0, abs(best_t)):
+        arcs = primal.arcs_from_counts(master, lam)
+        if arcs is not None:
+            return arcs, value, f"restricted MILP ({r.status})"
     return best, best_t, how
 
 
