@@ -94,7 +94,8 @@ def run_one(case: str, args) -> dict:
         "stage1_rounds": [(round(h["seconds"], 1), h.get("objective"), h.get("bound")) for h in rep["history"]
                           if h.get("stage") == 1],
         "integer_phase": [h for h in rep["history"] if h.get("stage") in ("lp-dive", "milp", "dive", "milp-tie-break")],
-        "repair": rep.get("repair"), "local_search": rep.get("local_search"), "levels": len(res.levels or []),
+        "repair": rep.get("repair"), "local_search": rep.get("local_search"),
+        "support_swaps": rep.get("support_swaps"), "levels": len(res.levels or []),
         "allocation_start": rep.get("allocation_start"), "allocation_status": rep.get("allocation_status"),
         "level_table": [{k: lv.get(k) for k in ("level", "value", "bound", "gap", "bound_seconds",
                                                 "bound_multipliers", "bound_reason")} for lv in res.levels or []],

@@ -511,7 +511,7 @@ def _ranked_moves(net: FlightNetwork, arcs: np.ndarray, value_kz: np.ndarray) ->
     return out
 
 
-def _try(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float) -> tuple[Score, bool]:
+def try_move(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float) -> tuple[Score, bool]:
     """Score ``trial`` and say whether it beats ``best`` (secondary LPs on a tie)."""
     sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()), beat=best)
     ok = better(sc, best)
@@ -554,7 +554,7 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
             trial[d] = path if ranked else reroute(net, trial, d, _weights(scorer, best, kind))
             if np.array_equal(trial, best_arcs):
                 continue
-            sc, ok = _try(scorer, best, trial, deadline)
+            sc, ok = try_move(scorer, best, trial, deadline)
             rep.tried += 1
             rep.history.append({"stage": "local-search", "weights": kind, "uav": d, "zeros": sc.zeros, "t": sc.t,
                                 "second": sc.second, "accepted": ok, "seconds": sc.seconds})
@@ -569,5 +569,5 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
     return best_arcs, rep
 
 
-__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "structural_zeros",
+__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "structural_zeros", "try_move",
            "thin_pairs", "window_cover_steps"]

@@ -95,6 +95,7 @@ from pipeline.planning.stay_floor import (
     stay_arcs,
     stay_floor,
 )
+from pipeline.planning.support_swaps import support_swap_search
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
@@ -136,6 +137,13 @@ DIVE_KEEP = 0.5
 #: :func:`_milp_root_fits`: the restricted MILP runs when this many times its root LP's
 #: estimated seconds fit in its time: the root, then at least as long again to branch
 MILP_ROOT_MARGIN = 2.0
+#: :func:`_improve`: the share of the improvement time (after the repairs) the support
+#: swaps may take before the local search gets the rest.  Measured (session 13, 600 s,
+#: load 2): on the default city the swaps kept 1 of 3 moves in 42 s and 2 of 9 in 71 s
+#: (0.3211 -> 0.3267), the local search's re-routes 0 of 17 in 135 s and 0 of 12 in 72 s
+#: (sessions 11-12: 3 of 14, 1 of 3); on San Francisco the swaps alone took 160 s for 1
+#: of 127, half of it 0 of 63 (the local search: 0 of 58 beside them, 4-5 of ~100 alone)
+SWAP_SHARE = 0.7
 #: :func:`_dive_lps`: a dive LP is taken to cost this many times stage 1's last master LP
 #: (the dive's LPs have bounds on λ and more open shares; measured on the default city:
 #: 57 and 61 s against stage 1's 40-45 s)
@@ -154,6 +162,7 @@ class _State:
     seconds: dict[str, float] = field(default_factory=dict)
     w_rounds: list[np.ndarray] = field(default_factory=list)  # stage 1's pair duals w_M, per round
     known: dict[int, Score] = field(default_factory=dict)  # candidates' scores by id of their arcs
+    support: np.ndarray | None = None  # the LP's λ per master column the plans were rounded from (support swaps)
 
     def left(self) -> float:
         """Seconds left for planning (the allocation's reserve excluded)."""
@@ -747,6 +756,7 @@ def _integer_plan(
         if dv is not None and dv.arcs is not None and np.isfinite(dv.lp_value):
             best, how = dv.arcs, f"LP dive ({dv.info['dives']} LPs{'' if dv.complete else ', cut: largest remainder'})"
             best_t = dv.lp_value if dv.complete else 0.0  # cut: its eq. (10) is the scorer's to tell
+            st.support = dv.lam  # the support swaps follow the LP the plan was rounded from
             start = dv.counts
             tie_ok = dv.complete  # the tie-break MILP keeps t ≥ best_t: only with the plan's own t
     _open_every_share(master)  # the MILP over every share, as without a pool (the dive ran over the pool)
@@ -893,10 +903,11 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
     return arcs, how, best
 
 
-def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _State
-             ) -> tuple[np.ndarray, str, dict[str, Any]]:
-    """Covering repair while some servable pair is a structural zero, then the local
-    search (re-plan one UAV against the others) until the planning time is used up."""
+def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _State,
+             master: PathMaster | None = None) -> tuple[np.ndarray, str, dict[str, Any]]:
+    """Covering repair while some servable pair is a structural zero, the support swaps
+    (:func:`_support_swaps`: onto paths the LP wants more of), then the local search
+    (re-plan one UAV against the others) until the planning time is used up."""
     info: dict[str, Any] = {}
     best = start
     if best.zeros > 0:
@@ -911,6 +922,7 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
                 arcs, best, how = fixed, sc, how + f" + cover repair ({rep['zeros_before']} -> {rep['zeros_after']} "\
                     "unserved pairs)"
     arcs, best, how = _thin_repair(scorer, arcs, best, how, st)  # also when the candidate came repaired (_repaired)
+    arcs, best, how = _support_swaps(scorer, arcs, best, how, st, master, info)
     t = time.perf_counter()
     deadline = st.t0 + st.budget - st.reserve
     # a move costs about one LP of these flights; two are asked for when the allocation
@@ -925,6 +937,30 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
             how += f" + local search ({srep.accepted} of {srep.tried} moves kept)"
     st.mark("local_search", t)
     return arcs, how, info
+
+
+def _support_swaps(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, st: _State,
+                   master: PathMaster | None, info: dict[str, Any]) -> tuple[np.ndarray, Score, str]:
+    """The support swaps of :mod:`pipeline.planning.support_swaps` by the LP the plan was
+    rounded from (:attr:`_State.support`) for :data:`SWAP_SHARE` of the time left (when
+    two of its LPs fit in it)."""
+    if master is None or st.support is None:
+        return arcs, best, how
+    t = time.perf_counter()
+    deadline = t + SWAP_SHARE * (st.t0 + st.budget - st.reserve - t)
+    if deadline - t <= 2.0 * max(best.seconds, 0.5):
+        return arcs, best, how
+    n = len(master.path_arcs)
+    lam = np.r_[st.support, np.zeros(max(0, n - len(st.support)))][:n]
+    arcs, best, rep = support_swap_search(scorer, arcs, lam=lam, path_arcs=master.path_arcs,
+                                          path_site=np.asarray(master.path_site, dtype=np.int64),
+                                          deadline=deadline, start=best)
+    st.history.extend(rep.history)
+    info["support_swaps"] = rep.as_dict()
+    if rep.accepted:
+        how += f" + support swaps ({rep.accepted} of {rep.tried} kept)"
+    st.mark("support_swaps", t)
+    return arcs, best, how
 
 
 #: :func:`_thin_repair`: the covering repair's levels (pairs served on < m steps of their
@@ -1007,6 +1043,7 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share,
                                     spread_share=spread_share, open_zones=open_zones)
     lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
+    st.support = master.path_flows(r.x) if r is not None and r.x is not None else None
     first_t = -np.inf  # unscored: the MILP is not skipped on the greedy's account
     if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
         t = time.perf_counter()
@@ -1220,7 +1257,7 @@ def plan_optimized(
         arcs, how_best, start = _best_candidate(scorer, cands, st, st.known)
         how = f"{how_best} ({how})" if short else how_best
         st.need_allocation(scorer.max_lp_seconds)
-        arcs, how, search = _improve(scorer, arcs, how, start, st)
+        arcs, how, search = _improve(scorer, arcs, how, start, st, master)
     if arcs is None:
         assert master is not None and first is not None  # not short: nothing servable
         arcs, how = _fallback_plan(master, r, first)

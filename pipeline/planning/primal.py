@@ -94,6 +94,7 @@ class DiveResult:
     lp_value: float
     complete: bool = False  # the last LP had every UAV fixed: lp_value is the plan's (over the open shares)
     info: dict[str, Any] = field(default_factory=dict)
+    lam: np.ndarray | None = None  # the last LP's λ per path column (≥ the fixed counts), the rounding's input
 
 
 def _next_fixes(master: PathMaster, lam: np.ndarray, fixed: np.ndarray, per_site: bool,
@@ -236,6 +237,7 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
         master.use_solver(saved_solver)
         h.setOptionValue("ipm_optimality_tolerance", tol_saved)
     return DiveResult(counts=counts, arcs=arcs_from_counts(master, counts), lp_value=value, complete=complete,
+                      lam=np.maximum(lam, fixed),
                       info={"dives": len(log), "dive_log": log, "dive_seconds": time.perf_counter() - t0,
                             "paths_added": int(sum(row["paths_added"] for row in log))})
 

@@ -1,0 +1,102 @@
+"""The support swaps (:mod:`pipeline.planning.support_swaps`): the swaps' weights and order
+by hand; on solved masters, from the worst rounding of the LP (every UAV of a site on its
+path of smallest positive λ) the swaps climb to the exact optimum where the columns hold
+it, never above it, every plan feasible; from the largest remainder never lower."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from instances import contract_violations, small
+from test_primal import MID, _solved_master
+
+from pipeline.planning import primal
+from pipeline.planning.exact import final_allocation, plan_exact
+from pipeline.planning.local_search import PlanScorer
+from pipeline.planning.rounding import plan_from_arcs, tail_plan
+from pipeline.planning.support_swaps import column_of_uavs, ranked_swaps, support_swap_search
+
+
+def test_the_swaps_move_a_uav_from_a_path_the_lp_wants_less_of_to_one_it_wants_more_of():
+    # site 0: paths 0-2, site 1: paths 3-4; UAVs fly paths 1, 2 (site 0) and 4 (site 1)
+    path_site = np.array([0, 0, 0, 1, 1])
+    lam = np.array([1.4, 0.35, 0.25, 0.6, 0.4])
+    column = np.array([1, 2, 4])
+    # counts 0,1,1,0,1; λ − count = 1.4, −0.65, −0.75, 0.6, −0.6; weight min(deficit, excess)
+    assert ranked_swaps(lam, path_site, column) == [(pytest.approx(0.75), 2, 0), (pytest.approx(0.65), 1, 0),
+                                                    (pytest.approx(0.6), 4, 3)]
+    # a UAV on no column is never moved (path 1 is then flown by none: excess 0.35)
+    assert ranked_swaps(lam, path_site, np.array([-1, 2, 4])) == [(pytest.approx(0.75), 2, 0),
+                                                                  (pytest.approx(0.6), 4, 3),
+                                                                  (pytest.approx(0.35), 2, 1)]
+    # a deficit within the LP's tolerance is no swap
+    assert ranked_swaps(np.array([1.4, 0.9999, 0.25, 1.0, 0.0]), path_site, np.array([1, 0, 3])) == []
+
+
+def test_each_uav_is_mapped_to_the_column_it_flies():
+    cols = [np.array([1, 2, 3]), np.array([4, 5, 6])]
+    arcs = np.array([[4, 5, 6], [1, 2, 3], [1, 2, 4]])
+    assert column_of_uavs(cols, arcs).tolist() == [1, 0, -1]
+
+
+def _worst_rounding(master, lam):
+    site = primal.site_of_paths(master)[: len(lam)]
+    cnt = np.zeros(len(lam), dtype=np.int64)
+    for i, n_r in enumerate(master.site_uavs):
+        mine = np.flatnonzero((site == i) & (lam > 1e-6))
+        cnt[mine[np.argmin(lam[mine])]] = n_r
+    return cnt
+
+
+# (instance, the swaps from the worst rounding reach the exact optimum: measured)
+CASES = {
+    "small1": (lambda: small(1), True),
+    "small7": (lambda: small(7), True),
+    "mid1": (lambda: small(1, **MID), False),  # 0.4227 of 0.4936
+    "mid3": (lambda: small(3, **MID), True),
+    "mid4": (lambda: small(4, **MID), True),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_swaps_climb_from_the_worst_rounding_never_above_the_optimum(case):
+    make, reaches = CASES[case]
+    inst = make()
+    cut, net, master, r, _ = _solved_master(inst)
+    lam = master.path_flows(r.x)
+    scorer = PlanScorer(cut, net, secondary="none")
+    arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
+    start = scorer.score(arcs)
+    kw = dict(lam=lam, path_arcs=master.path_arcs, path_site=np.asarray(master.path_site))
+    out, best, rep = support_swap_search(scorer, arcs, deadline=time.perf_counter() + 60, start=start, **kw)
+    exact = plan_exact(inst, time_limit_s=60)
+    assert exact.proven_optimal
+    tol = 1e-6 * max(1.0, exact.objective)
+    assert best.t > start.t + tol and rep.accepted >= 1 and rep.tried >= rep.accepted
+    assert best.t <= exact.objective + tol
+    assert (best.t >= exact.objective - tol) == reaches
+    assert scorer.score(out).t == pytest.approx(best.t, rel=1e-9)
+    plan = tail_plan(inst, plan_from_arcs(net, out))
+    alloc = final_allocation(inst, plan, None, time_limit_s=30)
+    assert contract_violations(inst, plan, alloc.allocation) == []
+    assert alloc.objective == pytest.approx(best.t, rel=1e-6, abs=1e-9)
+    # from the largest remainder of the same LP: never lower, never above the optimum
+    lr = primal.arcs_from_counts(master, primal.largest_remainder(master, lam))
+    s_lr = scorer.score(lr)
+    _, b_lr, _ = support_swap_search(scorer, lr, deadline=time.perf_counter() + 60, start=s_lr, **kw)
+    assert s_lr.t - tol <= b_lr.t <= exact.objective + tol
+
+
+def test_no_swap_is_tried_past_the_deadline():
+    inst = small(3, **MID)
+    cut, net, master, r, _ = _solved_master(inst)
+    lam = master.path_flows(r.x)
+    scorer = PlanScorer(cut, net, secondary="none")
+    arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
+    start = scorer.score(arcs)
+    out, best, rep = support_swap_search(scorer, arcs, lam=lam, path_arcs=master.path_arcs,
+                                         path_site=np.asarray(master.path_site), deadline=time.perf_counter(),
+                                         start=start)
+    assert rep.tried == 0 and best is start and np.array_equal(out, arcs)
