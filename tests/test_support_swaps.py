@@ -100,3 +100,23 @@ def test_no_swap_is_tried_past_the_deadline():
                                          path_site=np.asarray(master.path_site), deadline=time.perf_counter(),
                                          start=start)
     assert rep.tried == 0 and best is start and np.array_equal(out, arcs)
+
+
+def test_optimized_swaps_only_the_dives_plan():
+    # the swaps follow the LP the plan was rounded from: the LP dive's plan (its last λ in
+    # _State.support); the MILP's plan or a repaired rounding is left to the local search
+    from pipeline.planning import optimized
+
+    inst = small(3, **MID)
+    cut, net, master, r, _ = _solved_master(inst)
+    lam = master.path_flows(r.x)
+    scorer = PlanScorer(cut, net, secondary="none")
+    arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
+    start = scorer.score(arcs)
+    st = optimized._State(t0=time.perf_counter(), budget=60.0, support=lam)
+    info: dict = {}
+    out, best, how = optimized._support_swaps(scorer, arcs, start, "restricted MILP (Optimal)", st, master, info)
+    assert out is arcs and best is start and how == "restricted MILP (Optimal)" and "support_swaps" not in info
+    out, best, how = optimized._support_swaps(scorer, arcs, start, "LP dive (1 LPs)", st, master, info)
+    assert best.t > start.t and how.startswith("LP dive (1 LPs) + support swaps (")
+    assert info["support_swaps"]["accepted"] >= 1

@@ -95,7 +95,7 @@ from pipeline.planning.stay_floor import (
     stay_arcs,
     stay_floor,
 )
-from pipeline.planning.support_swaps import support_swap_search
+from pipeline.planning.support_swaps import column_of_uavs, support_swap_search
 
 #: t kept within this relative tolerance of the integer eq. (10) value in the tie-break MILP
 T_KEEP = 1e-6
@@ -162,7 +162,7 @@ class _State:
     seconds: dict[str, float] = field(default_factory=dict)
     w_rounds: list[np.ndarray] = field(default_factory=list)  # stage 1's pair duals w_M, per round
     known: dict[int, Score] = field(default_factory=dict)  # candidates' scores by id of their arcs
-    support: np.ndarray | None = None  # the LP's λ per master column the plans were rounded from (support swaps)
+    support: np.ndarray | None = None  # the LP dive's last λ per master column (its plan's support swaps)
 
     def left(self) -> float:
         """Seconds left for planning (the allocation's reserve excluded)."""
@@ -595,11 +595,10 @@ class RestrictedMILP:
 
 def _counts_from_arcs(master: PathMaster, arcs: np.ndarray) -> np.ndarray:
     """λ per path column of a plan whose every UAV flies a column of the master."""
-    index = {a.tobytes(): j for j, a in enumerate(master.path_arcs)}
-    lam = np.zeros(len(master.path_arcs), dtype=np.int64)
-    for row in arcs:
-        lam[index[row.tobytes()]] += 1
-    return lam
+    column = column_of_uavs(master.path_arcs, arcs)
+    if (column < 0).any():
+        raise KeyError(f"UAVs {np.flatnonzero(column < 0).tolist()} fly no column of the master")
+    return np.bincount(column, minlength=len(master.path_arcs)).astype(np.int64)
 
 
 def _same_counts(lam: np.ndarray, start: np.ndarray) -> bool:
@@ -943,8 +942,11 @@ def _support_swaps(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, 
                    master: PathMaster | None, info: dict[str, Any]) -> tuple[np.ndarray, Score, str]:
     """The support swaps of :mod:`pipeline.planning.support_swaps` by the LP the plan was
     rounded from (:attr:`_State.support`) for :data:`SWAP_SHARE` of the time left (when
-    two of its LPs fit in it)."""
-    if master is None or st.support is None:
+    two of its LPs fit in it); only for the LP dive's plan, the largest remainder of that
+    λ (the restricted MILP's plan and the repaired roundings are no rounding of it:
+    measured, San Francisco's MILP plan 1 of 127 and 0 of 63 swaps kept; ``waves:0``'s
+    repaired paper rounding 0 of 2 in 186 s, the local search's time)."""
+    if master is None or st.support is None or not how.startswith("LP dive"):
         return arcs, best, how
     t = time.perf_counter()
     deadline = t + SWAP_SHARE * (st.t0 + st.budget - st.reserve - t)
@@ -1043,7 +1045,6 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share,
                                     spread_share=spread_share, open_zones=open_zones)
     lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
-    st.support = master.path_flows(r.x) if r is not None and r.x is not None else None
     first_t = -np.inf  # unscored: the MILP is not skipped on the greedy's account
     if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
         t = time.perf_counter()
