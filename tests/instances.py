@@ -6,6 +6,7 @@ A support module (not a test file): the planner tests import it instead of each 
 from __future__ import annotations
 
 import math
+import time
 
 import leximin_check as lc
 import numpy as np
@@ -19,6 +20,8 @@ from pipeline.planning.instance import RECHARGE, TRAVEL, Allocation, Instance, P
 from pipeline.planning.metrics import service_table, strategy_metrics
 from pipeline.planning.network import build_network
 from pipeline.planning.random_instance import random_instance
+from pipeline.planning.relaxation import _column_generation, build_master, cut_horizon
+from pipeline.planning.start import start_sites
 
 #: T(d) of the paper's radio reading (``paper-literal``: flat, CQI 15 to ~6.6 km) for a UAV
 #: at 50 m: what ``random_instance(radio=...)`` takes for a flat-radio instance.
@@ -127,3 +130,15 @@ def leximin_filling(inst: Instance, plan: Plan) -> np.ndarray:
     """The leximin vector of ``plan``'s coverage by tests/leximin_check.py's textbook filling."""
     cover = np.minimum(1, plan.coverage_count(inst.n_zones)).astype(float)
     return np.asarray(lc.leximin_vector_filling(inst.T_mbps, inst.N, inst.window_steps, cover, servable_ref(inst)))
+
+
+def solved_path_master(inst: Instance):
+    """(cut instance, network, path master, its stage-1 LP solved to convergence, the
+    greedy first flights (D, K)): the LP the roundings, the dive and the swaps start from."""
+    cut, _ = cut_horizon(inst)
+    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
+    master, first = build_master(cut, net, "path")
+    r, _, converged = _column_generation(master, stage=1, deadline=time.perf_counter() + 60, gap_tol=1e-7,
+                                         rc_tol=1e-9, history=[], best_bound=np.inf)
+    assert converged and r.x is not None
+    return cut, net, master, r, np.asarray([a for _, a in first])

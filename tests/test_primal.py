@@ -11,16 +11,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from instances import contract_violations, small
+from instances import contract_violations, small, solved_path_master
 
 from pipeline.planning import primal
 from pipeline.planning.exact import final_allocation, plan_exact
 from pipeline.planning.local_search import PlanScorer
-from pipeline.planning.network import build_network
 from pipeline.planning.optimized import _fallback_plan
-from pipeline.planning.relaxation import _column_generation, build_master, cut_horizon
 from pipeline.planning.rounding import plan_from_arcs, tail_plan
-from pipeline.planning.start import start_sites
 
 MID = dict(n_areas=10, n_zones=8, n_sites=2, steps=12, drones=4, battery_steps=5)
 
@@ -37,16 +34,6 @@ def test_largest_remainder_places_floors_then_the_largest_remainders_per_site():
                                     base=np.array([0, 0, 1, 0, 0])).tolist() == [1, 0, 1, 1, 0]
 
 
-def _solved_master(inst):
-    cut, _ = cut_horizon(inst)
-    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
-    master, first = build_master(cut, net, "path")
-    r, _, converged = _column_generation(master, stage=1, deadline=time.perf_counter() + 60, gap_tol=1e-7,
-                                         rc_tol=1e-9, history=[], best_bound=np.inf)
-    assert converged and r.x is not None
-    return cut, net, master, r, np.asarray([a for _, a in first])
-
-
 # (instance, the paper rounding's eq. (10) below the dive's: measured)
 CASES = {
     "small1": (lambda: small(1), False),
@@ -61,7 +48,7 @@ CASES = {
 def test_the_dive_gives_a_feasible_plan_between_the_paper_rounding_and_the_optimum(case):
     make, strictly = CASES[case]
     inst = make()
-    cut, net, master, r, first = _solved_master(inst)
+    cut, net, master, r, first = solved_path_master(inst)
     lam = master.path_flows(r.x)
     scorer = PlanScorer(cut, net, secondary="none")
     paper, _ = _fallback_plan(master, r, first)
@@ -85,7 +72,7 @@ def test_the_dive_gives_a_feasible_plan_between_the_paper_rounding_and_the_optim
 
 def test_the_dive_restores_the_master():
     inst = small(3, **MID)
-    _, _, master, r, _ = _solved_master(inst)
+    _, _, master, r, _ = solved_path_master(inst)
     lp = master.h.getLp()
     lo, cost = np.asarray(lp.col_lower_).copy(), np.asarray(lp.col_cost_).copy()
     primal.dive(master, master.path_flows(r.x), probe=3, time_limit_s=30)
@@ -103,7 +90,7 @@ def test_a_dive_of_one_lp_ends_by_the_largest_remainder_of_that_lp(case):
     # rounding of the same LP
     make, _ = CASES[case]
     inst = make()
-    cut, net, master, r, first = _solved_master(inst)
+    cut, net, master, r, first = solved_path_master(inst)
     scorer = PlanScorer(cut, net, secondary="none")
     res = primal.dive(master, master.path_flows(r.x), per_site=True, max_lps=1, time_limit_s=30)
     assert res.info["dives"] == 1 and res.arcs is not None

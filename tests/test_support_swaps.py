@@ -9,14 +9,15 @@ import time
 
 import numpy as np
 import pytest
-from instances import contract_violations, small
-from test_primal import MID, _solved_master
+from instances import contract_violations, small, solved_path_master
 
 from pipeline.planning import primal
 from pipeline.planning.exact import final_allocation, plan_exact
 from pipeline.planning.local_search import PlanScorer
 from pipeline.planning.rounding import plan_from_arcs, tail_plan
 from pipeline.planning.support_swaps import column_of_uavs, ranked_swaps, support_swap_search
+
+MID = dict(n_areas=10, n_zones=8, n_sites=2, steps=12, drones=4, battery_steps=5)  # as tests/test_primal.py
 
 
 def test_the_swaps_move_a_uav_from_a_path_the_lp_wants_less_of_to_one_it_wants_more_of():
@@ -64,7 +65,7 @@ CASES = {
 def test_the_swaps_climb_from_the_worst_rounding_never_above_the_optimum(case):
     make, reaches = CASES[case]
     inst = make()
-    cut, net, master, r, _ = _solved_master(inst)
+    cut, net, master, r, _ = solved_path_master(inst)
     lam = master.path_flows(r.x)
     scorer = PlanScorer(cut, net, secondary="none")
     arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
@@ -91,7 +92,7 @@ def test_the_swaps_climb_from_the_worst_rounding_never_above_the_optimum(case):
 
 def test_no_swap_is_tried_past_the_deadline():
     inst = small(3, **MID)
-    cut, net, master, r, _ = _solved_master(inst)
+    cut, net, master, r, _ = solved_path_master(inst)
     lam = master.path_flows(r.x)
     scorer = PlanScorer(cut, net, secondary="none")
     arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
@@ -108,7 +109,7 @@ def test_optimized_swaps_only_the_dives_plan():
     from pipeline.planning import optimized
 
     inst = small(3, **MID)
-    cut, net, master, r, _ = _solved_master(inst)
+    cut, net, master, r, _ = solved_path_master(inst)
     lam = master.path_flows(r.x)
     scorer = PlanScorer(cut, net, secondary="none")
     arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
