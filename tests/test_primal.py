@@ -133,7 +133,7 @@ def test_optimized_caps_the_large_dive_at_the_master_lps_that_fit():
     assert st.history[-1]["skipped"] == "no master LP fits"
 
 
-def test_optimized_skips_the_integer_phase_only_on_a_large_master_whose_rounding_leaves_pairs_unserved():
+def test_optimized_skips_the_integer_phase_only_on_a_large_master_whose_roundings_leave_pairs_unserved():
     from pipeline.planning.local_search import Score
     from pipeline.planning.master_lp import MASTER_IPM_MIN_SHARES
     from pipeline.planning.optimized import _sparse_cover
@@ -145,3 +145,23 @@ def test_optimized_skips_the_integer_phase_only_on_a_large_master_whose_rounding
     assert not _sparse_cover(big, served)  # type: ignore[arg-type]
     assert not _sparse_cover(small_master, unserved)  # type: ignore[arg-type]
     assert not _sparse_cover(big, {})  # type: ignore[arg-type]
+    # the largest remainder of the same λ serves every pair: the dive (which ends by it) runs
+    assert not _sparse_cover(big, unserved, 0)  # type: ignore[arg-type]
+    assert _sparse_cover(big, unserved, 3)  # type: ignore[arg-type]
+    assert _sparse_cover(big, unserved, None)  # type: ignore[arg-type]
+
+
+def test_the_largest_remainders_unserved_pairs_are_counted_without_an_lp():
+    from pipeline.planning.optimized import _remainder_zeros, _State
+
+    inst = small(3, **MID)
+    cut, net, master, r, _ = solved_path_master(inst)
+    scorer = PlanScorer(cut, net, secondary="none")
+    st = _State(t0=time.perf_counter(), budget=60.0)
+    zeros = _remainder_zeros(master, scorer, r, st)
+    arcs = primal.arcs_from_counts(master, primal.largest_remainder(master, master.path_flows(r.x)))
+    assert zeros == scorer.zeros(arcs) and st.history[-1] == {"stage": "largest-remainder", "zeros": zeros}
+    assert scorer.evaluations == 0  # array products, no allocation LP
+    # one of its paths flown by every UAV covers a subset of its cells: no fewer pairs unserved
+    assert scorer.zeros(np.repeat(arcs[:1], len(arcs), axis=0)) >= zeros
+    assert _remainder_zeros(master, scorer, None, st) is None

@@ -1061,7 +1061,8 @@ def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarra
     # the allocation's reserve already
     rounded, known = _rounding_first(scorer, master, r, first, st)
     st.known.update(known)
-    if _sparse_cover(master, known):  # the repairs and the local search get the integer phase's time
+    lr_zeros = _remainder_zeros(master, scorer, r, st) if _sparse_cover(master, known) else None
+    if _sparse_cover(master, known, lr_zeros):  # the repairs and the local search get the integer phase's time
         st.history.append({"stage": "integer-phase", "skipped": "the rounding leaves servable pairs unserved"})
         return r, bound, converged, None, -1.0, "integer phase skipped (sparse cover)", _repaired(scorer, rounded, st)
     arcs, milp_t, how = _integer_plan(master, st, first, lp_value=lp_value, first_t=first_t,
@@ -1090,7 +1091,21 @@ def _repaired(scorer: PlanScorer, rounded: tuple[np.ndarray, str], st: _State) -
     return fixed, f"{how} + cover repair ({rep['zeros_before']} -> {rep['zeros_after']} unserved pairs)"
 
 
-def _sparse_cover(master: PathMaster, known: dict[int, Score]) -> bool:
+def _remainder_zeros(master: PathMaster, scorer: PlanScorer, r: Any, st: _State) -> int | None:
+    """The servable pairs the largest remainder of the LP's λ leaves unserved (what the
+    LP dive ends by; no LP: :meth:`~pipeline.planning.local_search.PlanScorer.zeros`), or
+    None without an LP solution; recorded in the history."""
+    if r is None or r.x is None:
+        return None
+    arcs = primal.arcs_from_counts(master, primal.largest_remainder(master, master.path_flows(r.x)))
+    if arcs is None:
+        return None
+    zeros = scorer.zeros(arcs)
+    st.history.append({"stage": "largest-remainder", "zeros": zeros})
+    return zeros
+
+
+def _sparse_cover(master: PathMaster, known: dict[int, Score], remainder_zeros: int | None = None) -> bool:
     """True on a master above :data:`~pipeline.planning.master_lp.MASTER_IPM_MIN_SHARES`
     shares whose LP's paper rounding leaves servable pairs without any covered zone in
     their window (``known``: its score): there the LP dive and the restricted MILP are
@@ -1100,8 +1115,13 @@ def _sparse_cover(master: PathMaster, known: dict[int, Score]) -> bool:
     repaired paper rounding, largest remainder and 1-LP dive all scored 0.0530 (one pair at
     the minimum, served on 1 step of its window), the thin repair took the paper rounding
     to 0.2902 and 88 s of local search to 0.3421.  On the default city the rounding
-    serves every pair and the dive is kept (0.2910 vs 0.2509)."""
-    if len(master.model.s_a) <= MASTER_IPM_MIN_SHARES:
+    serves every pair and the dive is kept (0.2910 vs 0.2509).  Not when the largest
+    remainder of the same λ serves every pair (``remainder_zeros`` 0): the dive ends by it.
+    Measured on the default city (session 13, 600 s, load 2): once the paper rounding left
+    6 of 3,930 pairs unserved, the integer phase was skipped, and the repaired rounding with
+    216 s of local search (9 of 40 moves) ended at 0.3055 (gap 10.2 %), where the dive's
+    plans had been 0.3157-0.3256 before any move."""
+    if len(master.model.s_a) <= MASTER_IPM_MIN_SHARES or remainder_zeros == 0:
         return False
     return any(sc.zeros > 0 for sc in known.values())
 
