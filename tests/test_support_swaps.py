@@ -90,13 +90,17 @@ def test_the_swaps_climb_from_the_worst_rounding_never_above_the_optimum(case):
     assert s_lr.t - tol <= b_lr.t <= exact.objective + tol
 
 
-def test_no_swap_is_tried_past_the_deadline():
-    inst = small(3, **MID)
+def _worst_start(inst):
+    """(master, its LP's λ, a scorer, the worst rounding's arcs, their score)."""
     cut, net, master, r, _ = solved_path_master(inst)
     lam = master.path_flows(r.x)
     scorer = PlanScorer(cut, net, secondary="none")
     arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
-    start = scorer.score(arcs)
+    return master, lam, scorer, arcs, scorer.score(arcs)
+
+
+def test_no_swap_is_tried_past_the_deadline():
+    master, lam, scorer, arcs, start = _worst_start(small(3, **MID))
     out, best, rep = support_swap_search(scorer, arcs, lam=lam, path_arcs=master.path_arcs,
                                          path_site=np.asarray(master.path_site), deadline=time.perf_counter(),
                                          start=start)
@@ -108,12 +112,7 @@ def test_optimized_swaps_only_the_dives_plan():
     # _State.support); the MILP's plan or a repaired rounding is left to the local search
     from pipeline.planning import optimized
 
-    inst = small(3, **MID)
-    cut, net, master, r, _ = solved_path_master(inst)
-    lam = master.path_flows(r.x)
-    scorer = PlanScorer(cut, net, secondary="none")
-    arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
-    start = scorer.score(arcs)
+    master, lam, scorer, arcs, start = _worst_start(small(3, **MID))
     st = optimized._State(t0=time.perf_counter(), budget=60.0, support=lam)
     info: dict = {}
     out, best, how = optimized._support_swaps(scorer, arcs, start, "restricted MILP (Optimal)", st, master, info)
