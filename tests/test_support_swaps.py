@@ -13,7 +13,7 @@ from instances import contract_violations, small, solved_path_master
 
 from pipeline.planning import primal
 from pipeline.planning.exact import final_allocation, plan_exact
-from pipeline.planning.local_search import PlanScorer
+from pipeline.planning.local_search import PlanScorer, Score, try_move
 from pipeline.planning.rounding import plan_from_arcs, tail_plan
 from pipeline.planning.support_swaps import column_of_uavs, ranked_swaps, support_swap_search
 
@@ -120,3 +120,37 @@ def test_optimized_swaps_only_the_dives_plan():
     out, best, how = optimized._support_swaps(scorer, arcs, start, "LP dive (1 LPs)", st, master, info)
     assert best.t > start.t and how.startswith("LP dive (1 LPs) + support swaps (")
     assert info["support_swaps"]["accepted"] >= 1
+
+
+def test_a_tie_in_eq10_keeps_no_swap_and_computes_no_secondary_criterion():
+    # the same flights with two UAVs' rows exchanged: the same LP, the same eq. (10): a tie
+    master, lam, _, arcs, _ = _worst_start(small(3, **MID))
+    scorer = PlanScorer(master.instance, master.net, secondary="worst-share")
+    best = scorer.score(arcs)
+    trial = arcs[[1, 0, *range(2, len(arcs))]]
+    assert not np.array_equal(trial, arcs)
+    sc, ok = try_move(scorer, best, trial, time.perf_counter() + 60, secondary=False)
+    assert sc.ties(best) and not ok and np.isnan(sc.second) and np.isnan(best.second)
+    # the local search's rule: the tie goes to the secondary LP of both (equal here: kept out)
+    sc, ok = try_move(scorer, best, trial, time.perf_counter() + 60)
+    assert not ok and np.isfinite(sc.second) and np.isfinite(best.second)
+    assert sc.second == pytest.approx(best.second, rel=1e-6)
+    # the swaps never ask for it: every swap of this scorer ties (its eq. (10) is constant)
+    class Flat(PlanScorer):
+        asked = 0
+
+        def _score(self, arcs, *, time_limit_s):
+            return Score(zeros=0, t=0.5, seconds=0.01)
+
+        def second(self, sc, *, time_limit_s=None):
+            Flat.asked += 1
+            sc.second = float(self.evaluations)
+
+    flat = Flat(master.instance, master.net, secondary="worst-share")
+    start = flat.score(arcs)
+    n_swaps = len(ranked_swaps(lam, np.asarray(master.path_site), column_of_uavs(master.path_arcs, arcs)))
+    out, best, rep = support_swap_search(flat, arcs, lam=lam, path_arcs=master.path_arcs,
+                                         path_site=np.asarray(master.path_site), deadline=time.perf_counter() + 60,
+                                         start=start)
+    assert n_swaps >= 1 and rep.tried == n_swaps and rep.accepted == 0 and Flat.asked == 0
+    assert best is start and np.array_equal(out, arcs)

@@ -511,11 +511,14 @@ def _ranked_moves(net: FlightNetwork, arcs: np.ndarray, value_kz: np.ndarray) ->
     return out
 
 
-def try_move(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float) -> tuple[Score, bool]:
-    """Score ``trial`` and say whether it beats ``best`` (secondary LPs on a tie)."""
+def try_move(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float, *,
+             secondary: bool = True) -> tuple[Score, bool]:
+    """Score ``trial`` and say whether it beats ``best`` (secondary LPs on a tie, unless
+    ``secondary`` is False: then a tie in eq. (10) is no improvement, unless secondary
+    values known already decide it)."""
     sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()), beat=best)
     ok = better(sc, best)
-    if not ok and sc.ties(best) and scorer.secondary != "none":
+    if secondary and not ok and sc.ties(best) and scorer.secondary != "none":
         scorer.second(best, time_limit_s=max(1.0, deadline - time.perf_counter()))
         scorer.second(sc, time_limit_s=max(1.0, deadline - time.perf_counter()))
         ok = better(sc, best)

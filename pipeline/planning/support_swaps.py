@@ -9,8 +9,11 @@ weight is min(count_p − λ_p, λ_q − count_q), the share of the LP's flow th
 The swaps are tried heaviest first, each scored by
 :class:`~pipeline.planning.local_search.PlanScorer` (one allocation LP, eq. (10)) and kept
 when it is better (:func:`~pipeline.planning.local_search.try_move`: fewer zeros, a
-higher eq. (10), on a tie the build's next criterion; first improvement); after a
-kept swap the weights are those of the new counts.  Every swap keeps the plan feasible
+higher eq. (10); first improvement); after a kept swap the weights are those of the new
+counts.  A tie in eq. (10) is no improvement here: the build's next criterion is not
+computed (measured on the default city, session 14: a tie's two leximin prefixes took
+85.6 s, 14 swaps' LPs, to keep a swap whose prefix mean differed by 8e-9 relative); the
+local search after the swaps still breaks ties by it.  Every swap keeps the plan feasible
 (eqs. 1-5): q is a column of the master, a feasible flight from the same site.
 
 Measured on the default city (session 13, 600 s, one thread): from the dive's plan at
@@ -94,7 +97,7 @@ def support_swap_search(scorer: PlanScorer, arcs: np.ndarray, *, lam: np.ndarray
             d = int(np.flatnonzero(column == p)[0])
             trial = best_arcs.copy()
             trial[d] = path_arcs[q]
-            sc, ok = try_move(scorer, best, trial, deadline)
+            sc, ok = try_move(scorer, best, trial, deadline, secondary=False)
             rep.tried += 1
             rep.history.append({"stage": "support-swap", "uav": d, "from": p, "to": q, "weight": weight,
                                 "zeros": sc.zeros, "t": sc.t, "accepted": ok, "seconds": sc.seconds})
