@@ -145,8 +145,11 @@ MILP_ROOT_MARGIN = 2.0
 #: load 2): on the default city the swaps kept 1 of 3 moves in 42 s and 2 of 9 in 71 s
 #: (0.3211 -> 0.3267), the local search's re-routes 0 of 17 in 135 s and 0 of 12 in 72 s
 #: (sessions 11-12: 3 of 14, 1 of 3); on San Francisco the swaps alone took 160 s for 1
-#: of 127, half of it 0 of 63 (the local search: 0 of 58 beside them, 4-5 of ~100 alone)
-SWAP_SHARE = 0.7
+#: of 127, half of it 0 of 63 (the local search: 0 of 58 beside them, 4-5 of ~100 alone).
+#: Session 14, once a tie no longer costs two leximin prefixes (same stage 1, same dive
+#: plan 0.31833, load 2): 0.7 gave 4 of 27 swaps kept in 127 s (0.32862, gap 3.4 %) and the
+#: local search 0 of 9 in 53 s; 0.9 gave 5 of 33 in 159 s (0.33146, gap 2.6 %), then 0 of 3
+SWAP_SHARE = 0.9
 #: :func:`_dive_lps`: a dive LP is taken to cost this many times stage 1's last master LP
 #: (the dive's LPs have bounds on λ and more open shares; measured on the default city:
 #: 57 and 61 s against stage 1's 40-45 s)
