@@ -118,6 +118,7 @@ def test_milp_root_fits_scales_the_last_master_by_the_shares():
     margin = optimized.MILP_ROOT_MARGIN  # the root, then time to branch
     assert margin >= 1.0
     assert optimized._milp_root_fits(m, st, margin * need + 0.5)
+    assert st.milp_root_s == pytest.approx(need)  # the MILP's history row reports it
     assert not optimized._milp_root_fits(m, st, margin * need - 0.5)
     assert st.history[-1]["skipped"] == "its root LP does not fit"
     assert st.history[-1]["need_s"] == pytest.approx(need)

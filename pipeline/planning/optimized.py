@@ -169,6 +169,7 @@ class _State:
     w_rounds: list[np.ndarray] = field(default_factory=list)  # stage 1's pair duals w_M, per round
     known: dict[int, Score] = field(default_factory=dict)  # candidates' scores by id of their arcs
     support: np.ndarray | None = None  # the LP dive's last λ per master column (its plan's support swaps)
+    milp_root_s: float = float("nan")  # _milp_root_fits' estimate of the restricted MILP's root LP (seconds)
 
     def left(self) -> float:
         """Seconds left for planning (the allocation's reserve excluded)."""
@@ -712,6 +713,7 @@ def _milp_root_fits(master: PathMaster, st: _State, limit_s: float) -> bool:
     n_all = len(master.model.s_a)
     n_open = int(last.get("shares_open", n_all)) or n_all
     need = float(last["master_seconds"]) * n_all / n_open
+    st.milp_root_s = need
     if MILP_ROOT_MARGIN * need <= limit_s:
         return True
     st.history.append({"stage": "milp", "skipped": "its root LP does not fit", "need_s": need, "limit_s": limit_s})
@@ -777,7 +779,7 @@ def _integer_plan(
         lam = None if r.x is None else milp.counts(r.x)
         st.history.append({"stage": "milp", "round": rounds, "status": r.status, "objective": r.objective,
                            "dual_bound": r.dual_bound, "columns": len(master.path_cols),
-                           "seconds": r.solve_seconds,
+                           "seconds": r.solve_seconds, "root_estimate_s": st.milp_root_s,
                            "start_returned": lam is not None and best is not None and _same_counts(lam, start)})
         if lam is None:
             break
