@@ -138,8 +138,12 @@ DIVE_LARGE = {"per_site": True, "solver": "auto", "max_lps": 2}
 #: LP), and the local search tries one or two moves of 10-50 s
 DIVE_KEEP = 0.5
 #: :func:`_milp_root_fits`: the restricted MILP runs when this many times its root LP's
-#: estimated seconds fit in its time: the root, then at least as long again to branch
-MILP_ROOT_MARGIN = 2.0
+#: estimated seconds fit in its time.  The estimate is an interior-point master's time; the
+#: MILP's root is a dual simplex, slower: measured (session 14, 600 s, load 2) on the default
+#: city cut to 60 steps, estimate 61.6 s, and with 5 UAVs, 56.9 s, the MILP given 140 s and
+#: 157 s (2.3x and 2.8x) did not finish its root (dual bound the trivial 3.68) and returned
+#: its start; San Francisco's (no share pool, root ~1 s) improves on the dive
+MILP_ROOT_MARGIN = 4.0
 #: :func:`_improve`: the share of the improvement time (after the repairs) the support
 #: swaps may take before the local search gets the rest.  Measured (session 13, 600 s,
 #: load 2): on the default city the swaps kept 1 of 3 moves in 42 s and 2 of 9 in 71 s
