@@ -154,3 +154,16 @@ def test_a_tie_in_eq10_keeps_no_swap_and_computes_no_secondary_criterion():
                                          start=start)
     assert n_swaps >= 1 and rep.tried == n_swaps and rep.accepted == 0 and Flat.asked == 0
     assert best is start and np.array_equal(out, arcs)
+
+
+def test_the_swaps_leave_the_local_search_time_for_two_moves():
+    from pipeline.planning.optimized import LS_KEEP_MOVES, SWAP_SHARE, swap_deadline
+
+    assert LS_KEEP_MOVES >= 2.0  # _improve runs the local search when two of its moves fit
+    # cheap LPs: the swaps' share of the time decides (5 s LPs, 180 s left)
+    assert swap_deadline(100.0, 280.0, 5.0) == pytest.approx(100.0 + SWAP_SHARE * 180.0)
+    # dear LPs (20 s, 88 s left): the local search keeps LS_KEEP_MOVES of them
+    d = swap_deadline(100.0, 188.0, 20.0)
+    assert d == pytest.approx(188.0 - LS_KEEP_MOVES * 20.0) and 188.0 - d >= 2.0 * 20.0
+    # never past the end, even when no move fits
+    assert swap_deadline(100.0, 110.0, 20.0) < 110.0

@@ -154,6 +154,11 @@ MILP_ROOT_MARGIN = 4.0
 #: plan 0.31833, load 2): 0.7 gave 4 of 27 swaps kept in 127 s (0.32862, gap 3.4 %) and the
 #: local search 0 of 9 in 53 s; 0.9 gave 5 of 33 in 159 s (0.33146, gap 2.6 %), then 0 of 3
 SWAP_SHARE = 0.9
+#: :func:`swap_deadline`: the local search keeps at least this many scorer LPs of time.
+#: Measured with 50 UAVs (the default city, session 14): a scorer LP ~20 s, the local
+#: search kept 2 of 2 moves (0.6241 -> 0.6421) after 68 s of swaps; with 90 % to the swaps
+#: (79 s, 1 of 4) it had no time left (0.6241, gap 17.9 % against 15.4 %)
+LS_KEEP_MOVES = 2.5
 #: :func:`_dive_lps`: a dive LP is taken to cost this many times stage 1's last master LP
 #: (the dive's LPs have bounds on λ and more open shares; measured on the default city:
 #: 57 and 61 s against stage 1's 40-45 s)
@@ -950,6 +955,13 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
     return arcs, how, info
 
 
+def swap_deadline(now: float, end: float, move_s: float) -> float:
+    """When the support swaps stop: after :data:`SWAP_SHARE` of the time to ``end``, and
+    :data:`LS_KEEP_MOVES` moves of ``move_s`` seconds (one scorer LP) before ``end``, so that
+    the local search can still run (it needs two: :func:`_improve`)."""
+    return min(now + SWAP_SHARE * (end - now), end - LS_KEEP_MOVES * max(move_s, 0.5))
+
+
 def _support_swaps(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, st: _State,
                    master: PathMaster | None, info: dict[str, Any]) -> tuple[np.ndarray, Score, str]:
     """The support swaps of :mod:`pipeline.planning.support_swaps` by the LP the plan was
@@ -961,7 +973,7 @@ def _support_swaps(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, 
     if master is None or st.support is None or not how.startswith("LP dive"):
         return arcs, best, how
     t = time.perf_counter()
-    deadline = t + SWAP_SHARE * (st.t0 + st.budget - st.reserve - t)
+    deadline = swap_deadline(t, st.t0 + st.budget - st.reserve, best.seconds)
     if deadline - t <= 2.0 * max(best.seconds, 0.5):
         return arcs, best, how
     n = len(master.path_arcs)
