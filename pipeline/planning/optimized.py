@@ -20,7 +20,7 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    generating columns that look past the bottleneck (step 0 or wherever it is).
 2. **Integer plan**: first the LP dive from the LP's λ (:func:`_lp_dive`,
    :mod:`pipeline.planning.primal`: fix paths by their λ, re-solve, until every UAV is
-   placed), the incumbent; then (:class:`RestrictedMILP`, when twice its root LP's
+   placed), the incumbent; then (:class:`RestrictedMILP`, when four times its root LP's
    estimate fits: :func:`_milp_root_fits`) the same master with λ integer over the
    generated columns (HiGHS branch-and-cut, time-limited): max t (eq. 10); then, with t
    kept within 1e-6 of that value, the tie-break objective from that incumbent.  Any
@@ -40,7 +40,8 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
 5. Improvement (:func:`_improve`): a covering repair while a servable pair is
    unserved; on the LP dive's plan the support swaps (:mod:`pipeline.planning.support_swaps`:
    one UAV moved onto a path the dive's last LP wants more of) for :data:`SWAP_SHARE` of
-   the time left; then the local search that re-plans one UAV against the others
+   the time left, less :data:`LS_KEEP_MOVES` scorer LPs (:func:`swap_deadline`); then the
+   local search that re-plans one UAV against the others
    (:mod:`pipeline.planning.local_search`) for the rest of the planning time
    (``search_share`` of the budget is kept for steps 4-5).
 6. After the last step with a servable pair, the tail hovers and goes home
