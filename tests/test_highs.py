@@ -32,3 +32,31 @@ def test_a_threads_option_after_another_still_solves(order):
     rows = [line.split() for line in out if line.strip() and not line.startswith(banner)]
     assert [r[0] for r in rows] == [str(t) for t in order]
     assert all(r[1] == "Optimal" and float(r[2]) == pytest.approx(2.0) for r in rows), rows
+
+
+def test_ipm_is_ipx_by_name():
+    """Our ``"ipm"`` asks HiGHS for IPX by name: from HiGHS 1.12 the value ``"ipm"`` picks
+    HiPO when ``highspy-extras`` is installed, 1.7-3x slower on the planner's masters
+    (docs/benchmarks.md "HiPO against IPX").  The option HiGHS keeps must be ``"ipx"``
+    on a HiGHS that knows the name, the LP must be solved by an interior point, and a
+    value HiGHS rejects must raise, not leave HiGHS on its previous solver."""
+    import highspy
+    import numpy as np
+    import scipy.sparse as sp
+
+    from pipeline.errors import SolverError
+    from pipeline.planning import highs
+
+    h = highs.new_highs()
+    knows_ipx = h.setOptionValue("solver", "ipx") == highspy.HighsStatus.kOk
+    h.setOptionValue("solver", "simplex")
+    highs.set_solver(h, "ipm")
+    assert highs._option(h, "solver") == ("ipx" if knows_ipx else "ipm")
+    highs.set_solver(h, "simplex")
+    assert highs._option(h, "solver") == "simplex"
+    with pytest.raises(SolverError, match="bogus"):
+        highs.set_solver(h, "bogus")
+    A = sp.csr_matrix(np.array([[1.0, 1.0], [1.0, -1.0]]))
+    r = highs.solve(np.array([1.0, 2.0]), A, np.array([-np.inf, -1.0]), np.array([1.5, 1.0]), np.zeros(2),
+                    np.ones(2), solver="ipm", run_crossover=False, presolve=False)
+    assert r.optimal and r.algorithm == "ipm" and r.objective == pytest.approx(2.5, abs=1e-6)

@@ -53,10 +53,28 @@ def new_highs(verbose: bool = False) -> highspy.Highs:
     _banner_shown = True
     return h
 
-#: Values accepted for ``solver`` (HiGHS option of the same name).
+#: Values accepted for ``solver`` (HiGHS option of the same name; ``"ipm"`` is IPX, see
+#: :func:`set_solver`).
 SOLVERS = ("choose", "simplex", "ipm", "pdlp")
 
 _INF = highspy.kHighsInf
+
+
+def set_solver(h: highspy.Highs, name: str) -> None:
+    """Set HiGHS' ``solver`` option to ``name``; our ``"ipm"`` is HiGHS' IPX.
+
+    From HiGHS 1.12 the value ``"ipm"`` means HiPO whenever the optional
+    ``highspy-extras`` package is installed (and IPX otherwise), and every interior-point
+    figure of ``docs/benchmarks.md`` is IPX's.  Measured with highspy 1.16 + extras 1.16
+    on masters dumped from the planner (docs/benchmarks.md "HiPO against IPX"): the
+    default city's stage-1 master HiPO 27.6 s on one thread (32.5 s on two) against IPX
+    10.4 s; ``waves:0``'s 50.7 s (35.3 s) against 29.4 s.  So ``"ipm"`` asks for
+    ``"ipx"`` by name; a HiGHS older than the name (1.7-1.11) rejects it and gets
+    ``"ipm"``, which is IPX there.  Raises :class:`SolverError` for a value HiGHS rejects."""
+    if name == "ipm" and h.setOptionValue("solver", "ipx") == highspy.HighsStatus.kOk:
+        return
+    if h.setOptionValue("solver", name) != highspy.HighsStatus.kOk:
+        raise SolverError(f"HiGHS rejects solver={name!r}", field="solver")
 
 
 @dataclass
@@ -224,7 +242,9 @@ def _set_options(h: highspy.Highs, *, verbose: bool, presolve: bool, **options: 
     """Set the HiGHS options given (None: HiGHS' default)."""
     h.setOptionValue("output_flag", bool(verbose))
     for key, value in options.items():
-        if value is not None:
+        if key == "solver" and value is not None:
+            set_solver(h, str(value))
+        elif value is not None:
             name, conv = _OPTIONS[key]
             h.setOptionValue(name, conv(value))
     if not presolve:

@@ -224,7 +224,7 @@ class MasterLP:
         if name == "auto":
             name = "ipm" if len(self.model.s_a) > MASTER_IPM_MIN_SHARES else "simplex"
         self.solver = name
-        self.h.setOptionValue("solver", name)
+        highs.set_solver(self.h, name)
         self.h.setOptionValue("run_crossover", "off" if name == "ipm" else "on")
 
     def solve(self, time_limit_s: float | None = None, *, cold: bool = False) -> highs.HighsResult:
