@@ -165,3 +165,34 @@ def test_the_largest_remainders_unserved_pairs_are_counted_without_an_lp():
     # one of its paths flown by every UAV covers a subset of its cells: no fewer pairs unserved
     assert scorer.zeros(np.repeat(arcs[:1], len(arcs), axis=0)) >= zeros
     assert _remainder_zeros(master, scorer, None, st) is None
+
+
+def test_a_capped_per_site_fix_raises_the_largest_fractions_first():
+    # one UAV at each of 4 sites (two paths each): one path per site would fix the whole
+    # fleet before the LP; a cap of 2 raises the two largest fractions (0.8 at site 2,
+    # 0.7 at site 0), leaves sites 1 and 3 free; a cap ≥ the sites changes nothing
+    m = SimpleNamespace(path_site=[0, 0, 1, 1, 2, 2, 3, 3], site_uavs=np.array([1, 1, 1, 1]))
+    lam = np.array([0.7, 0.3, 0.4, 0.6, 0.8, 0.2, 0.5, 0.5])
+    zero = np.zeros(8, dtype=np.int64)
+    (capped,) = primal._next_fixes(m, lam, zero, True, cap=2)
+    assert capped.tolist() == [1, 0, 0, 0, 1, 0, 0, 0]
+    (free,) = primal._next_fixes(m, lam, zero, True)
+    assert free.tolist() == [1, 0, 0, 1, 1, 0, 1, 0]
+    (same,) = primal._next_fixes(m, lam, zero, True, cap=4)
+    assert same.tolist() == free.tolist()
+    (one,) = primal._next_fixes(m, lam, zero, True, cap=0)  # at least one raise: the dive moves
+    assert one.sum() == 1 and one[4] == 1
+
+
+def test_a_dive_of_two_lps_leaves_free_uavs_for_its_first_lp():
+    # one UAV per site: the first LP of a 2-LP dive fixes ⌈D / 3⌉ UAVs, not all D, so the
+    # LP still places the others; the plan is feasible and never above the exact optimum
+    inst = small(3, n_areas=10, n_zones=8, n_sites=3, steps=12, drones=3, battery_steps=5)
+    cut, net, master, r, first = solved_path_master(inst)
+    assert master.site_uavs.tolist() == [1, 1, 1]
+    res = primal.dive(master, master.path_flows(r.x), per_site=True, max_lps=2, time_limit_s=30)
+    fixed = [row["fixed"] for row in res.info["dive_log"]]
+    assert fixed[0] <= 1 + int(np.floor(master.path_flows(r.x) + primal.INT_TOL).sum())
+    assert np.bincount(primal.site_of_paths(master), weights=res.counts).tolist() == [1, 1, 1]
+    value = PlanScorer(cut, net, secondary="none").score(res.arcs).t
+    assert value <= plan_exact(inst, time_limit_s=60).objective + 1e-6

@@ -98,22 +98,30 @@ class DiveResult:
 
 
 def _next_fixes(master: PathMaster, lam: np.ndarray, fixed: np.ndarray, per_site: bool,
-                probe: int = 1, batch: int = 1) -> list[np.ndarray]:
+                probe: int = 1, batch: int = 1, cap: int | None = None) -> list[np.ndarray]:
     """The bounds to try after one dive: ⌊λ⌋ everywhere, then +1 on the path of largest
-    fractional part (per site with room when ``per_site``; else one option per path among
-    the ``probe`` largest fractional parts).  Returns the options (new lower bounds)."""
+    fractional part (per site with room when ``per_site``, at most ``cap`` of these
+    raises in all, largest fractions first; else one option per path among the
+    ``probe`` largest fractional parts).  Returns the options (new lower bounds)."""
     site = site_of_paths(master)
     n_r = np.asarray(master.site_uavs, dtype=np.int64)
     new = np.maximum(fixed, np.floor(lam + INT_TOL).astype(np.int64))
     room = n_r - np.bincount(site, weights=new, minlength=len(n_r)).astype(np.int64)
     frac = np.where(room[site] > 0, lam - new, -1.0)
     if per_site:
+        raises: list[tuple[float, int]] = []  # (fraction, path) of every raise, in site order
         for i in np.flatnonzero(room > 0):
             mine = np.flatnonzero(site == i)
+            f = frac.copy()
             for _ in range(min(int(batch), int(room[i]))):  # ``batch`` UAVs of the site, largest fractions first
-                j = mine[int(np.argmax(frac[mine]))]
-                new[j] += 1
-                frac[j] = lam[j] - new[j]  # its next UAV competes by λ − count
+                j = mine[int(np.argmax(f[mine]))]
+                raises.append((float(f[j]), int(j)))
+                f[j] -= 1.0  # its next UAV competes by λ − count
+        if cap is not None and len(raises) > max(int(cap), 1):
+            keep = np.lexsort((np.arange(len(raises)), -np.array([r[0] for r in raises])))[: max(int(cap), 1)]
+            raises = [raises[i] for i in sorted(keep)]
+        for _, j in raises:
+            new[j] += 1
         return [new]
     order = np.lexsort((np.arange(len(frac)), -frac))
     cand = [int(j) for j in order[:max(probe, 1)] if frac[j] > INT_TOL] or [int(order[0])]
@@ -174,8 +182,13 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
     measured on waves:0, the second LP did not end in 78 s, where the interior point's take
     ~70 s).  ``batch``: with ``per_site``, that many UAVs of each site fixed per LP
     (largest fractions first).  ``max_lps``: at most that many LPs, then the largest
-    remainder of the last λ (as on time out).  ``ipm_tol``: the interior point's
-    optimality tolerance during the dive.  On time out, :func:`largest_remainder`
+    remainder of the last λ (as on time out); each LP then fixes at most its share of
+    the free UAVs, ⌈free / (LPs left + 1)⌉ (the rounding after the last LP counts as a
+    step): with one UAV per site, one path per site fixed every UAV before the first LP
+    (5 UAVs on the default city: the dive's plan 0.0434 against the paper rounding's
+    0.0699, 2 LPs now 0.0699); with 20 UAVs on 7 sites and 2 LPs the share is ≥ 7, one
+    per site as before (the city's dive plan unchanged, 0.31833).  ``ipm_tol``: the
+    interior point's optimality tolerance during the dive.  On time out, :func:`largest_remainder`
     of the last λ above the bounds so far.  The master's bounds, costs and solver are
     restored (the paths added stay columns)."""
     t0 = time.perf_counter()
@@ -211,7 +224,11 @@ def dive(master: PathMaster, lam: np.ndarray, *, per_site: bool = False, time_li
             lam = np.r_[lam, np.zeros(len(fixed) - len(lam))]
             if (np.bincount(site_of_paths(master), weights=fixed, minlength=len(n_r)) >= n_r).all():
                 break
-            options = _next_fixes(master, lam, fixed, per_site, probe, batch)
+            cap = None
+            if max_lps is not None:
+                free = int(n_r.sum() - fixed.sum())
+                cap = -(-free // (max_lps - len(log) + 1))
+            options = _next_fixes(master, lam, fixed, per_site, probe, batch, cap)
             if len(options) > 1:  # probing: keep the option of the best LP value (no pricing)
                 vals = [_solve_fixed(master, o, deadline, price_rounds=0, price_shares=False, log=log)[0]
                         for o in options]
