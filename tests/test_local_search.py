@@ -216,6 +216,24 @@ def test_flights_with_more_unserved_pairs_than_the_best_are_not_solved():
     assert row["greedy"] == "skipped: 2 unserved pairs" and row["chosen"] == "repaired"
 
 
+def test_a_full_tie_goes_to_the_lp_dive_whose_support_the_swaps_use():
+    """The same flights as the paper rounding and as the LP dive (a full tie: eq. (10) and
+    the next criterion equal): the dive's is kept, since only the dive's plan gets the
+    support swaps (5 UAVs on the default city: the tie went to the rounding, no swaps);
+    between two other candidates the earlier one stays."""
+    from pipeline.planning.optimized import _best_candidate, _State
+
+    inst = evacuation_waves(**WAVES_SMALL)
+    cut, net, first = setup(inst)
+    fixed, _ = repair_cover(cut, net, first, deadline=time.perf_counter() + 10)
+    same = fixed.copy()
+    for names, chosen in ((("paper rounding of the LP", "LP dive (2 LPs)"), "LP dive (2 LPs)"),
+                          (("paper rounding of the LP", "greedy first columns"), "paper rounding of the LP")):
+        st = _State(t0=time.perf_counter(), budget=30.0, reserve=0.0)
+        _, how, _ = _best_candidate(PlanScorer(cut, net), [(fixed, names[0]), (same, names[1])], st)
+        assert how == chosen
+
+
 def test_lex_prefix_and_lex_better_by_hand():
     levels = [{"value": 0.0, "pairs": 1}, {"value": 2.0, "pairs": 2}, {"value": 3.0, "pairs": 1}]
     np.testing.assert_array_equal(lex_prefix(levels), [0.0, 2.0, 2.0, 3.0])

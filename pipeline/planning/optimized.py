@@ -886,7 +886,7 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
                     known: dict[int, Score] | None = None) -> tuple[np.ndarray, str, Score]:
     """The candidate with the best score (:func:`~pipeline.planning.local_search.better`:
     fewer structural zeros, then eq. (10), then the build's next criterion); a full tie:
-    the MILP's plan, else the earlier one.  Each candidate costs one allocation LP (the
+    the MILP's or the LP dive's plan, else the earlier one.  Each candidate costs one allocation LP (the
     city: 16-50 s; late-decay:0 40-60 s) unless ``known`` has its score (by ``id`` of its
     arcs) or it leaves more servable pairs unserved than another candidate (it cannot win:
     no LP, its eq. (10) is 0; the row says ``"skipped: n unserved pairs"``)."""
@@ -908,8 +908,11 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
             scorer.second(best, time_limit_s=max(1.0, st.left()))
             scorer.second(sc, time_limit_s=max(1.0, st.left()))
         row[cands[i][1]] = sc.t
-        milp_tie = cands[i][1].startswith("restricted MILP") and sc.ties(best) and not better(best, sc)
-        if better(sc, best) or milp_tie:  # a full tie goes to the MILP's plan
+        # a full tie goes to the MILP's plan or the LP dive's: the dive's λ gives the support
+        # swaps their paths (5 UAVs on the default city: the dive's plan tied the paper
+        # rounding's, 0.06988, which was kept and got no swaps)
+        lp_tie = cands[i][1].startswith(("restricted MILP", "LP dive")) and sc.ties(best) and not better(best, sc)
+        if better(sc, best) or lp_tie:
             best_i, best = i, sc
     row["chosen"] = cands[best_i][1]
     st.history.append(row)
