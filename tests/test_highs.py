@@ -36,7 +36,7 @@ def test_a_threads_option_after_another_still_solves(order):
 
 def test_ipm_is_ipx_by_name():
     """Our ``"ipm"`` asks HiGHS for IPX by name: from HiGHS 1.12 the value ``"ipm"`` picks
-    HiPO when ``highspy-extras`` is installed, 1.7-3x slower on the planner's masters
+    HiPO when ``highspy-extras`` is installed, 1.7-2.7x slower on the planner's masters
     (docs/benchmarks.md "HiPO against IPX").  The option HiGHS keeps must be ``"ipx"``
     on a HiGHS that knows the name, the LP must be solved by an interior point, and a
     value HiGHS rejects must raise, not leave HiGHS on its previous solver."""

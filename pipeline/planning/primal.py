@@ -112,11 +112,10 @@ def _next_fixes(master: PathMaster, lam: np.ndarray, fixed: np.ndarray, per_site
         raises: list[tuple[float, int]] = []  # (fraction, path) of every raise, in site order
         for i in np.flatnonzero(room > 0):
             mine = np.flatnonzero(site == i)
-            f = frac.copy()
             for _ in range(min(int(batch), int(room[i]))):  # ``batch`` UAVs of the site, largest fractions first
-                j = mine[int(np.argmax(f[mine]))]
-                raises.append((float(f[j]), int(j)))
-                f[j] -= 1.0  # its next UAV competes by λ − count
+                j = mine[int(np.argmax(frac[mine]))]
+                raises.append((float(frac[j]), int(j)))
+                frac[j] -= 1.0  # its next UAV competes by λ − count
         if cap is not None and len(raises) > max(int(cap), 1):
             keep = np.lexsort((np.arange(len(raises)), -np.array([r[0] for r in raises])))[: max(int(cap), 1)]
             raises = [raises[i] for i in sorted(keep)]
