@@ -35,7 +35,11 @@ network (:mod:`pipeline.planning.network`): any such array is a feasible plan
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -66,6 +70,30 @@ LEX_LEVELS = 3
 #: flights (47,806 shares, 4,673 pairs) 15.5 s by ipm vs 49.2 s by dual simplex, same t to
 #: 1e-6; waves:0's repaired paper rounding (39,348 shares, 19,871 pairs) 18.3 s vs > 298 s
 SCORER_IPM_MIN_PAIRS = 2_000
+#: at most this many scorer LPs at once (``workers="auto"``): the goal's machine has 2
+#: cores and the scorer's LPs (IPX, dual simplex) are serial, so a second one in a thread
+#: (HiGHS releases the GIL in ``run``) uses the core the first leaves idle.  Measured on
+#: waves:0's stage-1 master (HiGHS 1.16, IPX, one thread each): one solve 9.6 s alone,
+#: two at once 10.2 s wall
+MAX_WORKERS = 2
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def resolve_workers(workers: int | str | None) -> int:
+    """Parallel scorer LPs for ``workers``: ``"auto"``/None = min(:data:`MAX_WORKERS`,
+    usable cores), else the int given (≥ 1)."""
+    if workers is None or workers == "auto":
+        return max(1, min(MAX_WORKERS, usable_cores()))
+    if isinstance(workers, str) or int(workers) < 1:
+        raise ValueError(f"workers={workers!r}; expected 'auto' or an int >= 1")
+    return int(workers)
 
 
 # ---------------------------------------------------------------------------------------
@@ -190,10 +218,12 @@ class PlanScorer:
     """Scores flights of one (cut) instance and network (module docstring).  The LPs are
     built per plan (their share columns are the plan's covered (k,z)); dual simplex up to
     :data:`~pipeline.planning.allocation.SIMPLEX_MAX_SHARES` shares and below
-    :data:`SCORER_IPM_MIN_PAIRS` servable pairs, IPM otherwise."""
+    :data:`SCORER_IPM_MIN_PAIRS` servable pairs, IPM otherwise.  ``workers``: how many
+    flights :meth:`score_batch` scores at once, each LP in its own thread (1 with
+    ``warm``: one warm HiGHS object); :meth:`score` itself is one LP."""
 
     def __init__(self, inst: Instance, net: FlightNetwork, *, secondary: str = "worst-share",
-                 threads: int | None = None, warm: bool = False) -> None:
+                 threads: int | None = None, warm: bool = False, workers: int | str | None = 1) -> None:
         self.inst, self.net, self.secondary, self.threads = inst, net, secondary, threads
         # ``warm=True`` (opt-in): eq. (10) by the warm-started scorer LP (same optimum; each
         # move starts from the basis of the closest flights solved; 2-3x faster per move on
@@ -206,10 +236,41 @@ class PlanScorer:
         self.max_lp_seconds = 0.0  # the longest eq. (10) evaluation: what one allocation LP costs here
         self._cache: dict[bytes, Score] = {}  # scores by flights: a candidate met twice costs nothing
         self.skipped = 0  # flights not solved: more structural zeros than the score to beat
+        self.workers = 1 if self.warm is not None else resolve_workers(workers)
+        self.batches = 0  # score_batch calls that ran LPs side by side
+        self._lock = threading.Lock()  # the counters above, updated from the batch's threads
+
+    def _count(self, seconds: float, *, solved: bool) -> None:
+        with self._lock:
+            self.evaluations += 1
+            self.lp_seconds += seconds
+            if solved:
+                self.max_lp_seconds = max(self.max_lp_seconds, seconds)
+
+    def score_batch(self, trials: list[np.ndarray], *, beat: Score | None = None,
+                    time_limit_s: float | None = None) -> list[Score]:
+        """The :meth:`score` of every flights in ``trials`` (same order), up to
+        :attr:`workers` LPs at once in threads; the scores are cached as :meth:`score`'s,
+        so a later :meth:`score` of the same flights costs nothing."""
+        todo = [a for a in trials if self.known(a) is None]
+        if self.workers > 1 and len(todo) > 1:
+            with ThreadPoolExecutor(max_workers=min(self.workers, len(todo))) as pool:
+                done = list(pool.map(lambda a: self.score(a, beat=beat, time_limit_s=time_limit_s), todo))
+            with self._lock:
+                self.batches += 1
+            fresh = {np.ascontiguousarray(a, dtype=np.int64).tobytes(): sc for a, sc in zip(todo, done, strict=True)}
+            return [self.known(a) or fresh[np.ascontiguousarray(a, dtype=np.int64).tobytes()] for a in trials]
+        return [self.score(a, beat=beat, time_limit_s=time_limit_s) for a in trials]
 
     def known(self, arcs: np.ndarray) -> Score | None:
         """The score of flights scored before (None if not)."""
         return self._cache.get(np.ascontiguousarray(arcs, dtype=np.int64).tobytes())
+
+    def adopt(self, arcs: np.ndarray, sc: Score) -> None:
+        """Cache ``sc`` (scored by another scorer of the same instance and network) as the
+        score of ``arcs``."""
+        if np.isfinite(sc.t):
+            self._cache[np.ascontiguousarray(arcs, dtype=np.int64).tobytes()] = sc
 
     def zeros(self, arcs: np.ndarray) -> int:
         return int(structural_zeros(self.inst, cover_of(self.net, arcs)).sum())
@@ -232,7 +293,8 @@ class PlanScorer:
             t0 = time.perf_counter()
             zeros = self.zeros(arcs)
             if zeros > beat.zeros:
-                self.skipped += 1
+                with self._lock:
+                    self.skipped += 1
                 return Score(zeros=zeros, t=0.0, seconds=time.perf_counter() - t0)
         if key in self._cache:
             sc = self._cache[key]
@@ -258,9 +320,8 @@ class PlanScorer:
         solver, kw = self._solver(lp)
         r = highs.solve(lp.c, lp.A, lp.row_lo, lp.row_hi, lp.col_lo, lp.col_hi, solver=solver,
                         time_limit_s=time_limit_s, threads=self.threads, **kw)
-        self.evaluations += 1
         if r.x is None or not r.optimal:
-            self.lp_seconds += time.perf_counter() - t0
+            self._count(time.perf_counter() - t0, solved=False)
             return Score(zeros=zeros, t=-np.inf, seconds=time.perf_counter() - t0)
         t = max(0.0, float(r.x[lp.t_col])) if zeros == 0 else 0.0
         w = np.zeros(self.inst.N.shape)
@@ -269,8 +330,7 @@ class PlanScorer:
         sc = Score(zeros=zeros, t=t, w=w, mubar=lp.pair_mubar(r.x), lp=lp, x=r.x, row_dual=r.row_dual,
                    col_dual=r.col_dual)
         sc.seconds = time.perf_counter() - t0
-        self.lp_seconds += sc.seconds
-        self.max_lp_seconds = max(self.max_lp_seconds, sc.seconds)
+        self._count(sc.seconds, solved=True)
         return sc
 
     def _score_warm(self, cap: np.ndarray, zeros: int, t0: float, time_limit_s: float | None) -> Score:
@@ -278,17 +338,15 @@ class PlanScorer:
         of :meth:`second` is built only when a tie needs it)."""
         assert self.warm is not None
         sol = self.warm.solve(cap, time_limit_s=time_limit_s, warm=True)
-        self.evaluations += 1
         if sol.mubar is None or sol.status != "Optimal":
-            self.lp_seconds += time.perf_counter() - t0
+            self._count(time.perf_counter() - t0, solved=False)
             return Score(zeros=zeros, t=-np.inf, seconds=time.perf_counter() - t0)
         w = np.zeros(self.inst.N.shape)
         if sol.pair_dual is not None:
             w[self.warm.pair_a, self.warm.pair_k] = sol.pair_dual
         sc = Score(zeros=zeros, t=sol.t if zeros == 0 else 0.0, w=w, mubar=sol.mubar, cap=cap)
         sc.seconds = time.perf_counter() - t0
-        self.lp_seconds += sc.seconds
-        self.max_lp_seconds = max(self.max_lp_seconds, sc.seconds)
+        self._count(sc.seconds, solved=True)
         return sc
 
     def second(self, sc: Score, *, time_limit_s: float | None = None) -> None:
@@ -512,11 +570,12 @@ def _ranked_moves(net: FlightNetwork, arcs: np.ndarray, value_kz: np.ndarray) ->
 
 
 def try_move(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float, *,
-             secondary: bool = True) -> tuple[Score, bool]:
-    """Score ``trial`` and say whether it beats ``best`` (secondary LPs on a tie, unless
-    ``secondary`` is False: then a tie in eq. (10) is no improvement, unless secondary
-    values known already decide it)."""
-    sc = scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()), beat=best)
+             secondary: bool = True, scored: Score | None = None) -> tuple[Score, bool]:
+    """Score ``trial`` (``scored``: its score, known already) and say whether it beats
+    ``best`` (secondary LPs on a tie, unless ``secondary`` is False: then a tie in eq. (10)
+    is no improvement, unless secondary values known already decide it)."""
+    sc = scored if scored is not None else \
+        scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()), beat=best)
     ok = better(sc, best)
     if secondary and not ok and sc.ties(best) and scorer.secondary != "none":
         scorer.second(best, time_limit_s=max(1.0, deadline - time.perf_counter()))
@@ -525,14 +584,35 @@ def try_move(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float
     return sc, ok
 
 
+def try_moves(scorer: PlanScorer, best: Score, trials: list[np.ndarray], deadline: float, *,
+              secondary: bool = True) -> tuple[list[tuple[Score, bool]], int | None]:
+    """:func:`try_move` for a batch of moves from the same ``best``: their eq. (10) LPs side
+    by side (:meth:`PlanScorer.score_batch`, ``scorer.workers`` at once), then each judged
+    in order (a tie's secondary LPs one after the other).  Returns every (score, beats
+    ``best``) and the index of the best move that beats it (the earliest of equals; None
+    if none does)."""
+    scored: list[Score | None] = [None] * len(trials)  # one worker: try_move scores each in turn
+    if scorer.workers > 1:
+        scored = list(scorer.score_batch(trials, beat=best, time_limit_s=max(1.0, deadline - time.perf_counter())))
+    out = [try_move(scorer, best, trial, deadline, secondary=secondary, scored=sc)
+           for trial, sc in zip(trials, scored, strict=True)]
+    pick: int | None = None
+    for i, (sc, ok) in enumerate(out):
+        if ok and (pick is None or better(sc, out[pick][0])):
+            pick = i
+    return out, pick
+
+
 def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start: Score | None = None,
-                 ranked: bool | None = None) -> tuple[np.ndarray, SearchReport]:
+                 ranked: bool | None = None, stop: Callable[[], bool] | None = None) -> tuple[np.ndarray, SearchReport]:
     """Re-plan one UAV against the others until ``deadline`` (module docstring).  The
     result's score is never below ``start``'s (only strictly better moves are kept).
     ``ranked``: when evaluations are dear (default: fewer than 3·D fit before the
     deadline), each pass re-routes every UAV for the same weights and evaluates the moves
     in the order of their gain in those weights (a pass restarts after a kept move);
-    else UAVs are tried in index order."""
+    else UAVs are tried in index order.  The moves are scored ``scorer.workers`` at a time
+    (:func:`try_moves`), all from the same plan; of a batch the best improving one is kept.
+    ``stop``: asked before each batch; True ends the search (its best so far returned)."""
     net = scorer.net
     D = arcs.shape[0]
     best_arcs = arcs.copy()
@@ -542,35 +622,49 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
         ranked = (deadline - time.perf_counter()) / max(best.seconds, 1e-3) < 3 * D
     rep.ranked = bool(ranked)
     stale = 0  # weight kinds in a row that changed nothing
-    while time.perf_counter() < deadline and stale < len(SCHEDULE):
+    def stopped() -> bool:
+        return stop is not None and stop()
+
+    while time.perf_counter() < deadline and stale < len(SCHEDULE) and not stopped():
         kind = SCHEDULE[rep.passes % len(SCHEDULE)]
         rep.passes += 1
         improved = False
         if ranked:
-            moves = _ranked_moves(net, best_arcs, _weights(scorer, best, kind))
+            moves = [(d, path) for _, d, path in _ranked_moves(net, best_arcs, _weights(scorer, best, kind))]
         else:
-            moves = [(0.0, d, np.empty(0, np.int64)) for d in range(D)]
-        for _, d, path in moves:
-            if time.perf_counter() + best.seconds > deadline:
+            value = _weights(scorer, best, kind)
+            moves = [(d, reroute(net, best_arcs, d, value)) for d in range(D)]
+        moves = [(d, path) for d, path in moves if not np.array_equal(path, best_arcs[d])]
+        i = 0
+        while i < len(moves):
+            if time.perf_counter() + best.seconds > deadline or stopped():
                 break
-            trial = best_arcs.copy()
-            trial[d] = path if ranked else reroute(net, trial, d, _weights(scorer, best, kind))
-            if np.array_equal(trial, best_arcs):
-                continue
-            sc, ok = try_move(scorer, best, trial, deadline)
-            rep.tried += 1
-            rep.history.append({"stage": "local-search", "weights": kind, "uav": d, "zeros": sc.zeros, "t": sc.t,
-                                "second": sc.second, "accepted": ok, "seconds": sc.seconds})
-            if ok:
-                best_arcs, best, improved = trial, sc, True
+            batch = moves[i : i + scorer.workers]
+            i += len(batch)
+            trials = []
+            for d, path in batch:
+                trial = best_arcs.copy()
+                trial[d] = path
+                trials.append(trial)
+            out, pick = try_moves(scorer, best, trials, deadline)
+            rep.tried += len(batch)
+            for (d, _), (sc, ok) in zip(batch, out, strict=True):
+                rep.history.append({"stage": "local-search", "weights": kind, "uav": d, "zeros": sc.zeros, "t": sc.t,
+                                    "second": sc.second, "accepted": ok, "seconds": sc.seconds})
+            if pick is not None:
+                best_arcs, best, improved = trials[pick], out[pick][0], True
                 rep.accepted += 1
                 if ranked:  # the gains were for the old plan
                     rep.passes -= 1  # the same weight kind again
                     break
+                # in index order the next UAVs' re-routes are for the new plan
+                value = _weights(scorer, best, kind)
+                rest = [(d, reroute(net, best_arcs, d, value)) for d, _ in moves[i:]]
+                moves = moves[:i] + [(d, path) for d, path in rest if not np.array_equal(path, best_arcs[d])]
         stale = 0 if improved else stale + 1
     rep.best = best
     return best_arcs, rep
 
 
-__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "structural_zeros", "try_move",
-           "thin_pairs", "window_cover_steps"]
+__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "resolve_workers",
+           "structural_zeros", "try_move", "try_moves", "thin_pairs", "window_cover_steps"]

@@ -36,14 +36,20 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    :class:`~pipeline.planning.local_search.PlanScorer`: fewest servable pairs left
    without any covered zone in their window, then eq. (10), then the build's next
    criterion (leximin: the first leximin levels, a tie kept only where the leximin
-   vector is higher; paper: the total throughput).
+   vector is higher; paper: the total throughput).  With two workers (``workers``, the
+   default on 2 cores) one more: the best plan of the background search
+   (:mod:`pipeline.planning.background_search`), which during stage 1 rounds each
+   master's λ on the second core and, where the rounding leaves pairs unserved (the
+   sparse instances), repairs it and re-plans one UAV at a time; the candidates' LPs are
+   solved side by side.
 5. Improvement (:func:`_improve`): a covering repair while a servable pair is
    unserved; on the LP dive's plan the support swaps (:mod:`pipeline.planning.support_swaps`:
    one UAV moved onto a path the dive's last LP wants more of) for :data:`SWAP_SHARE` of
    the time left, less :data:`LS_KEEP_MOVES` scorer LPs (:func:`swap_deadline`); then the
    local search that re-plans one UAV against the others
    (:mod:`pipeline.planning.local_search`) for the rest of the planning time
-   (``search_share`` of the budget is kept for steps 4-5).
+   (``search_share`` of the budget is kept for steps 4-5); the swaps and the moves are
+   scored ``workers`` at a time, the best improving one of a batch kept.
 6. After the last step with a servable pair, the tail hovers and goes home
    (:func:`~pipeline.planning.rounding.tail_plan`); the allocation is
    :func:`~pipeline.planning.exact.final_allocation` for the build's objective, started
@@ -65,6 +71,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.planning import highs, primal
+from pipeline.planning.background_search import BackgroundSearch
 from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights, candidate_weights
 from pipeline.planning.dual_search import Stabilizer
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
@@ -180,6 +187,7 @@ class _State:
     known: dict[int, Score] = field(default_factory=dict)  # candidates' scores by id of their arcs
     support: np.ndarray | None = None  # the LP dive's last λ per master column (its plan's support swaps)
     milp_root_s: float = float("nan")  # _milp_root_fits' estimate of the restricted MILP's root LP (seconds)
+    background: BackgroundSearch | None = None  # the local search on the second core during stage 1
 
     def left(self) -> float:
         """Seconds left for planning (the allocation's reserve excluded)."""
@@ -268,6 +276,9 @@ def _column_generation(
     def fleet_columns(m: PathMaster, d: MasterDuals) -> list[tuple[int, np.ndarray]]:
         if stage == 1:  # stage 1's w_M per round, for the bound at their average (_alpha_bound)
             st.w_rounds.append(d.w.copy())
+            if st.background is not None:  # the master's λ, solved just now, to round on the second core
+                lam = m.path_flows(np.asarray(m.h.getSolution().col_value))
+                st.background.offer((lam, list(m.path_arcs)), f"paper rounding of stage 1's LP {len(st.w_rounds)}")
         return _fleet_columns(m, d)
 
     return relaxation_cg(
@@ -848,6 +859,56 @@ def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.nd
     return first, "greedy first columns"
 
 
+def paper_rounding_of(instance: Instance, net: Any, payload: tuple[np.ndarray, list[np.ndarray]]
+                      ) -> np.ndarray | None:
+    """The paper's rounding (:func:`_fallback_plan`'s) of path flows λ over their paths
+    (``payload``), as flights; None if it fails.  Called by the background search."""
+    lam, path_arcs = payload
+    flow = np.zeros(net.n_arcs)
+    paths = []
+    for w, arcs in zip(lam, path_arcs, strict=False):
+        if w > 1e-9:
+            flow[arcs] += w
+            paths.append((float(w), arcs))
+    if not paths:
+        return None
+    try:
+        plan, _ = round_paper(instance, net, flow, paths=paths)
+    except Exception:  # noqa: BLE001 - a failed rounding is no offer
+        return None
+    return plan_arcs(net, plan)
+
+
+def _start_background(cut: Instance, net: Any, st: _State, scorer: PlanScorer, lp_share: float) -> None:
+    """With two workers or more, the local search of :mod:`pipeline.planning.background_search`
+    on the second core until stage 1's share of the budget has passed."""
+    if scorer.workers < 2:
+        return
+    own = PlanScorer(cut, net, secondary=scorer.secondary, threads=scorer.threads, workers=1)
+    st.background = BackgroundSearch(own, deadline=st.t0 + lp_share * st.budget,
+                                     rounding=lambda payload: paper_rounding_of(cut, net, payload))
+
+
+def _background_candidate(scorer: PlanScorer, st: _State) -> list[tuple[np.ndarray, str]]:
+    """Stop the background search; its best plan as a candidate (its score known, and in
+    the scorer's cache: the final allocation starts from its LP), with its report."""
+    if st.background is None:
+        return []
+    t = time.perf_counter()
+    got = st.background.finish()
+    rep = st.background.report
+    st.history.extend(rep.history)
+    st.history.append({"stage": "background", **rep.as_dict(), "t": None if got is None else got[1].t,
+                       "join_seconds": time.perf_counter() - t})
+    st.mark("background_join", t)
+    if got is None:
+        return []
+    arcs, sc, how = got
+    st.known[id(arcs)] = sc
+    scorer.adopt(arcs, sc)
+    return [(arcs, how)]
+
+
 def _candidates(rounded: tuple[np.ndarray, str] | None, arcs: np.ndarray | None, how: str,
                 first: np.ndarray) -> list[tuple[np.ndarray, str]]:
     """The flights the integer phase compares, in scoring order: the paper's rounding of
@@ -898,6 +959,8 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
         return known[id(arcs)] if id(arcs) in known else scorer.score(arcs, time_limit_s=max(1.0, st.left()))
 
     order = [i for i in range(len(cands)) if zeros[i] == min(zeros)]  # the first of them leads
+    # their LPs side by side (scorer.workers at once); the loop below reads them off the cache
+    scorer.score_batch([cands[i][0] for i in order if id(cands[i][0]) not in known], time_limit_s=max(1.0, st.left()))
     row: dict[str, Any] = {"stage": "candidates"}
     row.update({cands[i][1]: f"skipped: {zeros[i]} unserved pairs" for i in range(len(cands)) if i not in order})
     best_i, best = order[0], score(cands[order[0]][0])
@@ -1200,6 +1263,7 @@ def plan_optimized(
     open_zones: int | None = SPREAD_ZONES,
     share_pool: SharePoolArg = "auto",
     threads: int | None = None,
+    workers: int | str | None = "auto",
     verbose: bool = False,
 ) -> PlanResult:
     """Our planner (module docstring) for the build's ``objective`` (default: the
@@ -1228,7 +1292,10 @@ def plan_optimized(
     steps 1-3 (the bound is then :func:`~pipeline.planning.stay_floor.floor_bound`), and
     the result is never below the stay plan's (``report["integer_plan"]`` says when the
     stay plan was returned).
-    ``threads``: HiGHS threads (benchmarks: 1)."""
+    ``threads``: HiGHS threads (benchmarks: 1).  ``workers`` (default ``"auto"``: 2 on a
+    machine with 2 cores or more, :func:`~pipeline.planning.local_search.resolve_workers`):
+    how many flights the integer phase scores at once (the candidates, the support swaps,
+    the local search: one allocation LP each, in threads)."""
     t0 = time.perf_counter()
     budget = 600.0 if time_limit_s is None else float(time_limit_s)
     st = _State(t0=t0, budget=budget, reserve=alloc_share * budget)
@@ -1252,7 +1319,7 @@ def plan_optimized(
     floor.arcs = stay_arcs(floor.plan, net)
     st.mark("network", t)
     st.need_allocation(floor.seconds)
-    scorer = PlanScorer(cut, net, secondary=secondary, threads=threads)
+    scorer = PlanScorer(cut, net, secondary=secondary, threads=threads, workers=workers)
     stay_cand = _floor_candidate(scorer, floor, st)
     short = bool(cut.servable().any()) and stay_cand is not None and _short_limit(st, floor)
     master: PathMaster | None = None
@@ -1266,6 +1333,8 @@ def plan_optimized(
         first = np.asarray([a for _, a in first_paths])  # (D, K_cut): UAV d's greedy flight
         st.history.append({"stage": "stay-columns", "paths": _add_stay_columns(master, net, floor.arcs)})
         st.mark("build", t)
+        if cut.servable().any():
+            _start_background(cut, net, st, scorer, lp_share)
     r: Any = None
     rounded: tuple[np.ndarray, str] | None = None
     arcs: np.ndarray | None = None
@@ -1303,10 +1372,12 @@ def plan_optimized(
         # stay flights (the floor); then the covering repair and the local search improve the best
         cands = [] if first is None else _candidates(rounded, arcs, how, first)
         cands += [stay_cand] if stay_cand is not None else []
+        cands += _background_candidate(scorer, st)
         arcs, how_best, start = _best_candidate(scorer, cands, st, st.known)
         how = f"{how_best} ({how})" if short else how_best
         st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st, master)
+        search["scorer"] = {"workers": scorer.workers, "batches": scorer.batches, "evaluations": scorer.evaluations}
     if arcs is None:
         assert master is not None and first is not None  # not short: nothing servable
         arcs, how = _fallback_plan(master, r, first)

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.planning.local_search import PlanScorer, Score, try_move
+from pipeline.planning.local_search import PlanScorer, Score, try_moves
 
 #: a path's excess or deficit (λ − count) below this is the LP's tolerance, no swap
 SWAP_MIN_WEIGHT = 1e-3
@@ -78,7 +78,9 @@ def support_swap_search(scorer: PlanScorer, arcs: np.ndarray, *, lam: np.ndarray
                         ) -> tuple[np.ndarray, Score, SwapReport]:
     """First-improvement support swaps (module docstring) from ``arcs`` (scored ``start``)
     until none is left untried or the next LP would pass ``deadline``.  ``lam``: the LP's
-    λ per master column (``path_arcs``, from site ``path_site``).  The result is never
+    λ per master column (``path_arcs``, from site ``path_site``).  The swaps are scored
+    ``scorer.workers`` at a time (:func:`~pipeline.planning.local_search.try_moves`), each
+    from the same plan; of a batch the best improving one is kept.  The result is never
     worse than ``start``."""
     best_arcs, best = np.array(arcs, copy=True), start
     rep = SwapReport()
@@ -90,19 +92,25 @@ def support_swap_search(scorer: PlanScorer, arcs: np.ndarray, *, lam: np.ndarray
         key = np.sort(column).tobytes()  # the counts per column: the same plan up to UAV order
         moves = [m for m in ranked_swaps(lam, path_site, column) if (m[1], m[2], key) not in tried]
         kept = False
-        for weight, p, q in moves:
+        for i in range(0, len(moves), scorer.workers):
             if time.perf_counter() + max(best.seconds, 0.1) > deadline:
                 return best_arcs, best, rep
-            tried.add((p, q, key))
-            d = int(np.flatnonzero(column == p)[0])
-            trial = best_arcs.copy()
-            trial[d] = path_arcs[q]
-            sc, ok = try_move(scorer, best, trial, deadline, secondary=False)
-            rep.tried += 1
-            rep.history.append({"stage": "support-swap", "uav": d, "from": p, "to": q, "weight": weight,
-                                "zeros": sc.zeros, "t": sc.t, "accepted": ok, "seconds": sc.seconds})
-            if ok:
-                best_arcs, best, kept = trial, sc, True
+            batch = moves[i : i + scorer.workers]  # scored side by side, all from the same plan
+            trials, uavs = [], []
+            for _, p, q in batch:
+                tried.add((p, q, key))
+                d = int(np.flatnonzero(column == p)[0])
+                trial = best_arcs.copy()
+                trial[d] = path_arcs[q]
+                trials.append(trial)
+                uavs.append(d)
+            out, pick = try_moves(scorer, best, trials, deadline, secondary=False)
+            rep.tried += len(batch)
+            for (weight, p, q), d, (sc, ok) in zip(batch, uavs, out, strict=True):
+                rep.history.append({"stage": "support-swap", "uav": d, "from": p, "to": q, "weight": weight,
+                                    "zeros": sc.zeros, "t": sc.t, "accepted": ok, "seconds": sc.seconds})
+            if pick is not None:
+                best_arcs, best, kept = trials[pick], out[pick][0], True
                 rep.accepted += 1
                 break  # the weights are those of the new counts
         if not kept:
