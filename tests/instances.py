@@ -142,3 +142,54 @@ def solved_path_master(inst: Instance):
                                          rc_tol=1e-9, history=[], best_bound=np.inf)
     assert converged and r.x is not None
     return cut, net, master, r, np.asarray([a for _, a in first])
+
+
+# ---------------------------------------------------------------------------------------
+# the integer phase's tests (local search, support swaps, parallel and background scoring)
+# ---------------------------------------------------------------------------------------
+#: a small wave instance (two waves, a sparse radio)
+WAVES_SMALL = dict(n_areas=8, n_zones=6, n_sites=2, steps=12, drones=2, battery_steps=4, window_steps=3, seed=3,
+                   n_waves=2, first_step=3, spacing_m=700, cutoff_m=1200)
+
+
+def scorer_setup(inst: Instance):
+    """(cut instance, its network, the greedy first flights of ``optimized``)."""
+    from pipeline.planning.relaxation import PathMaster, _initial_paths
+
+    cut, _ = cut_horizon(inst)
+    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
+    first = np.asarray([a for _, a in _initial_paths(cut, net, PathMaster(cut, net))])
+    return cut, net, first
+
+
+def eq10(inst: Instance, net, arcs: np.ndarray) -> float:
+    """Eq. (10) of the flights ``arcs`` by the paper's allocation."""
+    from pipeline.planning.allocation import allocate_spectrum
+    from pipeline.planning.rounding import plan_from_arcs, tail_plan
+
+    plan = tail_plan(inst, plan_from_arcs(net, arcs))
+    return allocate_spectrum(inst, plan, lexicographic=False).objective
+
+
+def grounded(net, cut: Instance) -> np.ndarray:
+    """Every UAV recharging at its site all the time (a feasible plan that serves only
+    the areas its sites reach)."""
+    from pipeline.planning.network import plan_arcs
+
+    site = np.asarray(net.start_zone)[:, None].repeat(cut.steps, axis=1)
+    plan = Plan(action=np.full(site.shape, RECHARGE, dtype=np.int8), zone=site, to_zone=site,
+                battery_after=np.full(site.shape, cut.battery_steps))
+    return plan_arcs(net, plan)
+
+
+def worst_rounding(master, lam: np.ndarray) -> np.ndarray:
+    """Counts per path column: every UAV of a site on its path of smallest positive λ."""
+    from pipeline.planning import primal
+
+    site = primal.site_of_paths(master)[: len(lam)]
+    cnt = np.zeros(len(lam), dtype=np.int64)
+    for i, n_r in enumerate(master.site_uavs):
+        mine = np.flatnonzero((site == i) & (lam > 1e-6))
+        cnt[mine[np.argmin(lam[mine])]] = n_r
+    return cnt
+

@@ -11,8 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from instances import checker_problems, small, solved_path_master
-from test_local_search import WAVES_SMALL, eq10
+from instances import WAVES_SMALL, checker_problems, eq10, small, solved_path_master
 
 from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.background_search import BackgroundSearch

@@ -10,11 +10,20 @@ import time
 import leximin_check as lc
 import numpy as np
 import pytest
-from instances import checker_problems, contract_violations, reference_objective, small
+from instances import (
+    WAVES_SMALL,
+    checker_problems,
+    contract_violations,
+    eq10,
+    grounded,
+    reference_objective,
+    scorer_setup,
+    small,
+)
 
 from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.exact import plan_exact
-from pipeline.planning.instance import RECHARGE, Instance, Plan
+from pipeline.planning.instance import Instance
 from pipeline.planning.local_search import (
     PlanScorer,
     Score,
@@ -29,38 +38,14 @@ from pipeline.planning.local_search import (
     thin_pairs,
     window_cover_steps,
 )
-from pipeline.planning.network import FlightNetwork, build_network, plan_arcs
+from pipeline.planning.network import build_network
 from pipeline.planning.optimized import plan_optimized
 from pipeline.planning.random_instance import evacuation_waves
 from pipeline.planning.relaxation import PathMaster, _initial_paths, cut_horizon
 from pipeline.planning.rounding import plan_from_arcs, tail_plan
 from pipeline.planning.start import start_sites
 
-
-def setup(inst: Instance) -> tuple[Instance, FlightNetwork, np.ndarray]:
-    """(cut instance, its network, the greedy first flights of ``optimized``)."""
-    cut, _ = cut_horizon(inst)
-    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
-    first = np.asarray([a for _, a in _initial_paths(cut, net, PathMaster(cut, net))])
-    return cut, net, first
-
-
-def eq10(inst: Instance, net: FlightNetwork, arcs: np.ndarray) -> float:
-    plan = tail_plan(inst, plan_from_arcs(net, arcs))
-    return allocate_spectrum(inst, plan, lexicographic=False).objective
-
-
-def grounded(net: FlightNetwork, cut: Instance) -> np.ndarray:
-    """Every UAV recharging at its site all the time (a feasible plan that serves only
-    the areas its sites reach)."""
-    site = np.asarray(net.start_zone)[:, None].repeat(cut.steps, axis=1)
-    plan = Plan(action=np.full(site.shape, RECHARGE, dtype=np.int8), zone=site, to_zone=site,
-                battery_after=np.full(site.shape, cut.battery_steps))
-    return plan_arcs(net, plan)
-
-
-WAVES_SMALL = dict(n_areas=8, n_zones=6, n_sites=2, steps=12, drones=2, battery_steps=4, window_steps=3, seed=3,
-                   n_waves=2, first_step=3, spacing_m=700, cutoff_m=1200)
+setup = scorer_setup
 
 
 def test_structural_zeros_by_hand():

@@ -8,9 +8,8 @@ import time
 
 import numpy as np
 import pytest
-from instances import checker_problems, small, solved_path_master
-from test_local_search import eq10, grounded, setup
-from test_support_swaps import CASES, _worst_rounding
+from instances import checker_problems, eq10, grounded, small, solved_path_master, worst_rounding
+from instances import scorer_setup as setup
 
 from pipeline.planning import primal
 from pipeline.planning.allocation import allocate_spectrum
@@ -103,13 +102,13 @@ def test_the_local_search_with_two_workers_never_lowers_eq10_and_keeps_feasible_
     assert checker_problems(inst, plan, allocate_spectrum(inst, plan).allocation, "optimized") == []
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_the_support_swaps_with_two_workers_climb_from_the_worst_rounding_never_above_the_optimum(case):
-    inst = CASES[case][0]()
+@pytest.mark.parametrize("seed", [1, 7])
+def test_the_support_swaps_with_two_workers_climb_from_the_worst_rounding_never_above_the_optimum(seed):
+    inst = small(seed)
     cut, net, master, r, _ = solved_path_master(inst)
     lam = master.path_flows(r.x)
     scorer = PlanScorer(cut, net, secondary="none", workers=2)
-    arcs = primal.arcs_from_counts(master, _worst_rounding(master, lam))
+    arcs = primal.arcs_from_counts(master, worst_rounding(master, lam))
     start = scorer.score(arcs)
     out, best, rep = support_swap_search(scorer, arcs, lam=lam, path_arcs=master.path_arcs,
                                          path_site=np.asarray(master.path_site), deadline=time.perf_counter() + 60,

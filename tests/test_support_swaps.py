@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from instances import contract_violations, small, solved_path_master
+from instances import contract_violations, small, solved_path_master, worst_rounding
 
 from pipeline.planning import primal
 from pipeline.planning.exact import final_allocation, plan_exact
@@ -42,13 +42,7 @@ def test_each_uav_is_mapped_to_the_column_it_flies():
     assert column_of_uavs(cols, arcs).tolist() == [1, 0, -1]
 
 
-def _worst_rounding(master, lam):
-    site = primal.site_of_paths(master)[: len(lam)]
-    cnt = np.zeros(len(lam), dtype=np.int64)
-    for i, n_r in enumerate(master.site_uavs):
-        mine = np.flatnonzero((site == i) & (lam > 1e-6))
-        cnt[mine[np.argmin(lam[mine])]] = n_r
-    return cnt
+_worst_rounding = worst_rounding
 
 
 # (instance, the swaps from the worst rounding reach the exact optimum: measured)
