@@ -102,3 +102,21 @@ def test_optimized_with_two_workers_offers_stage_1s_roundings_and_keeps_the_best
     one = plan_optimized(inst, time_limit_s=30, workers=1, threads=1)
     assert not any(h.get("stage") == "background" for h in one.report["history"])
     assert np.isfinite(one.objective)
+
+
+def test_a_run_that_fails_in_stage_1_leaves_no_background_thread(monkeypatch):
+    from pipeline.errors import SolverError
+    from pipeline.planning import optimized
+
+    def failing(*a, **kw):
+        raise SolverError("stage 1 failed", field="master")
+
+    monkeypatch.setattr(optimized, "_search", failing)
+    with pytest.raises(SolverError, match="stage 1 failed"):
+        plan_optimized(evacuation_waves(**SPARSE), time_limit_s=30, workers=2, threads=1)
+    for _ in range(100):
+        if not any(th.name == "uavcover-background-search" and th.is_alive() for th in threading.enumerate()):
+            break
+        time.sleep(0.05)
+    assert not any(th.name == "uavcover-background-search" and th.is_alive() for th in threading.enumerate())
+

@@ -84,11 +84,15 @@ class BackgroundSearch:
             self.report.offers += 1
         self._new.set()
 
+    def cancel(self) -> None:
+        """Ask the thread to stop (after the LP in flight) without waiting for it."""
+        self._stop.set()
+        self._new.set()
+
     def finish(self) -> tuple[np.ndarray, Score, str] | None:
         """Stop the thread (it ends after the LP in flight) and return the best
         (flights, score, how) it found, None if it scored nothing."""
-        self._stop.set()
-        self._new.set()
+        self.cancel()
         self._thread.join()
         if self._error is not None:
             raise self._error

@@ -1345,10 +1345,15 @@ def plan_optimized(
         st.history.append({"stage": "short-limit", "bound": bound, "left_s": st.left()})
     elif cut.servable().any():
         assert master is not None and first is not None
-        r, bound, converged, arcs, milp_t, how, rounded = _search(
-            master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
-            alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose,
-            spread_share=spread_share, open_zones=open_zones)
+        try:
+            r, bound, converged, arcs, milp_t, how, rounded = _search(
+                master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
+                alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose,
+                spread_share=spread_share, open_zones=open_zones)
+        except BaseException:
+            if st.background is not None:  # no thread outlives a failed run
+                st.background.cancel()
+            raise
         # the floor's w is a candidate too (one longest path per site): on late-decay:0 its
         # U was 0.841 where stage 1's after one round was 1.48
         t = time.perf_counter()
