@@ -846,37 +846,31 @@ def _milp_incumbent(master: PathMaster, r: Any, lam: np.ndarray, start: np.ndarr
     return best, best_t, how
 
 
+def paper_rounding_of(instance: Instance, net: Any, payload: tuple[np.ndarray, list[np.ndarray]]
+                      ) -> np.ndarray | None:
+    """The paper's rounding (:func:`~pipeline.planning.rounding.round_paper`) of path flows
+    λ over their paths (``payload``: λ, the paths' arcs), as flights; None if it fails.
+    Runs in the background search's thread too: it reads nothing but its arguments."""
+    lam, path_arcs = payload
+    flow = np.zeros(net.n_arcs)  # x* = Σ_p λ_p·[arc on p] (PathMaster.arc_flow)
+    for w, arcs in zip(lam, path_arcs, strict=False):
+        if w > 0:
+            flow[arcs] += w
+    paths = [(float(w), a) for w, a in zip(lam, path_arcs, strict=False) if w > 1e-9]
+    try:
+        plan, _ = round_paper(instance, net, flow, paths=paths)
+    except Exception:  # noqa: BLE001 - any failure of the rounding falls back further
+        return None
+    return plan_arcs(net, plan)
+
+
 def _fallback_plan(master: PathMaster, r: Any, first: np.ndarray) -> tuple[np.ndarray, str]:
     """The paper's rounding of the LP's path flows, else the greedy first columns."""
     if r is not None and r.x is not None:
-        lam = master.path_flows(r.x)
-        paths = [(float(w), a) for w, a in zip(lam, master.path_arcs, strict=True) if w > 1e-9]
-        try:
-            plan, _ = round_paper(master.instance, master.net, master.arc_flow(lam), paths=paths)
-            return plan_arcs(master.net, plan), "paper rounding of the LP"
-        except Exception:  # noqa: BLE001 - any failure of the fallback falls back further
-            pass
+        arcs = paper_rounding_of(master.instance, master.net, (master.path_flows(r.x), master.path_arcs))
+        if arcs is not None:
+            return arcs, "paper rounding of the LP"
     return first, "greedy first columns"
-
-
-def paper_rounding_of(instance: Instance, net: Any, payload: tuple[np.ndarray, list[np.ndarray]]
-                      ) -> np.ndarray | None:
-    """The paper's rounding (:func:`_fallback_plan`'s) of path flows λ over their paths
-    (``payload``), as flights; None if it fails.  Called by the background search."""
-    lam, path_arcs = payload
-    flow = np.zeros(net.n_arcs)
-    paths = []
-    for w, arcs in zip(lam, path_arcs, strict=False):
-        if w > 1e-9:
-            flow[arcs] += w
-            paths.append((float(w), arcs))
-    if not paths:
-        return None
-    try:
-        plan, _ = round_paper(instance, net, flow, paths=paths)
-    except Exception:  # noqa: BLE001 - a failed rounding is no offer
-        return None
-    return plan_arcs(net, plan)
 
 
 def _start_background(cut: Instance, net: Any, st: _State, scorer: PlanScorer, lp_share: float) -> None:
