@@ -135,6 +135,7 @@ def planning_notes(s: Any, plan_figures: Mapping[str, Any]) -> dict[str, Any]:
         "objective": s.planning.objective,
         "alpha": float(s.planning.alpha),
         "time_limit_s": float(s.planning.time_limit_s),
+        "workers": s.planning.workers,
         "bounds": {name: f["bound_reason"] for name, f in plan_figures.items()
                    if isinstance(f, Mapping) and f.get("bound_reason")},
     }

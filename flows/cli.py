@@ -69,6 +69,16 @@ def _positive_seconds(text: str) -> float:
     return _positive(text, "a positive number of seconds, e.g. 600")
 
 
+def _workers(text: str) -> int | str:
+    """``--workers``: ``auto`` or an integer from 1 to 64."""
+    from pipeline.planning.workers import WORKERS_CAP, valid_workers
+
+    value: int | str = int(text) if text.strip().isdigit() else text.strip()
+    if not valid_workers(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not 'auto' or an integer from 1 to {WORKERS_CAP}, e.g. 1")
+    return value
+
+
 def _positive_minutes(text: str) -> float:
     return _positive(text, "a positive number of minutes, e.g. 10")
 
@@ -179,6 +189,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="window H of the average per-vehicle throughput, in steps, e.g. --window-steps 30")
     pl.add_argument("--time-limit", type=_positive_seconds, default=600.0,
                     help="seconds per strategy, e.g. --time-limit 120 (default 600)")
+    pl.add_argument("--workers", type=_workers, default="auto",
+                    help="LPs the optimized planner solves side by side (threads): auto (default: 2 on a "
+                         "machine with 2 cores or more) or a number, e.g. --workers 1 beside other jobs")
     pl.add_argument("--out", type=Path, required=True,
                     help="output build folder (new, or a previous build to replace), e.g. --out out/ten")
 
@@ -270,6 +283,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         time_limit_s=args.time_limit,
         objective=args.objective,
         alpha=args.alpha,
+        workers=args.workers,
         out=args.out,
     )
     print(f"wrote {out}")

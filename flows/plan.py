@@ -51,13 +51,16 @@ def plan_instance_dir(
     time_limit_s: float = 600.0,
     objective: str = "leximin",
     alpha: float = 1.0,
+    workers: int | str = "auto",
     out: str | Path,
 ) -> Path:
     """Plan the build in ``instance`` for ``objective`` (``alpha`` for alpha-fair) and
-    publish it, with the new plans, at ``out`` (atomically, validated)."""
+    publish it, with the new plans, at ``out`` (atomically, validated).  ``workers``: the
+    LPs ``optimized`` solves side by side (``planning.workers`` of a build)."""
     from pipeline.planning.objectives import Objective
     from pipeline.planning.run import check_strategy
     from pipeline.planning.start import start_sites
+    from pipeline.planning.workers import WORKERS_CAP, valid_workers
 
     obj = Objective(objective, alpha)  # a bad objective or alpha: one line, before anything is read
     for name in strategies:
@@ -65,6 +68,9 @@ def plan_instance_dir(
     if not (isinstance(time_limit_s, int | float) and math.isfinite(time_limit_s) and time_limit_s > 0):
         raise InstanceError(f"time limit must be a positive number of seconds, got {time_limit_s!r}",
                             field="time_limit_s")
+    if not valid_workers(workers):
+        raise InstanceError(f"workers must be \"auto\" or an integer from 1 to {WORKERS_CAP}, got {workers!r}",
+                            field="workers")
     out = Path(out).resolve()
     check_root(out.parent)
     check_replaceable(out)  # before planning: never plan for minutes and then refuse
@@ -76,7 +82,7 @@ def plan_instance_dir(
         drones=drones, battery_steps=battery_steps, window_steps=window_steps,
         n_areas=len(tables["areas"]), steps=meta["parameters"].get("steps"),
     )
-    res = run_strategies(inst, strategies, objective=obj, time_limit_s=time_limit_s)
+    res = run_strategies(inst, strategies, objective=obj, time_limit_s=time_limit_s, workers=workers)
     tables.update(plans=res.plans, allocation=res.allocation, service=res.service, metrics=res.metrics)
     params = dict(meta["parameters"])
     params.update(drones=drones, battery_steps=battery_steps, window_steps=window_steps, steps=inst.steps,
@@ -89,7 +95,7 @@ def plan_instance_dir(
         "strategies": list(strategies),
         "time_limit_s": time_limit_s,
         "figures": {"plan": res.figures},
-        "planning": {**obj.manifest(), "time_limit_s": time_limit_s,
+        "planning": {**obj.manifest(), "time_limit_s": time_limit_s, "workers": workers,
                      "bounds": {n: f["bound_reason"] for n, f in res.figures.items() if f.get("bound_reason")}},
     }
     result = publish(out.parent, out.name, tables, manifest)

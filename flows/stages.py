@@ -722,6 +722,7 @@ def stage_plan(sf: ScenarioFile, ar: AreasOut, zo: ZonesOut, ra: RadioOut) -> Pl
     s = sf.scenario
     inst = plan_instance(sf, ar, zo, ra)
     objective = Objective(s.planning.objective, s.planning.alpha)
-    out = run_strategies(inst, s.planning.strategies, objective=objective, time_limit_s=s.planning.time_limit_s)
+    out = run_strategies(inst, s.planning.strategies, objective=objective, time_limit_s=s.planning.time_limit_s,
+                         workers=s.planning.workers)
     return PlanOut(plans=out.plans, allocation=out.allocation, service=out.service, metrics=out.metrics,
                    figures=out.figures)

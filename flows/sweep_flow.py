@@ -133,10 +133,26 @@ def sweep(
 
 
 def dask_task_runner(*, address: str | None = None, n_workers: int = 2) -> Any:
-    """A ``DaskTaskRunner``: on the cluster at ``address``, else a local cluster of ``n_workers`` processes."""
+    """A ``DaskTaskRunner``: on the cluster at ``address``, else a local cluster of ``n_workers`` processes.
+
+    The local workers share this machine's cores: each gets ``UAVCOVER_PLAN_WORKERS`` =
+    max(1, usable cores // ``n_workers``) (:func:`local_plan_workers`), the LPs its
+    ``optimized`` planner solves side by side when ``planning.workers`` is ``"auto"``, so
+    that 2 builds on 2 cores do not run 4 LPs.  A remote cluster's workers keep their own
+    environment (set the variable there, or ``planning.workers`` in the scenario)."""
     from prefect_dask import DaskTaskRunner
+
+    from pipeline.planning.workers import WORKERS_ENV
 
     if address:
         return DaskTaskRunner(address=address)
+    env = {WORKERS_ENV: str(local_plan_workers(n_workers))}
     return DaskTaskRunner(cluster_kwargs={"n_workers": n_workers, "threads_per_worker": 1, "processes": True,
-                                          "dashboard_address": None, "host": "127.0.0.1"})
+                                          "dashboard_address": None, "host": "127.0.0.1", "env": env})
+
+
+def local_plan_workers(n_workers: int) -> int:
+    """The planner's ``workers`` in each of ``n_workers`` local Dask processes: their share of the usable cores."""
+    from pipeline.planning.workers import usable_cores
+
+    return max(1, usable_cores() // max(1, n_workers))

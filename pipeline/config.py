@@ -286,12 +286,26 @@ class PlanningSettings(_Section):
 
     ``objective``: ``leximin`` (default: the sorted μ̄ vector, lexicographically),
     ``paper`` (eq. 10 alone) or ``alpha-fair`` (Σ μ̄^(1−α)/(1−α), Σ log μ̄ at
-    ``alpha`` = 1); ``time_limit_s`` is per strategy, allocation included."""
+    ``alpha`` = 1); ``time_limit_s`` is per strategy, allocation included.  ``workers``:
+    the LPs the ``optimized`` planner solves side by side (threads; ``"auto"``: the
+    environment's ``UAVCOVER_PLAN_WORKERS`` when set, else 2 on a machine with 2 cores or
+    more, :func:`pipeline.planning.workers.resolve_workers`); 1 for a build that
+    shares its cores, e.g. several builds at once."""
 
     strategies: list[StrategyName] = ["optimized", "relaxed", "baseline", "stay"]
     objective: ObjectiveName = "leximin"
     alpha: NonNegFloat = 1.0
     time_limit_s: PositiveFloat = 600.0
+    workers: int | Literal["auto"] = "auto"
+
+    @field_validator("workers", mode="before")
+    @classmethod
+    def _workers(cls, value: Any) -> int | str:
+        from pipeline.planning.workers import WORKERS_CAP, valid_workers
+
+        if valid_workers(value):
+            return value
+        raise ValueError(f"expected \"auto\" or an integer from 1 to {WORKERS_CAP}")
     enabled: bool = True
 
 

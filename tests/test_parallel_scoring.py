@@ -14,27 +14,9 @@ from instances import scorer_setup as setup
 from pipeline.planning import primal
 from pipeline.planning.allocation import allocate_spectrum
 from pipeline.planning.exact import plan_exact
-from pipeline.planning.local_search import (
-    MAX_WORKERS,
-    PlanScorer,
-    _ranked_moves,
-    _weights,
-    better,
-    local_search,
-    resolve_workers,
-    try_moves,
-    usable_cores,
-)
+from pipeline.planning.local_search import PlanScorer, _ranked_moves, _weights, better, local_search, try_moves
 from pipeline.planning.rounding import plan_from_arcs, tail_plan
 from pipeline.planning.support_swaps import support_swap_search
-
-
-def test_workers_resolve_to_the_usable_cores_capped_and_reject_nonsense():
-    assert resolve_workers("auto") == resolve_workers(None) == max(1, min(MAX_WORKERS, usable_cores()))
-    assert resolve_workers(1) == 1 and resolve_workers(3) == 3
-    for bad in (0, -1, "two"):
-        with pytest.raises(ValueError, match="workers"):
-            resolve_workers(bad)
 
 
 def _moves(scorer: PlanScorer, arcs: np.ndarray) -> list[np.ndarray]:

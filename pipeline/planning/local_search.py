@@ -35,7 +35,6 @@ network (:mod:`pipeline.planning.network`): any such array is a feasible plan
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -55,6 +54,7 @@ from pipeline.planning.lagrangian import capacity_value, normalise_weights, path
 from pipeline.planning.leximin import leximin_shares_warm
 from pipeline.planning.network import FlightNetwork
 from pipeline.planning.scorer_lp import WarmScorer
+from pipeline.planning.workers import resolve_workers
 
 #: relative tolerance of "better" on eq. (10) and on the secondary criterion
 REL_TOL = 1e-6
@@ -70,32 +70,6 @@ LEX_LEVELS = 3
 #: flights (47,806 shares, 4,673 pairs) 15.5 s by ipm vs 49.2 s by dual simplex, same t to
 #: 1e-6; waves:0's repaired paper rounding (39,348 shares, 19,871 pairs) 18.3 s vs > 298 s
 SCORER_IPM_MIN_PAIRS = 2_000
-#: at most this many scorer LPs at once (``workers="auto"``): the goal's machine has 2
-#: cores and the scorer's LPs (IPX, dual simplex) are serial, so a second one in a thread
-#: (HiGHS releases the GIL in ``run``) uses the core the first leaves idle.  Measured on
-#: waves:0's stage-1 master (HiGHS 1.16, IPX, one thread each): one solve 9.6 s alone,
-#: two at once 10.2 s wall
-MAX_WORKERS = 2
-
-
-def usable_cores() -> int:
-    """CPU cores this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def resolve_workers(workers: int | str | None) -> int:
-    """Parallel scorer LPs for ``workers``: ``"auto"``/None = min(:data:`MAX_WORKERS`,
-    usable cores), else the int given (≥ 1)."""
-    if workers is None or workers == "auto":
-        return max(1, min(MAX_WORKERS, usable_cores()))
-    if isinstance(workers, str) or int(workers) < 1:
-        raise ValueError(f"workers={workers!r}; expected 'auto' or an int >= 1")
-    return int(workers)
-
-
 # ---------------------------------------------------------------------------------------
 # cover of fixed flights
 # ---------------------------------------------------------------------------------------
@@ -666,5 +640,5 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
     return best_arcs, rep
 
 
-__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "resolve_workers",
+__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover",
            "structural_zeros", "try_move", "try_moves", "thin_pairs", "window_cover_steps"]

@@ -1287,7 +1287,7 @@ def plan_optimized(
     the result is never below the stay plan's (``report["integer_plan"]`` says when the
     stay plan was returned).
     ``threads``: HiGHS threads (benchmarks: 1).  ``workers`` (default ``"auto"``: 2 on a
-    machine with 2 cores or more, :func:`~pipeline.planning.local_search.resolve_workers`):
+    machine with 2 cores or more, :func:`~pipeline.planning.workers.resolve_workers`):
     how many flights the integer phase scores at once (the candidates, the support swaps,
     the local search: one allocation LP each, in threads)."""
     t0 = time.perf_counter()
@@ -1400,7 +1400,7 @@ def plan_optimized(
         size.update({"share_vars": int(len(master.model.s_a)), "servable_pairs": int(master.model.servable_pairs),
                      "path_columns": len(master.path_arcs)})
     return _result(instance, plan, alloc, st, bound=bound, converged=converged, how=how, milp_t=milp_t,
-                   search=search, levels=levels,
+                   search={**search, "workers": scorer.workers}, levels=levels,
                    lp_value=float(r.objective) if r is not None and r.x is not None else float("nan"),
                    floor={"objective": floor.objective, "optimal": floor.optimal, "seconds": floor.seconds,
                           "short_limit": short, "returned": how.startswith("stay plan (the floor)")},

@@ -7,7 +7,8 @@ planner) and ``stay`` (the reference: every UAV at its start site).  Every one e
 the same allocation stage for the build's objective
 (:func:`pipeline.planning.objectives.allocate`), so that comparisons are about flights.
 A strategy is one entry of :data:`PLANNERS`: a function
-``(instance, *, objective, time_limit_s) -> PlanResult``.
+``(instance, *, objective, time_limit_s, workers) -> PlanResult`` (``workers``: the LPs it
+may solve side by side, ``"auto"`` or an int; only ``optimized`` solves more than one).
 """
 
 from __future__ import annotations
@@ -27,40 +28,47 @@ from pipeline.planning.objectives import Objective
 from pipeline.planning.result import PlanResult
 
 log = logging.getLogger("uavcover")
+#: ``workers`` of a planner: ``"auto"`` (:func:`~pipeline.planning.workers.resolve_workers`) or an int ≥ 1
+Workers = int | str
 
 
-def _exact(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+def _exact(instance: Instance, *, objective: Objective, time_limit_s: float, workers: Workers = 1
+           ) -> PlanResult:
     from pipeline.planning.exact import plan_exact
 
     return plan_exact(instance, objective=objective, time_limit_s=time_limit_s)
 
 
-def _relaxed(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+def _relaxed(instance: Instance, *, objective: Objective, time_limit_s: float, workers: Workers = 1
+             ) -> PlanResult:
     from pipeline.planning.relaxed import plan_relaxed
 
     return plan_relaxed(instance, objective=objective, time_limit_s=time_limit_s, model="paths")
 
 
-def _baseline(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+def _baseline(instance: Instance, *, objective: Objective, time_limit_s: float, workers: Workers = 1
+              ) -> PlanResult:
     from pipeline.planning.baseline import plan_baseline
 
     return plan_baseline(instance, objective=objective, time_limit_s=time_limit_s)
 
 
-def _optimized(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+def _optimized(instance: Instance, *, objective: Objective, time_limit_s: float, workers: Workers = "auto"
+               ) -> PlanResult:
     """Ours (issue 19): column generation + restricted-master MILP (pipeline/planning/optimized.py)."""
     from pipeline.planning.optimized import plan_optimized
 
-    return plan_optimized(instance, objective=objective, time_limit_s=time_limit_s)
+    return plan_optimized(instance, objective=objective, time_limit_s=time_limit_s, workers=workers)
 
 
-def _stay(instance: Instance, *, objective: Objective, time_limit_s: float) -> PlanResult:
+def _stay(instance: Instance, *, objective: Objective, time_limit_s: float, workers: Workers = 1
+          ) -> PlanResult:
     from pipeline.planning.stay import plan_stay
 
     return plan_stay(instance, objective=objective, time_limit_s=time_limit_s)
 
 
-#: strategy name -> planner ``(instance, *, objective, time_limit_s) -> PlanResult``
+#: strategy name -> planner ``(instance, *, objective, time_limit_s, workers) -> PlanResult``
 #: (contract 2's names; registering a planner is one line here)
 PLANNERS: dict[str, Callable[..., PlanResult]] = {
     "exact": _exact,
@@ -77,7 +85,8 @@ DEFAULT_STRATEGIES = ("optimized", "relaxed", "baseline", "stay")
 LEVEL_KEYS = ("level", "value", "bound", "gap", "bound_reason", "pairs", "rule")
 
 
-def _plan_or_fallback(instance: Instance, name: str, objective: Objective, time_limit_s: float) -> PlanResult:
+def _plan_or_fallback(instance: Instance, name: str, objective: Objective, time_limit_s: float,
+                      workers: Workers = "auto") -> PlanResult:
     """The strategy's result; when its solver ends without any plan (a MILP stopped by the
     time limit before its first incumbent: :class:`SolverError`), the ``stay`` plan
     instead (feasible by construction), its status and ``bound_reason`` saying so, so that
@@ -85,7 +94,7 @@ def _plan_or_fallback(instance: Instance, name: str, objective: Objective, time_
     (:class:`InstanceError`) still raises."""
     t0 = time.perf_counter()
     try:
-        return PLANNERS[name](instance, objective=objective, time_limit_s=time_limit_s)
+        return PLANNERS[name](instance, objective=objective, time_limit_s=time_limit_s, workers=workers)
     except SolverError as exc:
         from pipeline.planning.stay import plan_stay
 
@@ -149,7 +158,8 @@ def _through_the_objective(instance: Instance, res: PlanResult, objective: Objec
 
 
 def run_strategy(
-    instance: Instance, name: str, *, objective: Objective | None = None, time_limit_s: float = 600.0
+    instance: Instance, name: str, *, objective: Objective | None = None, time_limit_s: float = 600.0,
+    workers: Workers = "auto",
 ) -> StrategyOutcome:
     """Plan ``instance`` with one strategy for ``objective`` (default leximin); the
     result is feasible by construction.  An unknown bound is left out of ``extra``
@@ -157,7 +167,7 @@ def run_strategy(
     check_strategy(name)
     objective = Objective() if objective is None else objective
     t0 = time.perf_counter()
-    res = _plan_or_fallback(instance, name, objective, time_limit_s)
+    res = _plan_or_fallback(instance, name, objective, time_limit_s, workers)
     res = _through_the_objective(instance, res, objective, time_limit_s - (time.perf_counter() - t0))
     extra: dict[str, float] = {"solve_seconds": float(res.solve_seconds)}
     report: dict[str, Any] = {"status": res.status, **res.report}
@@ -182,11 +192,13 @@ def run_strategies(
     *,
     objective: Objective | None = None,
     time_limit_s: float = 600.0,
+    workers: Workers = "auto",
 ) -> PlanningTables:
     """Run each strategy for ``objective`` (default leximin; ``time_limit_s`` per
-    strategy, allocation included) and build the ``plans``, ``allocation``, ``service``,
-    ``metrics`` tables.  ``figures[name]`` holds the strategy's headline figures, its
-    levels and, when it has no bound, ``bound_reason``."""
+    strategy, allocation included; ``workers``: LPs side by side, ``planning.workers``) and
+    build the ``plans``, ``allocation``, ``service``, ``metrics`` tables.  ``figures[name]``
+    holds the strategy's headline figures, its levels, when it has no bound,
+    ``bound_reason``, and for ``optimized`` the ``workers`` it used."""
     from pipeline.planning.metrics import mission_lengths, service_table, strategy_metrics
 
     seen: list[str] = []
@@ -199,7 +211,7 @@ def run_strategies(
     figures: dict[str, Any] = {}
     for name in seen:
         t0 = time.perf_counter()
-        out = run_strategy(instance, name, objective=objective, time_limit_s=time_limit_s)
+        out = run_strategy(instance, name, objective=objective, time_limit_s=time_limit_s, workers=workers)
         outcomes.append(out)
         plans.append(out.plan.to_frame(name))
         allocs.append(out.allocation.to_frame(name))
@@ -223,6 +235,8 @@ def run_strategies(
         }
         if "bound_reason" in out.report:
             figures[name]["bound_reason"] = out.report["bound_reason"]
+        if "workers" in out.report:  # the LPs it solved side by side (``workers`` resolved)
+            figures[name]["workers"] = int(out.report["workers"])
         log.info("strategy %s: %s", name, figures[name])
 
     def cat(frames: list[pd.DataFrame]) -> pd.DataFrame:
