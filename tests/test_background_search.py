@@ -30,6 +30,17 @@ def _offer_of(inst):
     return cut, net, (lam, list(master.path_arcs))
 
 
+def _thread_alive() -> bool:
+    return any(th.name == "uavcover-background-search" and th.is_alive() for th in threading.enumerate())
+
+
+def _wait_until(cond, seconds: float = 5.0) -> None:
+    """Poll ``cond`` every 50 ms for at most ``seconds`` (the assertions after it decide)."""
+    end = time.perf_counter() + seconds
+    while not cond() and time.perf_counter() < end:
+        time.sleep(0.05)
+
+
 def test_on_a_sparse_instance_the_thread_climbs_from_the_repaired_rounding_to_a_feasible_plan():
     inst = evacuation_waves(**SPARSE)
     cut, net, payload = _offer_of(inst)
@@ -60,10 +71,7 @@ def test_where_the_rounding_serves_every_pair_the_thread_solves_no_lp():
     assert scorer.zeros(paper_rounding_of(cut, net, payload)) == 0
     bg = BackgroundSearch(scorer, deadline=time.perf_counter() + 10, rounding=lambda p: paper_rounding_of(cut, net, p))
     bg.offer(payload, "paper rounding")
-    for _ in range(100):
-        if bg.report.taken:
-            break
-        time.sleep(0.05)
+    _wait_until(lambda: bg.report.taken)
     assert bg.finish() is None
     assert bg.report.taken == 1 and scorer.evaluations == 0
 
@@ -77,16 +85,13 @@ def test_an_error_in_the_thread_reaches_finish_and_finish_stops_a_waiting_thread
 
     bg = BackgroundSearch(PlanScorer(cut, net), deadline=time.perf_counter() + 60, rounding=broken)
     bg.offer(payload, "x")
-    for _ in range(100):  # an offer not taken when finish() is called is dropped
-        if bg.report.taken:
-            break
-        time.sleep(0.05)
+    _wait_until(lambda: bg.report.taken)  # an offer not taken when finish() is called is dropped
     with pytest.raises(RuntimeError, match="rounding failed"):
         bg.finish()
     idle = BackgroundSearch(PlanScorer(cut, net), deadline=time.perf_counter() + 60, rounding=broken)
     t = time.perf_counter()
     assert idle.finish() is None and time.perf_counter() - t < 5
-    assert not any(th.name == "uavcover-background-search" and th.is_alive() for th in threading.enumerate())
+    assert not _thread_alive()
 
 
 def test_optimized_with_two_workers_offers_stage_1s_roundings_and_keeps_the_best_candidate():
@@ -114,9 +119,6 @@ def test_a_run_that_fails_in_stage_1_leaves_no_background_thread(monkeypatch):
     monkeypatch.setattr(optimized, "_search", failing)
     with pytest.raises(SolverError, match="stage 1 failed"):
         plan_optimized(evacuation_waves(**SPARSE), time_limit_s=30, workers=2, threads=1)
-    for _ in range(100):
-        if not any(th.name == "uavcover-background-search" and th.is_alive() for th in threading.enumerate()):
-            break
-        time.sleep(0.05)
-    assert not any(th.name == "uavcover-background-search" and th.is_alive() for th in threading.enumerate())
+    _wait_until(lambda: not _thread_alive())
+    assert not _thread_alive()
 
