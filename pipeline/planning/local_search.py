@@ -31,6 +31,11 @@ network (:mod:`pipeline.planning.network`): any such array is a feasible plan
   When one LP takes long (the default city: ~16 s per evaluation on this machine),
   every UAV's re-route is priced in the weights first and the moves are evaluated best
   gain first (``ranked``).
+* **No LP for a move that cannot win** (:meth:`PlanScorer.screen`): more structural
+  zeros than the plan to beat, or none and a dual ceiling (:meth:`PlanScorer.ceiling`:
+  Σ over the covered (k,z) of m_w at the beaten plan's duals, an upper bound on eq. (10)
+  by weak duality) below its eq. (10).  Such moves are judged without an LP, and the
+  batches of :meth:`PlanScorer.score_batch` are filled with moves that need one.
 """
 
 from __future__ import annotations
@@ -135,6 +140,10 @@ class Score:
     x: np.ndarray | None = field(default=None, repr=False)  # the eq. (10) LP's solution (of ``lp``)
     row_dual: np.ndarray | None = field(default=None, repr=False)  # and its duals (HiGHS', unscaled)
     col_dual: np.ndarray | None = field(default=None, repr=False)
+    #: ``t`` is only an upper bound, no LP solved (:meth:`PlanScorer.ceiling`: below the score to beat)
+    ceiling: bool = False
+    #: m_w(k,z) at this score's pair duals ``w`` (the ceiling's weights, computed once)
+    m_kz: np.ndarray | None = field(default=None, repr=False)
 
     def start(self) -> LpStart | None:
         """The eq. (10) LP's optimum as a start for the allocation stage (None without one)."""
@@ -210,6 +219,7 @@ class PlanScorer:
         self.max_lp_seconds = 0.0  # the longest eq. (10) evaluation: what one allocation LP costs here
         self._cache: dict[bytes, Score] = {}  # scores by flights: a candidate met twice costs nothing
         self.skipped = 0  # flights not solved: more structural zeros than the score to beat
+        self.bounded = 0  # flights not solved: their dual ceiling below the score to beat
         self.workers = 1 if self.warm is not None else resolve_workers(workers)
         self.batches = 0  # score_batch calls that ran LPs side by side
         self._lock = threading.Lock()  # the counters above, updated from the batch's threads
@@ -227,6 +237,8 @@ class PlanScorer:
         :attr:`workers` LPs at once in threads; the scores are cached as :meth:`score`'s,
         so a later :meth:`score` of the same flights costs nothing."""
         todo = [a for a in trials if self.known(a) is None]
+        if beat is not None:
+            self._ceiling_weights(beat)  # once, before the threads
         if self.workers > 1 and len(todo) > 1:
             with ThreadPoolExecutor(max_workers=min(self.workers, len(todo))) as pool:
                 done = list(pool.map(lambda a: self.score(a, beat=beat, time_limit_s=time_limit_s), todo))
@@ -261,15 +273,15 @@ class PlanScorer:
         Flights scored before are not solved again.  ``beat``: flights with more
         structural zeros than it cannot beat it (:func:`better` counts zeros first), and
         their eq. (10) is 0 whatever the shares: no LP, a :class:`Score` with ``t`` = 0
-        and no shares or duals (``lp`` None; not cached)."""
+        and no shares or duals (``lp`` None; not cached).  Nor can flights with as many
+        zeros (none) whose :meth:`ceiling` at ``beat``'s duals is below ``beat.t`` (by more
+        than :data:`REL_TOL`): no LP, a :class:`Score` with ``t`` = that ceiling and
+        ``ceiling`` True (not cached)."""
         key = np.ascontiguousarray(arcs, dtype=np.int64).tobytes()
         if beat is not None and key not in self._cache:
-            t0 = time.perf_counter()
-            zeros = self.zeros(arcs)
-            if zeros > beat.zeros:
-                with self._lock:
-                    self.skipped += 1
-                return Score(zeros=zeros, t=0.0, seconds=time.perf_counter() - t0)
+            cheap = self.screen(arcs, beat)
+            if cheap is not None:
+                return cheap
         if key in self._cache:
             sc = self._cache[key]
             if with_second:
@@ -281,6 +293,48 @@ class PlanScorer:
         if with_second:
             self.second(sc, time_limit_s=time_limit_s)
         return sc
+
+    def screen(self, arcs: np.ndarray, beat: Score) -> Score | None:
+        """A :class:`Score` without LP when ``arcs`` cannot beat ``beat`` (:meth:`score`'s
+        ``beat``: more structural zeros, or none and a :meth:`ceiling` below ``beat.t``);
+        None when only the LP can tell (or ``arcs`` were scored already)."""
+        if self.known(arcs) is not None:
+            return None
+        t0 = time.perf_counter()
+        zeros = self.zeros(arcs)
+        if zeros > beat.zeros:
+            with self._lock:
+                self.skipped += 1
+            return Score(zeros=zeros, t=0.0, seconds=time.perf_counter() - t0)
+        if zeros == 0 == beat.zeros and beat.w is not None and beat.t > 0:
+            ub = self.ceiling(arcs, beat)
+            if ub < beat.t - REL_TOL * abs(beat.t):
+                with self._lock:
+                    self.bounded += 1
+                return Score(zeros=0, t=ub, ceiling=True, seconds=time.perf_counter() - t0)
+        return None
+
+    def _ceiling_weights(self, sc: Score) -> np.ndarray | None:
+        """m_w(k,z) at ``sc``'s pair duals (normalised over the servable pairs), once per score."""
+        if sc.m_kz is None and sc.w is not None and sc.w[self.srv].sum() > 0:
+            sc.m_kz, _ = capacity_value(self.inst, normalise_weights(self.inst, sc.w, self.srv), self.net.coverable())
+        return sc.m_kz
+
+    def ceiling(self, arcs: np.ndarray, sc: Score) -> float:
+        """An upper bound on eq. (10) of ``arcs`` from the pair duals w of another score
+        ``sc``: Σ over the (k,z) that ``arcs`` cover of m_w(k,z) (inf without duals).
+
+        Weak duality, for any w ≥ 0 with Σ w = 1 over the servable pairs: t ≤ min μ̄ ≤
+        Σ w(a,k)·μ̄(a,k) (eqs. 9-10), and over every share split with Σ_a s(a,k,z) ≤ u(k,z)
+        ≤ 1 (eq. 6-7) that sum is at most Σ_{covered (k,z)} m_w(k,z), m_w of
+        :func:`~pipeline.planning.lagrangian.capacity_value` (the bound U(α, w) of
+        :mod:`pipeline.planning.lagrangian` for these flights alone).  At ``sc``'s own
+        flights and optimal duals it equals ``sc.t``; a move that gives up spectrum the
+        binding pairs use falls below it, and its LP cannot beat ``sc``."""
+        m = self._ceiling_weights(sc)
+        if m is None:
+            return float("inf")
+        return float(m[cover_of(self.net, arcs) > 0].sum())
 
     def _score(self, arcs: np.ndarray, *, time_limit_s: float | None) -> Score:
         t0 = time.perf_counter()
@@ -577,6 +631,12 @@ def try_moves(scorer: PlanScorer, best: Score, trials: list[np.ndarray], deadlin
     return out, pick
 
 
+def _move_row(kind: str, d: int, sc: Score, ok: bool) -> dict[str, Any]:
+    """A local-search move in the history (``ceiling``: judged by its ceiling, no LP)."""
+    return {"stage": "local-search", "weights": kind, "uav": d, "zeros": sc.zeros, "t": sc.t, "second": sc.second,
+            "accepted": ok, "seconds": sc.seconds, "ceiling": sc.ceiling}
+
+
 def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start: Score | None = None,
                  ranked: bool | None = None, stop: Callable[[], bool] | None = None) -> tuple[np.ndarray, SearchReport]:
     """Re-plan one UAV against the others until ``deadline`` (module docstring).  The
@@ -613,18 +673,26 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
         while i < len(moves):
             if time.perf_counter() + best.seconds > deadline or stopped():
                 break
-            batch = moves[i : i + scorer.workers]
-            i += len(batch)
-            trials = []
-            for d, path in batch:
+            batch: list[tuple[int, np.ndarray]] = []
+            trials: list[np.ndarray] = []
+            while i < len(moves) and len(batch) < scorer.workers:  # moves that need their LP
+                d, path = moves[i]
+                i += 1
                 trial = best_arcs.copy()
                 trial[d] = path
+                cheap = scorer.screen(trial, best)
+                if cheap is not None:  # cannot beat best: no LP, its slot in the batch goes to the next move
+                    rep.tried += 1
+                    rep.history.append(_move_row(kind, d, cheap, False))
+                    continue
+                batch.append((d, path))
                 trials.append(trial)
+            if not trials:
+                continue
             out, pick = try_moves(scorer, best, trials, deadline)
             rep.tried += len(batch)
             for (d, _), (sc, ok) in zip(batch, out, strict=True):
-                rep.history.append({"stage": "local-search", "weights": kind, "uav": d, "zeros": sc.zeros, "t": sc.t,
-                                    "second": sc.second, "accepted": ok, "seconds": sc.seconds})
+                rep.history.append(_move_row(kind, d, sc, ok))
             if pick is not None:
                 best_arcs, best, improved = trials[pick], out[pick][0], True
                 rep.accepted += 1

@@ -1376,7 +1376,8 @@ def plan_optimized(
         how = f"{how_best} ({how})" if short else how_best
         st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st, master)
-        search["scorer"] = {"workers": scorer.workers, "batches": scorer.batches, "evaluations": scorer.evaluations}
+        search["scorer"] = {"workers": scorer.workers, "batches": scorer.batches, "evaluations": scorer.evaluations,
+                            "skipped_zeros": scorer.skipped, "skipped_ceiling": scorer.bounded}
     if arcs is None:
         assert master is not None and first is not None  # not short: nothing servable
         arcs, how = _fallback_plan(master, r, first)

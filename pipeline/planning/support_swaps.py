@@ -73,6 +73,12 @@ def ranked_swaps(lam: np.ndarray, path_site: np.ndarray, column: np.ndarray) -> 
     return out
 
 
+def _swap_row(d: int, p: int, q: int, weight: float, sc: Score, ok: bool) -> dict[str, Any]:
+    """A support swap in the history (``ceiling``: judged by its ceiling, no LP)."""
+    return {"stage": "support-swap", "uav": d, "from": p, "to": q, "weight": weight, "zeros": sc.zeros, "t": sc.t,
+            "accepted": ok, "seconds": sc.seconds, "ceiling": sc.ceiling}
+
+
 def support_swap_search(scorer: PlanScorer, arcs: np.ndarray, *, lam: np.ndarray, path_arcs: list[np.ndarray],
                         path_site: np.ndarray, deadline: float, start: Score
                         ) -> tuple[np.ndarray, Score, SwapReport]:
@@ -92,23 +98,35 @@ def support_swap_search(scorer: PlanScorer, arcs: np.ndarray, *, lam: np.ndarray
         key = np.sort(column).tobytes()  # the counts per column: the same plan up to UAV order
         moves = [m for m in ranked_swaps(lam, path_site, column) if (m[1], m[2], key) not in tried]
         kept = False
-        for i in range(0, len(moves), scorer.workers):
+        i = 0
+        while i < len(moves):
             if time.perf_counter() + max(best.seconds, 0.1) > deadline:
                 return best_arcs, best, rep
-            batch = moves[i : i + scorer.workers]  # scored side by side, all from the same plan
-            trials, uavs = [], []
-            for _, p, q in batch:
+            # scored side by side, all from the same plan
+            batch: list[tuple[float, int, int]] = []
+            trials: list[np.ndarray] = []
+            uavs: list[int] = []
+            while i < len(moves) and len(batch) < scorer.workers:
+                weight, p, q = moves[i]
+                i += 1
                 tried.add((p, q, key))
                 d = int(np.flatnonzero(column == p)[0])
                 trial = best_arcs.copy()
                 trial[d] = path_arcs[q]
+                cheap = scorer.screen(trial, best)
+                if cheap is not None:  # cannot beat best (zeros, ceiling): no LP, the slot goes to the next swap
+                    rep.tried += 1
+                    rep.history.append(_swap_row(d, p, q, weight, cheap, False))
+                    continue
+                batch.append((weight, p, q))
                 trials.append(trial)
                 uavs.append(d)
+            if not trials:
+                continue
             out, pick = try_moves(scorer, best, trials, deadline, secondary=False)
             rep.tried += len(batch)
             for (weight, p, q), d, (sc, ok) in zip(batch, uavs, out, strict=True):
-                rep.history.append({"stage": "support-swap", "uav": d, "from": p, "to": q, "weight": weight,
-                                    "zeros": sc.zeros, "t": sc.t, "accepted": ok, "seconds": sc.seconds})
+                rep.history.append(_swap_row(d, p, q, weight, sc, ok))
             if pick is not None:
                 best_arcs, best, kept = trials[pick], out[pick][0], True
                 rep.accepted += 1
