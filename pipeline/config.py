@@ -297,6 +297,7 @@ class PlanningSettings(_Section):
     alpha: NonNegFloat = 1.0
     time_limit_s: PositiveFloat = 600.0
     workers: int | Literal["auto"] = "auto"
+    enabled: bool = True
 
     @field_validator("workers", mode="before")
     @classmethod
@@ -306,7 +307,6 @@ class PlanningSettings(_Section):
         if valid_workers(value):
             return value
         raise ValueError(f"expected \"auto\" or an integer from 1 to {WORKERS_CAP}")
-    enabled: bool = True
 
 
 class PublishSettings(_Section):
