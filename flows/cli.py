@@ -71,7 +71,7 @@ def _positive_seconds(text: str) -> float:
 
 def _workers(text: str) -> int | str:
     """``--workers``: ``auto`` or an integer from 1 to 64."""
-    from pipeline.planning.workers import WORKERS_CAP, valid_workers
+    from pipeline.config import WORKERS_CAP, valid_workers
 
     value: int | str = int(text) if text.strip().isdigit() else text.strip()
     if not valid_workers(value):

@@ -57,10 +57,10 @@ def plan_instance_dir(
     """Plan the build in ``instance`` for ``objective`` (``alpha`` for alpha-fair) and
     publish it, with the new plans, at ``out`` (atomically, validated).  ``workers``: the
     LPs ``optimized`` solves side by side (``planning.workers`` of a build)."""
+    from pipeline.config import WORKERS_CAP, valid_workers
     from pipeline.planning.objectives import Objective
     from pipeline.planning.run import check_strategy
     from pipeline.planning.start import start_sites
-    from pipeline.planning.workers import WORKERS_CAP, valid_workers
 
     obj = Objective(objective, alpha)  # a bad objective or alpha: one line, before anything is read
     for name in strategies:

@@ -281,6 +281,16 @@ StrategyName = Literal["exact", "relaxed", "baseline", "optimized", "stay"]
 ObjectiveName = Literal["leximin", "paper", "alpha-fair"]
 
 
+#: the largest ``planning.workers`` a setting may ask for (threads of one process)
+WORKERS_CAP = 64
+
+
+def valid_workers(value: Any) -> bool:
+    """Whether ``value`` is a ``workers`` setting (``planning.workers``, ``uavcover plan
+    --workers``): ``"auto"`` or an int from 1 to :data:`WORKERS_CAP`."""
+    return value == "auto" or (isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= WORKERS_CAP)
+
+
 class PlanningSettings(_Section):
     """Stage 7: which strategies run, for which objective, and their limits.
 
@@ -302,8 +312,6 @@ class PlanningSettings(_Section):
     @field_validator("workers", mode="before")
     @classmethod
     def _workers(cls, value: Any) -> int | str:
-        from pipeline.planning.workers import WORKERS_CAP, valid_workers
-
         if valid_workers(value):
             return value
         raise ValueError(f"expected \"auto\" or an integer from 1 to {WORKERS_CAP}")

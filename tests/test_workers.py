@@ -11,10 +11,11 @@ import pytest
 from instances import small
 
 from flows.cli import main
+from pipeline.config import valid_workers
 from pipeline.errors import ConfigError, InstanceError
 from pipeline.planning.objectives import Objective
 from pipeline.planning.run import run_strategies
-from pipeline.planning.workers import MAX_WORKERS, WORKERS_ENV, resolve_workers, usable_cores, valid_workers
+from pipeline.planning.workers import MAX_WORKERS, WORKERS_ENV, resolve_workers, usable_cores
 
 
 def test_workers_resolve_to_the_usable_cores_capped_and_reject_nonsense(monkeypatch):

@@ -7,13 +7,14 @@ the GIL in ``run``, so a second LP in a thread uses a core the first leaves idle
 --workers``, ``plan_optimized(workers=)``.  ``"auto"`` is the environment's
 :data:`WORKERS_ENV` when set (a process sharing its cores with siblings, as the sweep's
 local Dask workers: :func:`flows.sweep_flow.dask_task_runner` sets it), else
-min(:data:`MAX_WORKERS`, usable cores).  No dependency: the configuration imports it.
+min(:data:`MAX_WORKERS`, usable cores).  What a user may write is checked by
+:func:`pipeline.config.valid_workers` (the configuration does not import the planner: the
+stage cache keys follow imports).
 """
 
 from __future__ import annotations
 
 import os
-from typing import Any
 
 from pipeline.errors import ConfigError
 
@@ -25,8 +26,6 @@ from pipeline.errors import ConfigError
 MAX_WORKERS = 2
 #: the environment variable that sets ``workers="auto"`` for a whole process (an int ≥ 1)
 WORKERS_ENV = "UAVCOVER_PLAN_WORKERS"
-#: the largest ``workers`` a setting may ask for (threads of one process)
-WORKERS_CAP = 64
 
 
 def usable_cores() -> int:
@@ -35,11 +34,6 @@ def usable_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
-
-
-def valid_workers(value: Any) -> bool:
-    """Whether ``value`` is a ``workers`` setting: ``"auto"`` or an int from 1 to :data:`WORKERS_CAP`."""
-    return value == "auto" or (isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= WORKERS_CAP)
 
 
 def resolve_workers(workers: int | str | None) -> int:
@@ -60,4 +54,4 @@ def resolve_workers(workers: int | str | None) -> int:
     return int(workers)
 
 
-__all__ = ["MAX_WORKERS", "WORKERS_CAP", "WORKERS_ENV", "resolve_workers", "usable_cores", "valid_workers"]
+__all__ = ["MAX_WORKERS", "WORKERS_ENV", "resolve_workers", "usable_cores"]
