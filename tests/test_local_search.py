@@ -101,6 +101,12 @@ class RecordingScorer(PlanScorer):
         self.scored.append(arcs.copy())
         return super().score(arcs, **kw)
 
+    def screen(self, arcs, beat):  # a move judged without its LP is in the history too
+        sc = super().screen(arcs, beat)
+        if sc is not None:
+            self.scored.append(arcs.copy())
+        return sc
+
 
 @pytest.mark.parametrize(("seed", "ranked"), [(0, False), (1, False), (2, True), (4, False), (4, True)])
 def test_local_search_never_lowers_eq10_and_every_kept_move_is_a_feasible_plan(seed, ranked):

@@ -598,12 +598,13 @@ def _ranked_moves(net: FlightNetwork, arcs: np.ndarray, value_kz: np.ndarray) ->
 
 
 def try_move(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float, *,
-             secondary: bool = True, scored: Score | None = None) -> tuple[Score, bool]:
+             secondary: bool = True, scored: Score | None = None, screened: bool = False) -> tuple[Score, bool]:
     """Score ``trial`` (``scored``: its score, known already) and say whether it beats
     ``best`` (secondary LPs on a tie, unless ``secondary`` is False: then a tie in eq. (10)
-    is no improvement, unless secondary values known already decide it)."""
+    is no improvement, unless secondary values known already decide it).  ``screened``:
+    :meth:`PlanScorer.screen` passed it already (not asked again)."""
     sc = scored if scored is not None else \
-        scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()), beat=best)
+        scorer.score(trial, time_limit_s=max(1.0, deadline - time.perf_counter()), beat=None if screened else best)
     ok = better(sc, best)
     if secondary and not ok and sc.ties(best) and scorer.secondary != "none":
         scorer.second(best, time_limit_s=max(1.0, deadline - time.perf_counter()))
@@ -613,16 +614,17 @@ def try_move(scorer: PlanScorer, best: Score, trial: np.ndarray, deadline: float
 
 
 def try_moves(scorer: PlanScorer, best: Score, trials: list[np.ndarray], deadline: float, *,
-              secondary: bool = True) -> tuple[list[tuple[Score, bool]], int | None]:
+              secondary: bool = True, screened: bool = False) -> tuple[list[tuple[Score, bool]], int | None]:
     """:func:`try_move` for a batch of moves from the same ``best``: their eq. (10) LPs side
     by side (:meth:`PlanScorer.score_batch`, ``scorer.workers`` at once), then each judged
     in order (a tie's secondary LPs one after the other).  Returns every (score, beats
     ``best``) and the index of the best move that beats it (the earliest of equals; None
-    if none does)."""
+    if none does).  ``screened``: every trial passed :meth:`PlanScorer.screen` already."""
     scored: list[Score | None] = [None] * len(trials)  # one worker: try_move scores each in turn
     if scorer.workers > 1:
-        scored = list(scorer.score_batch(trials, beat=best, time_limit_s=max(1.0, deadline - time.perf_counter())))
-    out = [try_move(scorer, best, trial, deadline, secondary=secondary, scored=sc)
+        scored = list(scorer.score_batch(trials, beat=None if screened else best,
+                                         time_limit_s=max(1.0, deadline - time.perf_counter())))
+    out = [try_move(scorer, best, trial, deadline, secondary=secondary, scored=sc, screened=screened)
            for trial, sc in zip(trials, scored, strict=True)]
     pick: int | None = None
     for i, (sc, ok) in enumerate(out):
@@ -689,7 +691,7 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
                 trials.append(trial)
             if not trials:
                 continue
-            out, pick = try_moves(scorer, best, trials, deadline)
+            out, pick = try_moves(scorer, best, trials, deadline, screened=True)
             rep.tried += len(batch)
             for (d, _), (sc, ok) in zip(batch, out, strict=True):
                 rep.history.append(_move_row(kind, d, sc, ok))

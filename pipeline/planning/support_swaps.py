@@ -123,7 +123,7 @@ def support_swap_search(scorer: PlanScorer, arcs: np.ndarray, *, lam: np.ndarray
                 uavs.append(d)
             if not trials:
                 continue
-            out, pick = try_moves(scorer, best, trials, deadline, secondary=False)
+            out, pick = try_moves(scorer, best, trials, deadline, secondary=False, screened=True)
             rep.tried += len(batch)
             for (weight, p, q), d, (sc, ok) in zip(batch, uavs, out, strict=True):
                 rep.history.append(_swap_row(d, p, q, weight, sc, ok))
