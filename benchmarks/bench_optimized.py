@@ -78,6 +78,8 @@ def run_one(case: str, args) -> dict:
     objective = Objective(args.objective) if args.objective != "none" else None
     t0 = time.perf_counter()
     extra = {} if args.alpha_share < 0 else {"alpha_share": args.alpha_share}
+    if args.polish_share >= 0:
+        extra["polish_share"] = args.polish_share
     res = plan_optimized(inst, time_limit_s=args.time_limit, threads=1, objective=objective, share_pool=pool, **extra)
     secs = time.perf_counter() - t0
     rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
@@ -91,6 +93,7 @@ def run_one(case: str, args) -> dict:
         "phase_seconds": {k: round(v, 1) for k, v in rep["seconds"].items()}, "bound_reason": res.bound_reason,
         "candidates": next((h for h in rep["history"] if h.get("stage") == "candidates"), None),
         "floor_bound": next((h for h in rep["history"] if h.get("stage") == "floor-bound"), None),
+        "bound_steps": [h for h in rep["history"] if h.get("stage") in ("alpha", "bound-polish")],
         "stage1_rounds": [(round(h["seconds"], 1), h.get("objective"), h.get("bound")) for h in rep["history"]
                           if h.get("stage") == 1],
         "integer_phase": [h for h in rep["history"] if h.get("stage") in ("lp-dive", "milp", "dive", "milp-tie-break")],
@@ -114,6 +117,7 @@ def main() -> None:
     p.add_argument("--objective", default="none", help="none (the paper's allocation) | leximin | paper | alpha-fair")
     p.add_argument("--share-pool", default="auto", help="auto (the default) | none (all shares open) | q")
     p.add_argument("--alpha-share", type=float, default=-1.0, help="plan_optimized's alpha_share (<0: its default)")
+    p.add_argument("--polish-share", type=float, default=-1.0, help="plan_optimized's polish_share (<0: its default)")
     p.add_argument("--child", default="")
     args = p.parse_args()
     if args.child:
@@ -123,7 +127,7 @@ def main() -> None:
         cmd = [sys.executable, __file__, "--child", case, "--instance", args.instance, "--time-limit",
                str(args.time_limit), "--steps", str(args.steps), "--drones", str(args.drones),
                "--objective", args.objective, "--share-pool", args.share_pool,
-               "--alpha-share", str(args.alpha_share)]
+               "--alpha-share", str(args.alpha_share), "--polish-share", str(args.polish_share)]
         out = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
         lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
         if out.returncode or not lines:

@@ -252,14 +252,22 @@ def minimize_dual(
     step_scale: float = 1.0,
     tol: float = 1e-4,
     paths: list[tuple[int, np.ndarray]] | None = None,
+    deflection: float = 1.0,
+    stall_steps: int = 10,
+    stop: Any = None,
 ) -> DualResult:
     """Lower U(α, w) by projected subgradient steps (Polyak step towards ``target``).
 
     Every U evaluated is a valid bound (weak duality); the smallest is returned.  α starts
-    at θ·m_w with θ the best of a few trial values; the step scale halves after 10 steps
-    without improvement.  Stops after ``iterations`` evaluations, ``time_limit_s``, or
-    once U ≤ target·(1 + tol) (nothing better can be certified).  With ``paths``, every
-    site's best path at every step is appended to it (:func:`dual_value`)."""
+    at θ·m_w with θ the best of a few trial values; the step scale halves after
+    ``stall_steps`` steps without improvement (and the search restarts from the best
+    point).  ``deflection`` f < 1 steps along d = f·g + (1 − f)·d_prev instead of the
+    subgradient g (the deflected subgradient of the volume algorithm: Barahona & Anbil,
+    Math. Programming 87 (2000); it damps the zig-zag between the kinks of U; 1: plain
+    steps).  Stops after ``iterations`` evaluations, ``time_limit_s``, once ``stop``
+    (an object with ``is_set()``, e.g. a ``threading.Event``) is set, or once U ≤
+    target·(1 + tol) (nothing better can be certified).  With ``paths``, every site's best
+    path at every step is appended to it (:func:`dual_value`)."""
     t0 = time.perf_counter()
     srv = instance.servable()
     cov_ok = net.coverable()
@@ -279,7 +287,8 @@ def minimize_dual(
         alpha = np.maximum(alpha0, 0.0)
     best = (np.inf, alpha.copy(), w.copy())
     scale, stall = step_scale, 0
-    while evals < iterations and time.perf_counter() - t0 < time_limit_s:
+    d_a, d_w = np.zeros_like(alpha), np.zeros_like(w)  # the deflected direction (deflection < 1)
+    while evals < iterations and time.perf_counter() - t0 < time_limit_s and not (stop is not None and stop.is_set()):
         U, fleet_cover, _ = dual_value(instance, net, alpha, m, paths)
         evals += 1
         hist.append(U)
@@ -288,10 +297,11 @@ def minimize_dual(
             stall = 0
         else:
             stall += 1
-            if stall >= 10:
+            if stall >= stall_steps:
                 scale *= 0.5
                 stall = 0
                 alpha, w = best[1].copy(), best[2].copy()
+                d_a[:], d_w[:] = 0.0, 0.0
                 m, arg = capacity_value(instance, w, cov_ok)
                 continue
         if best[0] <= target * (1 + tol) or scale < 1e-4:
@@ -307,6 +317,10 @@ def minimize_dual(
             g_w[srv] -= g_w[srv].mean()  # tangent to the simplex
         else:
             g_w = np.zeros_like(w)
+        if deflection < 1.0:
+            d_a = deflection * g_a + (1.0 - deflection) * d_a
+            d_w = deflection * g_w + (1.0 - deflection) * d_w
+            g_a, g_w = d_a, d_w
         norm2 = float(np.sum(g_a * g_a) + np.sum(g_w * g_w))
         if norm2 <= 0:
             break

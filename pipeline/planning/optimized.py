@@ -14,7 +14,10 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    (``PathMaster.use_solver("auto")``; :mod:`pipeline.planning.dual_search` optional).
    With a share pool, the cheap pooled rounds come first, then the best covered zones
    of every pair are opened for the last masters (:class:`_Stage1Stop`, :func:`_open_zones`),
-   whose spread duals are the α bound's first w.
+   whose spread duals are the α bound's first w.  Where stage 1 leaves its restricted
+   LP more than :data:`POLISH_MIN_GAP` below its bound, the bound is polished
+   (:func:`_polish_bound`, :mod:`pipeline.planning.bound_polish`: deflected subgradient
+   steps on U(α, w) from the best (α, w) so far, ``polish_share`` of the budget).
    Then stage 2 (the tie-break among the LP's optima: ``"throughput"`` for every
    objective, so that a leximin run has the paper run's candidates, issue 18) keeps
    generating columns that look past the bottleneck (step 0 or wherever it is).
@@ -56,7 +59,9 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    (leximin) from the scorer's optimum of the same LP
    (:class:`~pipeline.planning.allocation_lp.LpStart`: the warm levels from its crossover
    basis, the interior levels read the first level off it; :meth:`_State.start_allocation`
-   says how much time is held back for it).
+   says how much time is held back for it).  With two workers the bound's polish goes on
+   in a thread meanwhile (:func:`_start_polish`: the allocation's HiGHS solves leave the
+   second core idle).
 
 ``gap`` = 1 − objective/bound.  An unknown bound (no duals within the time limit) gives
 ``upper_bound`` = nan, ``gap`` = nan and a ``bound_reason``; never a crash.
@@ -72,8 +77,9 @@ import numpy as np
 
 from pipeline.planning import highs, primal
 from pipeline.planning.background_search import BackgroundSearch
+from pipeline.planning.bound_polish import BoundPolish, DualPoint, better_point, polish_steps
 from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights, candidate_weights
-from pipeline.planning.dual_search import Stabilizer
+from pipeline.planning.dual_search import Stabilizer, evaluate
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
@@ -188,6 +194,10 @@ class _State:
     support: np.ndarray | None = None  # the LP dive's last λ per master column (its plan's support swaps)
     milp_root_s: float = float("nan")  # _milp_root_fits' estimate of the restricted MILP's root LP (seconds)
     background: BackgroundSearch | None = None  # the local search on the second core during stage 1
+    dual: DualPoint | None = None  # the (α, w) with the smallest U(α, w) so far (the bound's polish starts there)
+
+    def keep_dual(self, bound: float, alpha: np.ndarray, w: np.ndarray) -> None:
+        self.dual = better_point(self.dual, DualPoint(float(bound), alpha, w))
 
     def left(self) -> float:
         """Seconds left for planning (the allocation's reserve excluded)."""
@@ -325,6 +335,7 @@ def _alpha_bound(master: PathMaster, r: Any, st: _State, seconds: float,
         res = alpha_for_weights(master.instance, master.net, w, paths=seed, master=cm, time_limit_s=limit)
         seed = None
         bounds.append(res.bound)
+        st.keep_dual(res.bound, res.alpha, res.w)
         st.history.append({"stage": "alpha", "w": name, "bound": res.bound, "coverage_lp": res.lp_value,
                            "rounds": res.rounds, "converged": res.converged, "columns": res.columns,
                            "seconds": res.seconds})
@@ -527,14 +538,73 @@ class _Stage1Stop:
         return True
 
 
+#: :func:`_polish_bound` runs only where stage 1 leaves more than this gap between its
+#: restricted LP and its bound (below it the bound's side is not what the plan lacks)
+POLISH_MIN_GAP = 0.05
+
+
+def _keep_master_duals(master: PathMaster, r: Any, st: _State) -> None:
+    """Stage 1's last master's duals and their U(α, w) as a start for the polish (0.09 s on
+    ``waves:1``: one longest path)."""
+    if r is None or r.row_dual is None:
+        return
+    d = master.duals(r.row_dual)
+    ev = evaluate(master, d.alpha, d.w)
+    st.keep_dual(ev.bound, ev.alpha, ev.w)
+
+
+def _polish_bound(master: PathMaster, r: Any, st: _State, seconds: float, bound: float) -> float:
+    """The bound polished (:func:`~pipeline.planning.bound_polish.polish_steps`: deflected
+    subgradient steps on U(α, w) from the best (α, w) so far, Polyak's target the restricted
+    LP's value) for at most ``seconds``, where stage 1 left a gap above
+    :data:`POLISH_MIN_GAP`; inf when not run."""
+    lp = float(r.objective) if r is not None and r.x is not None else 0.0
+    start = st.dual
+    if start is None or seconds <= 0 or not np.isfinite(bound) or bound <= 0 or 1.0 - lp / bound <= POLISH_MIN_GAP:
+        return float("inf")
+    t = time.perf_counter()
+    res = polish_steps(master.instance, master.net, start, target=lp, time_limit_s=min(seconds, st.left()))
+    st.keep_dual(res.bound, res.alpha, res.w)
+    st.history.append({"stage": "bound-polish", "when": "after stage 1", "start": start.bound, "bound": res.bound,
+                       "evaluations": res.evaluations, "seconds": res.seconds})
+    st.mark("bound_polish", t)
+    return float(res.bound)
+
+
+def _start_polish(cut: Instance, net: Any, st: _State, scorer: PlanScorer, bound: float, t_plan: float
+                  ) -> BoundPolish | None:
+    """The polish in a thread during the final allocation (:class:`~pipeline.planning.bound_polish.BoundPolish`:
+    the second core is idle there), with two workers, from the best (α, w), while the
+    bound is above the plan's ``t_plan``."""
+    start = st.dual
+    if scorer.workers < 2 or start is None or not np.isfinite(bound) or bound <= t_plan * (1 + 1e-6):
+        return None
+    return BoundPolish(cut, net, start, target=max(t_plan, 0.0), deadline=st.t0 + st.budget)
+
+
+def _finish_polish(polish: BoundPolish | None, st: _State, bound: float) -> float:
+    """Stop the thread of :func:`_start_polish`; the smaller bound."""
+    if polish is None:
+        return bound
+    res = polish.finish()
+    if res is None:
+        return bound
+    st.keep_dual(res.bound, res.alpha, res.w)
+    st.history.append({"stage": "bound-polish", "when": "during the final allocation", "start": polish.start_bound,
+                       "bound": res.bound, "evaluations": res.evaluations, "seconds": res.seconds})
+    return min(bound, float(res.bound))
+
+
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
-              alpha_share: float = 0.0, spread_share: float = 0.0,
+              alpha_share: float = 0.0, spread_share: float = 0.0, polish_share: float = 0.0,
               open_zones: int | None = None) -> tuple[Any, float, bool]:
     """Stage 1 (eq. 10) by column generation within ``lp_share`` of the budget (stopped
     early when it stalls: :func:`stage1_stalled`), then (``alpha_share`` > 0, unless
     stage 1 converged) spread pair duals in ``spread_share`` of the budget
     (:func:`_spread_bound`) and the best α for them and for stage 1's w in
-    ``alpha_share`` (:func:`_alpha_bound`; the bound is the smaller), then stage 2
+    ``alpha_share`` (:func:`_alpha_bound`; the bound is the smaller), then (``polish_share``
+    > 0, where stage 1 has not converged) the bound polished by subgradient steps in at
+    most ``polish_share`` of the budget (:func:`_polish_bound`), then stage 2
     (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last optimal
     master result or None, the best certified bound, stage 1 converged)."""
     t = time.perf_counter()
@@ -548,6 +618,7 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     r, bound, converged = _column_generation(master, st, stage=1, deadline=deadline, rc_tol=1e-9,
                                              best_bound=float("inf"), stop=hook)
     t = st.mark("lp_stage1", t)
+    _keep_master_duals(master, r, st)
     if alpha_share > 0 and not converged:
         # the time stage 1 did not use (it stalled) goes to the spread LP
         spread_s = min(max(extra * st.budget, deadline - t), st.left())
@@ -555,6 +626,9 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
         first += _opened_weights(master, st, r, hook)
         master.use_solver("simplex")
         bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left()), first))
+        t = time.perf_counter()
+    if polish_share > 0 and not converged:
+        bound = min(bound, _polish_bound(master, r, st, polish_share * st.budget, bound))
         t = time.perf_counter()
     master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
     # (the spread LP's share counted as stage 1's: stage 2 keeps the time it had without it)
@@ -1122,13 +1196,13 @@ def _short_limit(st: _State, floor: StayFloor) -> bool:
 
 def _search(master: PathMaster, scorer: PlanScorer, st: _State, first: np.ndarray, *, lp_share: float,
             milp_share: float, search_share: float, alpha_share: float, tie_break: str, threads: int | None,
-            verbose: bool, spread_share: float = 0.0, open_zones: int | None = None
+            verbose: bool, spread_share: float = 0.0, polish_share: float = 0.0, open_zones: int | None = None
             ) -> tuple[Any, float, bool, np.ndarray | None, float, str, tuple[np.ndarray, str] | None]:
     """Steps 1-3 (module docstring): the bound, the rounding of the LP, the restricted
     MILP.  Returns (stage 1's master result, bound, converged, the MILP's arcs, its value,
     how, the rounding)."""
     r, bound, converged = _lp_bound(master, st, lp_share=lp_share, tie_break=tie_break, alpha_share=alpha_share,
-                                    spread_share=spread_share, open_zones=open_zones)
+                                    spread_share=spread_share, polish_share=polish_share, open_zones=open_zones)
     lp_value = float(r.objective) if r is not None and r.x is not None else float("inf")
     first_t = -np.inf  # unscored: the MILP is not skipped on the greedy's account
     if master.pool is None:  # a master small enough for all its shares: one scoring LP is cheap
@@ -1254,6 +1328,7 @@ def plan_optimized(
     search_share: float = 0.15,
     alpha_share: float = 0.05,
     spread_share: float = 0.15,
+    polish_share: float = 0.1,
     open_zones: int | None = SPREAD_ZONES,
     share_pool: SharePoolArg = "auto",
     threads: int | None = None,
@@ -1270,7 +1345,9 @@ def plan_optimized(
     more shares open (:data:`~pipeline.planning.spread_duals.SPREAD_ZONES`), whose spread
     pair duals are the α bound's first w (:func:`_spread_bound`; measured on the default
     city's columns: U* 0.36-0.39 where stage 1's own w gave 0.74); only with ``open_zones``
-    None.  ``open_zones`` (default :data:`~pipeline.planning.spread_duals.SPREAD_ZONES`):
+    None.  ``polish_share``: at most that share of the budget for the bound's polish after
+    stage 1 (:func:`_polish_bound`; 0: none; measured on ``waves:1``: docs/benchmarks.md
+    "The bound polished").  ``open_zones`` (default :data:`~pipeline.planning.spread_duals.SPREAD_ZONES`):
     with a pool, stage 1 runs with that many best covered zones of every pair open
     (:func:`_open_zones`) and its time includes ``spread_share``.  ``share_pool`` (default ``"auto"``: a pool
     above 60k share columns; None: every share open): the column generation's master
@@ -1343,7 +1420,7 @@ def plan_optimized(
             r, bound, converged, arcs, milp_t, how, rounded = _search(
                 master, scorer, st, first, lp_share=lp_share, milp_share=milp_share, search_share=search_share,
                 alpha_share=alpha_share, tie_break=tie_break, threads=threads, verbose=verbose,
-                spread_share=spread_share, open_zones=open_zones)
+                spread_share=spread_share, polish_share=polish_share, open_zones=open_zones)
         except BaseException:
             if st.background is not None:  # no thread outlives a failed run
                 st.background.cancel()
@@ -1385,8 +1462,13 @@ def plan_optimized(
     plan = floor.plan if is_stay else tail_plan(instance, plan_from_arcs(net, arcs))
     t = time.perf_counter()
     known = None if is_stay else scorer.known(arcs)
-    alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()),
-                             start=None if known is None else known.start())
+    polish = None if master is None else _start_polish(cut, net, st, scorer, bound,
+                                                        -np.inf if known is None else float(known.t))
+    try:
+        alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()),
+                                 start=None if known is None else known.start())
+    finally:
+        bound = _finish_polish(polish, st, bound)
     st.mark("allocation", t)
     if not is_stay:
         alloc, how = _keep_scored(instance, scorer, arcs, alloc, how, objective)

@@ -1,0 +1,151 @@
+"""The bound's polish (issue 19): deflected subgradient steps on U(α, w), in the main
+thread after stage 1 or in a thread during the final allocation; every bound it returns
+is valid (never below the exact optimum) and never above its start."""
+
+from __future__ import annotations
+
+import functools
+import threading
+import time
+
+import numpy as np
+import pytest
+from instances import PAPER_LITERAL_T, small
+
+from pipeline.planning import optimized
+from pipeline.planning.bound_polish import BoundPolish, DualPoint, better_point, polish_steps
+from pipeline.planning.exact import plan_exact
+from pipeline.planning.lagrangian import capacity_value, dual_value, minimize_dual, normalise_weights
+from pipeline.planning.network import build_network
+
+
+@functools.cache
+def _case(seed: int):
+    inst = small(seed, radio=PAPER_LITERAL_T)
+    net = build_network(inst)
+    return inst, net, plan_exact(inst, time_limit_s=30).objective
+
+
+def _start(inst, net, theta: float = 1.0) -> DualPoint:
+    """U at uniform w and α = θ·m_w: a poor start the steps can lower."""
+    w = normalise_weights(inst, np.ones_like(inst.N))
+    m, _ = capacity_value(inst, w, net.coverable())
+    return DualPoint(dual_value(inst, net, theta * m, m)[0], theta * m, w)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+@pytest.mark.parametrize("deflection", [1.0, 0.2])
+def test_deflected_steps_never_go_below_the_optimum(seed, deflection):
+    inst, net, opt = _case(seed)
+    start = _start(inst, net)
+    dr = minimize_dual(inst, net, start.w, alpha0=start.alpha, target=0.5 * opt, iterations=300,
+                       deflection=deflection, stall_steps=20, step_scale=4.0)
+    assert opt - 1e-7 <= dr.bound <= start.bound + 1e-12
+    # the multipliers returned reproduce the bound returned
+    m, _ = capacity_value(inst, normalise_weights(inst, dr.w), net.coverable())
+    assert dual_value(inst, net, dr.alpha, m)[0] == pytest.approx(dr.bound, rel=1e-9)
+
+
+def test_polish_steps_lower_a_poor_start():
+    inst, net, opt = _case(0)
+    start = _start(inst, net)
+    res = polish_steps(inst, net, start, target=0.5 * opt, time_limit_s=30.0)
+    assert opt - 1e-7 <= res.bound < start.bound
+    assert res.evaluations > 1
+
+
+def test_a_set_stop_ends_the_steps_before_any_evaluation():
+    inst, net, opt = _case(0)
+    start = _start(inst, net)
+    stop = threading.Event()
+    stop.set()
+    res = polish_steps(inst, net, start, target=0.0, time_limit_s=30.0, stop=stop)
+    assert res.evaluations == 0 and res.bound == float("inf")
+
+
+def test_the_thread_returns_a_valid_bound_when_stopped():
+    inst, net, opt = _case(3)
+    start = _start(inst, net)
+    polish = BoundPolish(inst, net, start, target=0.0, deadline=time.perf_counter() + 60.0)
+    time.sleep(0.5)
+    t = time.perf_counter()
+    res = polish.finish()
+    assert time.perf_counter() - t < 5.0  # stopped after the evaluation in flight, not at the deadline
+    assert res is not None and res.evaluations >= 1
+    assert opt - 1e-7 <= res.bound <= start.bound + 1e-12
+
+
+def test_a_failing_polish_raises_in_the_main_thread(monkeypatch):
+    inst, net, _ = _case(0)
+
+    def boom(*a, **k):
+        raise RuntimeError("polish failed")
+
+    monkeypatch.setattr("pipeline.planning.bound_polish.minimize_dual", boom)
+    polish = BoundPolish(inst, net, _start(inst, net), target=0.0, deadline=time.perf_counter() + 5.0)
+    with pytest.raises(RuntimeError, match="polish failed"):
+        polish.finish()
+
+
+def test_better_point_keeps_the_smaller_finite_bound():
+    a = DualPoint(2.0, np.zeros(1), np.zeros(1))
+    b = DualPoint(1.0, np.ones(1), np.ones(1))
+    inf = DualPoint(float("inf"), np.zeros(1), np.zeros(1))
+    assert better_point(a, b) is b and better_point(b, a) is b
+    assert better_point(None, a) is a and better_point(inf, a) is a
+    assert better_point(None, inf) is None and better_point(None, None) is None
+
+
+def _state(budget: float = 60.0) -> optimized._State:
+    return optimized._State(t0=time.perf_counter(), budget=budget)
+
+
+class _R:
+    """A stand-in for a master result: the restricted LP's value."""
+
+    def __init__(self, objective: float) -> None:
+        self.objective, self.x = objective, np.zeros(1)
+
+
+class _Master:
+    def __init__(self, inst, net) -> None:
+        self.instance, self.net = inst, net
+
+
+def test_the_polish_after_stage_1_runs_only_where_the_gap_is_wide():
+    inst, net, opt = _case(0)
+    st = _state()
+    start = _start(inst, net)
+    st.keep_dual(start.bound, start.alpha, start.w)
+    master = _Master(inst, net)
+    # restricted LP within POLISH_MIN_GAP of the bound: nothing to polish
+    close = start.bound * (1 - 0.5 * optimized.POLISH_MIN_GAP)
+    assert optimized._polish_bound(master, _R(close), st, 10.0, start.bound) == float("inf")
+    assert not [h for h in st.history if h["stage"] == "bound-polish"]
+    b = optimized._polish_bound(master, _R(0.5 * opt), st, 10.0, start.bound)
+    assert opt - 1e-7 <= b < start.bound
+    row = [h for h in st.history if h["stage"] == "bound-polish"][-1]
+    assert row["bound"] == b and row["start"] == start.bound and row["evaluations"] > 1
+    assert st.dual is not None and st.dual.bound == b  # the next polish starts there
+
+
+class _Scorer:
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+
+
+def test_the_thread_during_the_allocation_needs_two_workers_and_a_gap():
+    inst, net, opt = _case(3)
+    st = _state()
+    start = _start(inst, net)
+    assert optimized._start_polish(inst, net, st, _Scorer(2), start.bound, 0.0) is None  # no start point
+    st.keep_dual(start.bound, start.alpha, start.w)
+    assert optimized._start_polish(inst, net, st, _Scorer(1), start.bound, 0.0) is None  # one core
+    assert optimized._start_polish(inst, net, st, _Scorer(2), start.bound, start.bound) is None  # no gap
+    polish = optimized._start_polish(inst, net, st, _Scorer(2), start.bound, 0.5 * opt)
+    assert polish is not None
+    time.sleep(0.5)
+    b = optimized._finish_polish(polish, st, start.bound)
+    assert opt - 1e-7 <= b <= start.bound
+    assert [h for h in st.history if h["stage"] == "bound-polish"][-1]["when"] == "during the final allocation"
+    assert optimized._finish_polish(None, st, 1.5) == 1.5
