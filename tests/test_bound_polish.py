@@ -13,9 +13,9 @@ import pytest
 from instances import PAPER_LITERAL_T, small
 
 from pipeline.planning import optimized
-from pipeline.planning.bound_polish import BoundPolish, DualPoint, better_point, polish_steps
+from pipeline.planning.bound_polish import BoundPolish, DualPoint, better_point, polish_steps, polish_trace
 from pipeline.planning.exact import plan_exact
-from pipeline.planning.lagrangian import capacity_value, dual_value, minimize_dual, normalise_weights
+from pipeline.planning.lagrangian import DualResult, capacity_value, dual_value, minimize_dual, normalise_weights
 from pipeline.planning.network import build_network
 
 
@@ -149,3 +149,11 @@ def test_the_thread_during_the_allocation_needs_two_workers_and_a_gap():
     assert opt - 1e-7 <= b <= start.bound
     assert [h for h in st.history if h["stage"] == "bound-polish"][-1]["when"] == "during the final allocation"
     assert optimized._finish_polish(None, st, 1.5) == 1.5
+
+
+def test_the_trace_is_the_running_minimum_at_even_fractions():
+    res = DualResult(bound=1.0, alpha=np.zeros(1), w=np.zeros(1), evaluations=8, seconds=0.0,
+                     history=[5.0, 4.0, 6.0, 3.0, 3.5, 2.0, 2.5, 1.0])
+    assert polish_trace(res) == [4.0, 3.0, 2.0, 1.0]
+    assert polish_trace(DualResult(1.0, np.zeros(1), np.zeros(1), 0, 0.0, [])) == []
+    assert polish_trace(DualResult(1.0, np.zeros(1), np.zeros(1), 1, 0.0, [7.0])) == [7.0] * 4

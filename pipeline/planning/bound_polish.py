@@ -72,6 +72,15 @@ def polish_steps(instance: Instance, net: FlightNetwork, start: DualPoint, *, ta
         step_scale=POLISH_STEP_SCALE, stop=stop)
 
 
+def polish_trace(res: DualResult, points: int = 4) -> list[float]:
+    """The smallest U after 1/``points``, 2/``points``, ... of the steps (a report's view
+    of how far the polish still moved at its end)."""
+    h = np.minimum.accumulate(np.asarray(res.history, dtype=float)) if res.history else np.zeros(0)
+    if not len(h):
+        return []
+    return [float(h[max(0, int(np.ceil(len(h) * (i + 1) / points)) - 1)]) for i in range(points)]
+
+
 class BoundPolish:
     """:func:`~pipeline.planning.lagrangian.minimize_dual` from ``start`` in a thread
     until ``deadline`` (``time.perf_counter()`` seconds) or :meth:`finish`.
@@ -109,4 +118,4 @@ class BoundPolish:
 
 
 __all__ = ["POLISH_DEFLECTION", "POLISH_STALL_STEPS", "POLISH_STEP_SCALE", "BoundPolish", "DualPoint",
-           "better_point", "polish_steps"]
+           "better_point", "polish_steps", "polish_trace"]

@@ -77,7 +77,7 @@ import numpy as np
 
 from pipeline.planning import highs, primal
 from pipeline.planning.background_search import BackgroundSearch
-from pipeline.planning.bound_polish import BoundPolish, DualPoint, better_point, polish_steps
+from pipeline.planning.bound_polish import BoundPolish, DualPoint, better_point, polish_steps, polish_trace
 from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights, candidate_weights
 from pipeline.planning.dual_search import Stabilizer, evaluate
 from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
@@ -566,7 +566,7 @@ def _polish_bound(master: PathMaster, r: Any, st: _State, seconds: float, bound:
     res = polish_steps(master.instance, master.net, start, target=lp, time_limit_s=min(seconds, st.left()))
     st.keep_dual(res.bound, res.alpha, res.w)
     st.history.append({"stage": "bound-polish", "when": "after stage 1", "start": start.bound, "bound": res.bound,
-                       "evaluations": res.evaluations, "seconds": res.seconds})
+                       "evaluations": res.evaluations, "seconds": res.seconds, "trace": polish_trace(res)})
     st.mark("bound_polish", t)
     return float(res.bound)
 
@@ -591,7 +591,8 @@ def _finish_polish(polish: BoundPolish | None, st: _State, bound: float) -> floa
         return bound
     st.keep_dual(res.bound, res.alpha, res.w)
     st.history.append({"stage": "bound-polish", "when": "during the final allocation", "start": polish.start_bound,
-                       "bound": res.bound, "evaluations": res.evaluations, "seconds": res.seconds})
+                       "bound": res.bound, "evaluations": res.evaluations, "seconds": res.seconds,
+                       "trace": polish_trace(res)})
     return min(bound, float(res.bound))
 
 
