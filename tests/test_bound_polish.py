@@ -17,6 +17,9 @@ from pipeline.planning.bound_polish import BoundPolish, DualPoint, better_point,
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.lagrangian import DualResult, capacity_value, dual_value, minimize_dual, normalise_weights
 from pipeline.planning.network import build_network
+from pipeline.planning.relaxation import build_master, cut_horizon
+from pipeline.planning.start import start_sites
+from pipeline.planning.stay_floor import stay_arcs, stay_floor
 
 
 @functools.cache
@@ -157,3 +160,24 @@ def test_the_trace_is_the_running_minimum_at_even_fractions():
     assert polish_trace(res) == [4.0, 3.0, 2.0, 1.0]
     assert polish_trace(DualResult(1.0, np.zeros(1), np.zeros(1), 0, 0.0, [])) == []
     assert polish_trace(DualResult(1.0, np.zeros(1), np.zeros(1), 1, 0.0, [7.0])) == [7.0] * 4
+
+
+def test_the_floor_bounds_keep_their_point_for_the_polish():
+    inst, _, opt = _case(0)
+    cut, _ = cut_horizon(inst)
+    net = build_network(cut, start_zone=start_sites(inst), horizon_steps=inst.steps)
+    master, _ = build_master(cut, net, "path")
+    st = _state()
+    assert optimized._floor_bounds(master, st) == float("inf")  # no floor: no bound, no row
+    assert not [h for h in st.history if h["stage"] == "floor-bound"]
+    floor = stay_floor(inst, time_limit_s=10.0)
+    floor.arcs = stay_arcs(floor.plan, net)
+    st.floor = floor
+    b = optimized._floor_bounds(master, st)
+    row = [h for h in st.history if h["stage"] == "floor-bound"][-1]
+    assert b == min(row["bound"], row["alpha_bound"])
+    assert opt - 1e-7 <= b < float("inf")
+    assert st.dual is not None and st.dual.bound == pytest.approx(row["alpha_bound"], rel=1e-12)
+    # the point kept reproduces its bound
+    m, _ = capacity_value(cut, normalise_weights(cut, st.dual.w), net.coverable())
+    assert dual_value(cut, net, st.dual.alpha, m)[0] == pytest.approx(st.dual.bound, rel=1e-9)

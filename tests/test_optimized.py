@@ -110,10 +110,9 @@ def test_an_unknown_bound_is_nan_with_a_reason_and_no_metric_row(monkeypatch):
     """If column generation ends without master duals (deadline), the plan still comes
     (the greedy first columns), the bound is nan with a reason, and the metrics table
     has no upper_bound / gap rows (no non-finite value reaches publish)."""
+    # (the stay floor's U(α, w), a bound candidate since session 8, is computed inside
+    # _lp_bound since session 18: none here either)
     monkeypatch.setattr(optimized, "_lp_bound", lambda master, st, **kw: (None, float("inf"), False))
-    # the stay floor's U(α, w) is a bound candidate after the search (session 8): none here either
-    monkeypatch.setattr(optimized, "floor_bound", lambda cut, net, w: float("inf"))
-    monkeypatch.setattr(optimized, "floor_alpha_bound", lambda cut, net, w, **kw: (float("inf"), {}))
     inst = small(2)
     res = plan_optimized(inst, time_limit_s=10)
     assert np.isnan(res.upper_bound) and np.isnan(res.gap) and "no certified bound" in res.bound_reason

@@ -106,7 +106,8 @@ from pipeline.planning.stay_floor import (
     StayFloor,
     eq10_result,
     fell_back,
-    floor_alpha_bound,
+    floor_alpha_dual,
+    floor_alpha_info,
     floor_bound,
     floor_is_better,
     stay_arcs,
@@ -195,6 +196,7 @@ class _State:
     milp_root_s: float = float("nan")  # _milp_root_fits' estimate of the restricted MILP's root LP (seconds)
     background: BackgroundSearch | None = None  # the local search on the second core during stage 1
     dual: DualPoint | None = None  # the (α, w) with the smallest U(α, w) so far (the bound's polish starts there)
+    floor: StayFloor | None = None  # the stay plan's LP (its pair duals w are a bound candidate: _floor_bounds)
 
     def keep_dual(self, bound: float, alpha: np.ndarray, w: np.ndarray) -> None:
         self.dual = better_point(self.dual, DualPoint(float(bound), alpha, w))
@@ -596,6 +598,31 @@ def _finish_polish(polish: BoundPolish | None, st: _State, bound: float) -> floa
     return min(bound, float(res.bound))
 
 
+def _floor_bounds(master: PathMaster, st: _State) -> float:
+    """The bound at the stay LP's pair duals (``st.floor``): U at α = m(w) (one longest
+    path per site; on late-decay:0 0.841 where stage 1's after one round was 1.48), and
+    the best α for that w (a coverage LP; on late-decay:0 0.6220 in 0.8 s), seeded with the
+    stay flights and the master's last columns; its (α, w) is a start for the polish
+    (late-decay:1: the smallest bound of the run).  The smaller; inf without a floor."""
+    floor = st.floor
+    if floor is None:
+        return float("inf")
+    cut, net = master.instance, master.net
+    t = time.perf_counter()
+    b_floor = floor_bound(cut, net, floor.w)
+    seed = [] if floor.arcs is None else _stay_columns(master, net, floor.arcs)
+    seed += list(zip(master.path_site, master.path_arcs))[-ALPHA_SEED_PATHS:]
+    res = floor_alpha_dual(cut, net, floor.w, paths=seed,
+                           time_limit_s=max(0.5, min(FLOOR_ALPHA_SHARE * st.budget, 0.5 * st.left())))
+    b_alpha, info = floor_alpha_info(res)
+    if res is not None:
+        st.keep_dual(res.bound, res.alpha, res.w)
+    st.history.append({"stage": "floor-bound", "bound": b_floor, "alpha_bound": b_alpha, **info,
+                       "seconds": time.perf_counter() - t})
+    st.mark("floor_bound", t)
+    return min(b_floor, b_alpha)
+
+
 def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str,
               alpha_share: float = 0.0, spread_share: float = 0.0, polish_share: float = 0.0,
               open_zones: int | None = None) -> tuple[Any, float, bool]:
@@ -603,7 +630,8 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     early when it stalls: :func:`stage1_stalled`), then (``alpha_share`` > 0, unless
     stage 1 converged) spread pair duals in ``spread_share`` of the budget
     (:func:`_spread_bound`) and the best α for them and for stage 1's w in
-    ``alpha_share`` (:func:`_alpha_bound`; the bound is the smaller), then (``polish_share``
+    ``alpha_share`` (:func:`_alpha_bound`; the bound is the smaller), the stay floor's
+    bounds (:func:`_floor_bounds`), then (``polish_share``
     > 0, where stage 1 has not converged) the bound polished by subgradient steps in at
     most ``polish_share`` of the budget (:func:`_polish_bound`), then stage 2
     (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last optimal
@@ -628,6 +656,8 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
         master.use_solver("simplex")
         bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left()), first))
         t = time.perf_counter()
+    bound = min(bound, _floor_bounds(master, st))
+    t = time.perf_counter()
     if polish_share > 0 and not converged:
         bound = min(bound, _polish_bound(master, r, st, polish_share * st.budget, bound))
         t = time.perf_counter()
@@ -1389,6 +1419,7 @@ def plan_optimized(
     st.start_allocation(objective, K_cut, instance)
     net = build_network(cut, start_zone=start_sites(instance), horizon_steps=instance.steps)
     floor.arcs = stay_arcs(floor.plan, net)
+    st.floor = floor
     st.mark("network", t)
     st.need_allocation(floor.seconds)
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads, workers=workers)
@@ -1426,19 +1457,6 @@ def plan_optimized(
             if st.background is not None:  # no thread outlives a failed run
                 st.background.cancel()
             raise
-        # the floor's w is a candidate too (one longest path per site): on late-decay:0 its
-        # U was 0.841 where stage 1's after one round was 1.48
-        t = time.perf_counter()
-        b_floor = floor_bound(cut, net, floor.w)
-        # and the best α for that w (a coverage LP; on late-decay:0 0.6220 in 0.8 s where
-        # α = m(w) gave 0.8408), seeded with the stay flights and the master's last columns
-        seed = [] if floor.arcs is None else _stay_columns(master, net, floor.arcs)
-        seed += list(zip(master.path_site, master.path_arcs))[-ALPHA_SEED_PATHS:]
-        b_alpha, info = floor_alpha_bound(cut, net, floor.w, paths=seed,
-                                          time_limit_s=max(0.5, min(FLOOR_ALPHA_SHARE * st.budget, 0.5 * st.left())))
-        st.history.append({"stage": "floor-bound", "bound": b_floor, "alpha_bound": b_alpha, **info,
-                           "seconds": time.perf_counter() - t})
-        bound = min(bound, b_floor, b_alpha)
     else:  # eq. (10) over no pair is 0 by convention: any plan is optimal
         bound, converged, milp_t, how = 0.0, True, 0.0, "nothing servable"
     search: dict[str, Any] = {}

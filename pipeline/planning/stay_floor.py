@@ -35,7 +35,7 @@ from pipeline.errors import SolverError
 from pipeline.planning import highs
 from pipeline.planning.allocation import AllocationResult, min_avg_per_vehicle_mbps
 from pipeline.planning.allocation_lp import AllocationLp, build_allocation_lp, plan_capacity
-from pipeline.planning.coverage_dual import alpha_for_weights
+from pipeline.planning.coverage_dual import CoverageDual, alpha_for_weights
 from pipeline.planning.flow_model import ROW_MAXMIN
 from pipeline.planning.instance import Allocation, Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, lagrangian_bound, normalise_weights
@@ -239,6 +239,24 @@ def _floor_weights(cut: Instance, w_ak: np.ndarray | None) -> np.ndarray:
 FLOOR_ALPHA_SHARE = 0.02
 
 
+def floor_alpha_dual(cut: Instance, net: FlightNetwork, w_ak: np.ndarray | None, *,
+                     paths: list[tuple[int, np.ndarray]] | None = None,
+                     time_limit_s: float | None = 10.0) -> CoverageDual | None:
+    """:func:`floor_alpha_bound`'s coverage LP run (its α and w: a start for the bound's
+    polish, :mod:`pipeline.planning.bound_polish`); None when nothing is servable."""
+    if not cut.servable().any():
+        return None
+    return alpha_for_weights(cut, net, _floor_weights(cut, w_ak), paths=paths, time_limit_s=time_limit_s)
+
+
+def floor_alpha_info(res: CoverageDual | None) -> tuple[float, dict]:
+    """(bound, the run's figures) of a :func:`floor_alpha_dual` run (0 over no pair)."""
+    if res is None:
+        return 0.0, {"rounds": 0, "converged": True, "seconds": 0.0}
+    return float(res.bound), {"rounds": res.rounds, "converged": res.converged, "seconds": res.seconds,
+                              "coverage_lp": res.lp_value}
+
+
 def floor_alpha_bound(cut: Instance, net: FlightNetwork, w_ak: np.ndarray | None, *,
                       paths: list[tuple[int, np.ndarray]] | None = None,
                       time_limit_s: float | None = 10.0) -> tuple[float, dict]:
@@ -249,11 +267,7 @@ def floor_alpha_bound(cut: Instance, net: FlightNetwork, w_ak: np.ndarray | None
     :func:`floor_bound`'s (its α = m(w) is one of the α it evaluates).  Measured on
     late-decay:0 (43,144 servable pairs): 0.6220 in 0.8 s (converged, 2 rounds) where
     :func:`floor_bound` gives 0.8408.  Returns (bound, the run's figures)."""
-    if not cut.servable().any():
-        return 0.0, {"rounds": 0, "converged": True, "seconds": 0.0}
-    res = alpha_for_weights(cut, net, _floor_weights(cut, w_ak), paths=paths, time_limit_s=time_limit_s)
-    return float(res.bound), {"rounds": res.rounds, "converged": res.converged, "seconds": res.seconds,
-                              "coverage_lp": res.lp_value}
+    return floor_alpha_info(floor_alpha_dual(cut, net, w_ak, paths=paths, time_limit_s=time_limit_s))
 
 
 def _sorted_mubar(instance: Instance, res: AllocationResult) -> np.ndarray:
@@ -293,5 +307,5 @@ def floor_is_better(instance: Instance, floor: StayFloor, res: AllocationResult,
 
 
 __all__ = ["FLOOR_ALPHA_SHARE", "FLOOR_LP_DEFAULT_S", "StayFloor", "eq10_result", "fell_back", "floor_alpha_bound",
-           "floor_bound", "floor_is_better",
+           "floor_alpha_dual", "floor_alpha_info", "floor_bound", "floor_is_better",
            "stay_arcs", "stay_floor", "step_allocation"]
