@@ -181,3 +181,13 @@ def test_the_floor_bounds_keep_their_point_for_the_polish():
     # the point kept reproduces its bound
     m, _ = capacity_value(cut, normalise_weights(cut, st.dual.w), net.coverable())
     assert dual_value(cut, net, st.dual.alpha, m)[0] == pytest.approx(st.dual.bound, rel=1e-9)
+
+
+def test_the_polish_after_stage_1_leaves_to_the_thread_what_the_allocation_holds():
+    st = _state(budget=600.0)
+    st.reserve = 100.0
+    assert st.polish_seconds(0.1) == pytest.approx(60.0)  # one worker: no thread, all of it now
+    st.polish_thread = True
+    assert st.polish_seconds(0.1) <= 0.0  # the allocation's 100 s cover it: nothing now
+    st.reserve = 6.5  # a sparse instance: the allocation needs only its overhead
+    assert st.polish_seconds(0.1) == pytest.approx(53.5)

@@ -17,7 +17,8 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    whose spread duals are the α bound's first w.  Where stage 1 leaves its restricted
    LP more than :data:`POLISH_MIN_GAP` below its bound, the bound is polished
    (:func:`_polish_bound`, :mod:`pipeline.planning.bound_polish`: deflected subgradient
-   steps on U(α, w) from the best (α, w) so far, ``polish_share`` of the budget).
+   steps on U(α, w) from the best (α, w) so far, ``polish_share`` of the budget less
+   the final allocation's reserve when a thread polishes during the allocation).
    Then stage 2 (the tie-break among the LP's optima: ``"throughput"`` for every
    objective, so that a leximin run has the paper run's candidates, issue 18) keeps
    generating columns that look past the bottleneck (step 0 or wherever it is).
@@ -197,6 +198,14 @@ class _State:
     background: BackgroundSearch | None = None  # the local search on the second core during stage 1
     dual: DualPoint | None = None  # the (α, w) with the smallest U(α, w) so far (the bound's polish starts there)
     floor: StayFloor | None = None  # the stay plan's LP (its pair duals w are a bound candidate: _floor_bounds)
+    polish_thread: bool = False  # the polish goes on in a thread during the final allocation (two workers)
+
+    def polish_seconds(self, share: float) -> float:
+        """The polish's time after stage 1: ``share`` of the budget, less the allocation's
+        reserve when the thread will polish during the allocation (D = 50 on the default
+        city: 60 s of polish after stage 1 took 0.776 → 0.709, then the thread's 92 s for
+        free → 0.705, while the local search had 60 s less)."""
+        return share * self.budget - (self.reserve if self.polish_thread else 0.0)
 
     def keep_dual(self, bound: float, alpha: np.ndarray, w: np.ndarray) -> None:
         self.dual = better_point(self.dual, DualPoint(float(bound), alpha, w))
@@ -633,7 +642,8 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     ``alpha_share`` (:func:`_alpha_bound`; the bound is the smaller), the stay floor's
     bounds (:func:`_floor_bounds`), then (``polish_share``
     > 0, where stage 1 has not converged) the bound polished by subgradient steps in at
-    most ``polish_share`` of the budget (:func:`_polish_bound`), then stage 2
+    most ``polish_share`` of the budget less the time of the polish's thread during the
+    final allocation (:func:`_polish_bound`, :meth:`_State.polish_seconds`), then stage 2
     (``tie_break``) for half the time stage 1 left.  Returns (stage 1's last optimal
     master result or None, the best certified bound, stage 1 converged)."""
     t = time.perf_counter()
@@ -659,7 +669,7 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
     bound = min(bound, _floor_bounds(master, st))
     t = time.perf_counter()
     if polish_share > 0 and not converged:
-        bound = min(bound, _polish_bound(master, r, st, polish_share * st.budget, bound))
+        bound = min(bound, _polish_bound(master, r, st, st.polish_seconds(polish_share), bound))
         t = time.perf_counter()
     master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
     # (the spread LP's share counted as stage 1's: stage 2 keeps the time it had without it)
@@ -1376,9 +1386,11 @@ def plan_optimized(
     more shares open (:data:`~pipeline.planning.spread_duals.SPREAD_ZONES`), whose spread
     pair duals are the α bound's first w (:func:`_spread_bound`; measured on the default
     city's columns: U* 0.36-0.39 where stage 1's own w gave 0.74); only with ``open_zones``
-    None.  ``polish_share``: at most that share of the budget for the bound's polish after
-    stage 1 (:func:`_polish_bound`; 0: none; measured on ``waves:1``: docs/benchmarks.md
-    "The bound polished").  ``open_zones`` (default :data:`~pipeline.planning.spread_duals.SPREAD_ZONES`):
+    None.  ``polish_share``: at most that share of the budget for the bound's polish, after
+    stage 1 (:func:`_polish_bound`) and, with two workers, in a thread during the final
+    allocation (whose reserve is then taken off the first part); 0: none after stage 1.
+    Measured on ``waves:1``, ``late-decay:1``, the city and D = 50: docs/benchmarks.md
+    "The bound polished".  ``open_zones`` (default :data:`~pipeline.planning.spread_duals.SPREAD_ZONES`):
     with a pool, stage 1 runs with that many best covered zones of every pair open
     (:func:`_open_zones`) and its time includes ``spread_share``.  ``share_pool`` (default ``"auto"``: a pool
     above 60k share columns; None: every share open): the column generation's master
@@ -1423,6 +1435,7 @@ def plan_optimized(
     st.mark("network", t)
     st.need_allocation(floor.seconds)
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads, workers=workers)
+    st.polish_thread = scorer.workers >= 2
     stay_cand = _floor_candidate(scorer, floor, st)
     short = bool(cut.servable().any()) and stay_cand is not None and _short_limit(st, floor)
     master: PathMaster | None = None
