@@ -132,26 +132,49 @@ def test_the_polish_after_stage_1_runs_only_where_the_gap_is_wide():
     assert st.dual is not None and st.dual.bound == b  # the next polish starts there
 
 
-class _Scorer:
-    def __init__(self, workers: int) -> None:
-        self.workers = workers
-
-
 def test_the_thread_during_the_allocation_needs_two_workers_and_a_gap():
     inst, net, opt = _case(3)
     st = _state()
     start = _start(inst, net)
-    assert optimized._start_polish(inst, net, st, _Scorer(2), start.bound, 0.0) is None  # no start point
+    st.polish_thread = True
+    assert optimized._start_polish(inst, net, st, start.bound, 0.0) is None  # no start point
     st.keep_dual(start.bound, start.alpha, start.w)
-    assert optimized._start_polish(inst, net, st, _Scorer(1), start.bound, 0.0) is None  # one core
-    assert optimized._start_polish(inst, net, st, _Scorer(2), start.bound, start.bound) is None  # no gap
-    polish = optimized._start_polish(inst, net, st, _Scorer(2), start.bound, 0.5 * opt)
+    st.polish_thread = False  # one worker (or no polish share)
+    assert optimized._start_polish(inst, net, st, start.bound, 0.0) is None
+    st.polish_thread = True
+    assert optimized._start_polish(inst, net, st, start.bound, start.bound) is None  # no gap
+    polish = optimized._start_polish(inst, net, st, start.bound, 0.5 * opt)
     assert polish is not None
     time.sleep(0.5)
     b = optimized._finish_polish(polish, st, start.bound)
     assert opt - 1e-7 <= b <= start.bound
     assert [h for h in st.history if h["stage"] == "bound-polish"][-1]["when"] == "during the final allocation"
     assert optimized._finish_polish(None, st, 1.5) == 1.5
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_plan_optimized_polishes_only_with_a_share_and_stays_valid(workers, monkeypatch):
+    """End to end on a small instance whose stage 1 is cut short: with a polish share the
+    run reports its polish rows (after stage 1 with one worker), never a bound below the
+    optimum; with ``polish_share=0`` no polish at all."""
+    inst, _, opt = _case(0)
+    monkeypatch.setattr(optimized, "POLISH_MIN_GAP", -1.0)  # polish whatever the gap stage 1 left
+    real = optimized._column_generation
+
+    def not_converged(master, st, *, stage, **kw):  # stage 1 converges on so small an instance
+        r, bound, converged = real(master, st, stage=stage, **kw)
+        return r, bound, converged and stage != 1
+
+    monkeypatch.setattr(optimized, "_column_generation", not_converged)
+    rows = {}
+    for share in (0.0, 0.2):
+        res = optimized.plan_optimized(inst, time_limit_s=20, polish_share=share, workers=workers)
+        assert res.upper_bound >= opt * (1 - 1e-6) and res.objective <= opt * (1 + 1e-6)
+        rows[share] = [h for h in res.report["history"] if h.get("stage") == "bound-polish"]
+    assert rows[0.0] == []
+    assert workers == 2 or any(r["when"] == "after stage 1" for r in rows[0.2])
+    for r in rows[0.2]:
+        assert r["bound"] <= r["start"] + 1e-12
 
 
 def test_the_trace_is_the_running_minimum_at_even_fractions():

@@ -198,7 +198,7 @@ class _State:
     background: BackgroundSearch | None = None  # the local search on the second core during stage 1
     dual: DualPoint | None = None  # the (α, w) with the smallest U(α, w) so far (the bound's polish starts there)
     floor: StayFloor | None = None  # the stay plan's LP (its pair duals w are a bound candidate: _floor_bounds)
-    polish_thread: bool = False  # the polish goes on in a thread during the final allocation (two workers)
+    polish_thread: bool = False  # the polish goes on in a thread during the final allocation (two workers, a share)
 
     def polish_seconds(self, share: float) -> float:
         """The polish's time after stage 1: ``share`` of the budget, less the allocation's
@@ -582,13 +582,12 @@ def _polish_bound(master: PathMaster, r: Any, st: _State, seconds: float, bound:
     return float(res.bound)
 
 
-def _start_polish(cut: Instance, net: Any, st: _State, scorer: PlanScorer, bound: float, t_plan: float
-                  ) -> BoundPolish | None:
+def _start_polish(cut: Instance, net: Any, st: _State, bound: float, t_plan: float) -> BoundPolish | None:
     """The polish in a thread during the final allocation (:class:`~pipeline.planning.bound_polish.BoundPolish`:
-    the second core is idle there), with two workers, from the best (α, w), while the
-    bound is above the plan's ``t_plan``."""
+    the second core is idle there), where ``st.polish_thread`` (two workers, a polish
+    share), from the best (α, w), while the bound is above the plan's ``t_plan``."""
     start = st.dual
-    if scorer.workers < 2 or start is None or not np.isfinite(bound) or bound <= t_plan * (1 + 1e-6):
+    if not st.polish_thread or start is None or not np.isfinite(bound) or bound <= t_plan * (1 + 1e-6):
         return None
     return BoundPolish(cut, net, start, target=max(t_plan, 0.0), deadline=st.t0 + st.budget)
 
@@ -1388,7 +1387,7 @@ def plan_optimized(
     city's columns: U* 0.36-0.39 where stage 1's own w gave 0.74); only with ``open_zones``
     None.  ``polish_share``: at most that share of the budget for the bound's polish, after
     stage 1 (:func:`_polish_bound`) and, with two workers, in a thread during the final
-    allocation (whose reserve is then taken off the first part); 0: none after stage 1.
+    allocation (whose reserve is then taken off the first part); 0: no polish.
     Measured on ``waves:1``, ``late-decay:1``, the city and D = 50: docs/benchmarks.md
     "The bound polished".  ``open_zones`` (default :data:`~pipeline.planning.spread_duals.SPREAD_ZONES`):
     with a pool, stage 1 runs with that many best covered zones of every pair open
@@ -1435,7 +1434,7 @@ def plan_optimized(
     st.mark("network", t)
     st.need_allocation(floor.seconds)
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads, workers=workers)
-    st.polish_thread = scorer.workers >= 2
+    st.polish_thread = scorer.workers >= 2 and polish_share > 0
     stay_cand = _floor_candidate(scorer, floor, st)
     short = bool(cut.servable().any()) and stay_cand is not None and _short_limit(st, floor)
     master: PathMaster | None = None
@@ -1494,8 +1493,8 @@ def plan_optimized(
     plan = floor.plan if is_stay else tail_plan(instance, plan_from_arcs(net, arcs))
     t = time.perf_counter()
     known = None if is_stay else scorer.known(arcs)
-    polish = None if master is None else _start_polish(cut, net, st, scorer, bound,
-                                                        -np.inf if known is None else float(known.t))
+    t_plan = -np.inf if known is None else float(known.t)
+    polish = None if master is None else _start_polish(cut, net, st, bound, t_plan)
     try:
         alloc = final_allocation(instance, plan, objective, time_limit_s=max(1.0, st.total_left()),
                                  start=None if known is None else known.start())
