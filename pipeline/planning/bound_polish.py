@@ -1,28 +1,28 @@
-"""The bound polished on the second core during the final allocation (issue 19).
+"""The bound polished by first-order steps on U(α, w) (issue 19).
 
 ``optimized``'s certified bound is the smallest Lagrangian bound U(α, w) it evaluated
 (:func:`~pipeline.planning.lagrangian.lagrangian_bound`: valid for the whole problem at
 any α ≥ 0 and any w in the simplex of the servable pairs).  On sparse instances stage 1
-stops long before its column generation converges (masters of 10-150 s), and the bound
+stops long before its column generation converges (masters of 10-170 s), and the bound
 it leaves (stage 1's masters' duals, then the best α for their w,
 :func:`~pipeline.planning.coverage_dual.alpha_for_weights`) is far above the LP.
 
 One evaluation of U is a longest path over the flight network plus m_w (0.09 s on
-``waves:1``), so a first-order method can take thousands of steps where stage 1 solves
-six masters.  :class:`BoundPolish` runs :func:`~pipeline.planning.lagrangian.minimize_dual`
-(deflected projected subgradient steps in α and w jointly, Polyak's step towards the best
-known lower bound) from the best (α, w) the run has, in a thread, while the main thread
-solves the final allocation: that allocation is a sequence of single-threaded HiGHS
-solves (which release the GIL), so on the goal's 2-core machine the second core is idle
-there, and the polish costs the plan nothing.  Every U evaluated is a valid bound, so the
-polished bound is valid however early the thread is stopped.
+``waves:1``), so a first-order method takes hundreds of steps in one master's time.
+:func:`polish_steps` runs :func:`~pipeline.planning.lagrangian.minimize_dual` (deflected
+projected subgradient steps in α and w jointly, Polyak's step towards a known lower
+bound) from the best (α, w) of the run; ``optimized`` calls it after stage 1, and
+:class:`BoundPolish` runs it in a thread while the main thread solves the final
+allocation: a sequence of single-threaded HiGHS solves (which release the GIL), so on the
+goal's 2-core machine the second core is idle there and the polish costs the plan
+nothing.  Every U evaluated is a valid bound, so the polished bound is valid however early
+the steps stop.
 
-Measured on ``waves:1`` from stage 1's 5th master's duals (U = 0.810; restricted LP
-0.2015; 600 s runs report 0.318 there), 240 s of steps (the full-run bound was 0.318):
-plain steps (deflection 1, stall 10) 0.293; deflection 0.3 / stall 10 0.273; deflection 0.3 /
-stall 30 0.262; deflection 0.2 / stall 20 / step scale 4 **0.258** (after ~1,000 evaluations,
-then the step scale has halved to nothing); docs/benchmarks.md "The bound polished during
-the final allocation".
+The settings, measured offline on ``waves:1`` from stage 1's 5th master's duals (U 0.810,
+restricted LP 0.2015; 240 s of steps each): plain steps (deflection 1, stall 10) 0.293-0.300;
+deflection 0.3 / stall 10 0.273; deflection 0.3 / stall 30 0.262; deflection 0.2 / stall 20 /
+step scale 4 **0.258** (after ~1,000 evaluations; then the step scale has halved to
+nothing).  In 600 s runs: docs/benchmarks.md "The bound polished".
 """
 
 from __future__ import annotations
