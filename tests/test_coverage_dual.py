@@ -143,8 +143,9 @@ def test_free_start_network_and_unknown_step_are_refused_with_a_reason():
 def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeypatch):
     """``plan_optimized(alpha_share > 0)``: after a stage 1 cut short (one master round),
     the best α for its w gives a certified bound ≤ the master's U, ≥ the LP optimum and
-    ≥ the exact optimum; the bound reported is the least of the master's, the α bound's
-    and the stay floor's (both at its w); alpha_share = 0 runs no stage-1 coverage LP."""
+    ≥ the exact optimum; the bound reported is the least of the master's, the α bound's,
+    the stay floor's (both at its w) and the polish's; alpha_share = 0 runs no stage-1
+    coverage LP."""
     from pipeline.planning import optimized
 
     inst = evacuation_waves(n_areas=6, n_zones=5, n_sites=2, steps=12, drones=2, battery_steps=4, window_steps=3,
@@ -168,7 +169,12 @@ def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeyp
     floor_rows = [b for h in res.report["history"] if h.get("stage") == "floor-bound"
                   for b in (h["bound"], h["alpha_bound"])]
     assert len(floor_rows) == 2
-    assert res.report["lp_bound"] == pytest.approx(min(master_bounds[0], rows[0]["bound"], *floor_rows))
+    # and the polish from the best of them (session 18: after stage 1, or in a thread
+    # during the final allocation), never above its start
+    polish = [h for h in res.report["history"] if h.get("stage") == "bound-polish"]
+    assert all(h["bound"] <= h["start"] + 1e-12 for h in polish)
+    assert res.report["lp_bound"] == pytest.approx(
+        min(master_bounds[0], rows[0]["bound"], *floor_rows, *(h["bound"] for h in polish)))
     assert res.report["lp_bound"] >= flow_lp_value(inst) * (1 - 1e-9)
     assert res.report["lp_bound"] >= plan_exact(inst, time_limit_s=60).objective * (1 - 1e-9)
     off = optimized.plan_optimized(inst, time_limit_s=6, alpha_share=0.0)
