@@ -664,12 +664,10 @@ def _lp_bound(master: PathMaster, st: _State, *, lp_share: float, tie_break: str
         first += _opened_weights(master, st, r, hook)
         master.use_solver("simplex")
         bound = min(bound, _alpha_bound(master, r, st, min(alpha_share * st.budget, st.left()), first))
-        t = time.perf_counter()
     bound = min(bound, _floor_bounds(master, st))
-    t = time.perf_counter()
     if polish_share > 0 and not converged:
         bound = min(bound, _polish_bound(master, r, st, st.polish_seconds(polish_share), bound))
-        t = time.perf_counter()
+    t = time.perf_counter()
     master.use_solver("simplex")  # stage 2 and the integer phase: vertices, warm re-solves
     # (the spread LP's share counted as stage 1's: stage 2 keeps the time it had without it)
     stage2_end = t + max(1.0, 0.5 * (deadline + extra * st.budget - t) + 0.05 * st.budget)
