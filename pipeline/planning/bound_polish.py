@@ -65,7 +65,7 @@ def polish_steps(instance: Instance, net: FlightNetwork, start: DualPoint, *, ta
     settings (:data:`POLISH_DEFLECTION`, :data:`POLISH_STALL_STEPS`,
     :data:`POLISH_STEP_SCALE`) for at most ``time_limit_s`` (or until ``stop.is_set()``,
     or the step scale has halved to nothing).  Its bound is ≤ ``start.bound``: the first
-    evaluation is at ``start``."""
+    evaluation is at ``start`` (inf if stopped before it)."""
     return minimize_dual(
         instance, net, start.w, alpha0=start.alpha, target=max(float(target), 0.0), iterations=10**9,
         time_limit_s=max(0.0, float(time_limit_s)), deflection=POLISH_DEFLECTION, stall_steps=POLISH_STALL_STEPS,
@@ -75,9 +75,9 @@ def polish_steps(instance: Instance, net: FlightNetwork, start: DualPoint, *, ta
 def polish_trace(res: DualResult, points: int = 4) -> list[float]:
     """The smallest U after 1/``points``, 2/``points``, ... of the steps (a report's view
     of how far the polish still moved at its end)."""
-    h = np.minimum.accumulate(np.asarray(res.history, dtype=float)) if res.history else np.zeros(0)
-    if not len(h):
+    if not res.history:
         return []
+    h = np.minimum.accumulate(np.asarray(res.history, dtype=float))
     return [float(h[max(0, int(np.ceil(len(h) * (i + 1) / points)) - 1)]) for i in range(points)]
 
 
@@ -92,7 +92,7 @@ class BoundPolish:
         self.result: DualResult | None = None
         self._stop = threading.Event()
         self._error: BaseException | None = None
-        self._args = (instance, net, start, max(float(target), 0.0), float(deadline))
+        self._args = (instance, net, start, float(target), float(deadline))
         self._thread = threading.Thread(target=self._run, name="uavcover-bound-polish", daemon=True)
         self._thread.start()
 
