@@ -1483,6 +1483,7 @@ def plan_optimized(
         st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st, master)
         search["scorer"] = {"workers": scorer.workers, "batches": scorer.batches, "evaluations": scorer.evaluations,
+                            "lp_seconds": scorer.lp_seconds, "max_lp_seconds": scorer.max_lp_seconds,
                             "skipped_zeros": scorer.skipped, "skipped_ceiling": scorer.bounded}
     if arcs is None:
         assert master is not None and first is not None  # not short: nothing servable
