@@ -565,11 +565,13 @@ class SearchReport:
     passes: int = 0
     ranked: bool = False
     history: list[dict] = field(default_factory=list)
+    #: ended at a local optimum: a pass of every weighting in :data:`SCHEDULE` changed nothing
+    stale: bool = False
 
     def as_dict(self) -> dict:
         return {"start_t": self.start.t, "start_zeros": self.start.zeros, "best_t": self.best.t,
                 "best_zeros": self.best.zeros, "best_second": self.best.second, "tried": self.tried,
-                "accepted": self.accepted, "passes": self.passes, "ranked": self.ranked}
+                "accepted": self.accepted, "passes": self.passes, "ranked": self.ranked, "stale": self.stale}
 
 
 SCHEDULE = ("duals", "worst10", "worst30")
@@ -707,8 +709,63 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
                 moves = moves[:i] + [(d, path) for d, path in rest if not np.array_equal(path, best_arcs[d])]
         stale = 0 if improved else stale + 1
     rep.best = best
+    rep.stale = stale >= len(SCHEDULE)
     return best_arcs, rep
 
 
-__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover",
+#: :func:`restart_search` re-routes this share of the UAVs (at least one) on random cell values.
+#: Measured on six mid-size wave instances (docs/benchmarks.md, session 19; 30 s each): kicks
+#: of 25 % / 5 fruitless restarts raised 1 plan of 6, 50 % / 5 3 of 6, 50 % / 10 5 of 6
+KICK_SHARE = 0.5
+
+
+def _kick(scorer: PlanScorer, arcs: np.ndarray, rng: np.random.Generator, deadline: float) -> np.ndarray:
+    """``arcs`` with :data:`KICK_SHARE` of the UAVs (drawn by ``rng``) re-routed, one after
+    the other, on uniform random values of the coverable cells (the others fixed), then
+    the pairs this leaves unserved covered again (:func:`repair_cover`; no LP)."""
+    D = arcs.shape[0]
+    out = arcs.copy()
+    coverable = scorer.net.coverable()
+    for d in rng.choice(D, size=max(1, int(round(KICK_SHARE * D))), replace=False):
+        out[d] = reroute(scorer.net, out, int(d), rng.random(coverable.shape) * coverable)
+    fixed, _ = repair_cover(scorer.inst, scorer.net, out, deadline=deadline)
+    return fixed
+
+
+#: :func:`restart_search` ends after this many restarts in a row that found nothing better
+RESTARTS_FRUITLESS = 10
+
+
+def restart_search(scorer: PlanScorer, arcs: np.ndarray, best: Score, *, deadline: float, seed: int = 0,
+                   stop: Callable[[], bool] | None = None) -> tuple[np.ndarray, Score, dict[str, Any]]:
+    """Iterated local search from a local optimum ``arcs`` (score ``best``) of
+    :func:`local_search`: kick the best plan (:func:`_kick`), search from the kicked
+    flights, keep the result when it beats ``best``; until ``deadline``, ``stop()``, or
+    :data:`RESTARTS_FRUITLESS` restarts in a row without a better plan.
+    One-UAV moves stop at a local optimum long before the limit on mid-size instances
+    (docs/benchmarks.md, session 19: 15-18 s of 30, where the exact MILP's incumbent was
+    17-39 % higher).  Deterministic for a ``seed``.  Returns (flights, their score, a
+    report: restarts, kept, moves tried)."""
+    rng = np.random.default_rng(seed)
+    info: dict[str, Any] = {"restarts": 0, "kept": 0, "tried": 0}
+    fruitless = 0
+    while time.perf_counter() + 2.0 * max(best.seconds, 0.01) < deadline and fruitless < RESTARTS_FRUITLESS \
+            and not (stop is not None and stop()):
+        kicked = _kick(scorer, arcs, rng, deadline)
+        start = scorer.score(kicked, time_limit_s=max(1.0, deadline - time.perf_counter()))
+        if not np.isfinite(start.t):
+            break  # its LP was cut by the deadline
+        found, rep = local_search(scorer, kicked, deadline=deadline, start=start, stop=stop)
+        info["restarts"] += 1
+        info["tried"] += rep.tried + 1
+        if better(rep.best, best):
+            arcs, best = found, rep.best
+            info["kept"] += 1
+            fruitless = 0
+        else:
+            fruitless += 1
+    return arcs, best, info
+
+
+__all__ = ["PlanScorer", "Score", "better", "cover_of", "local_search", "repair_cover", "restart_search",
            "structural_zeros", "try_move", "try_moves", "thin_pairs", "window_cover_steps"]

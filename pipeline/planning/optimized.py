@@ -85,7 +85,15 @@ from pipeline.planning.exact import PlanResult, final_allocation, relative_gap
 from pipeline.planning.instance import Instance, Plan
 from pipeline.planning.lagrangian import capacity_value, greedy_fleet, normalise_weights
 from pipeline.planning.level_bounds import certify_levels
-from pipeline.planning.local_search import PlanScorer, Score, better, cover_of, local_search, repair_cover
+from pipeline.planning.local_search import (
+    PlanScorer,
+    Score,
+    better,
+    cover_of,
+    local_search,
+    repair_cover,
+    restart_search,
+)
 from pipeline.planning.master_lp import MASTER_IPM_MIN_SHARES, SharePoolArg
 from pipeline.planning.network import build_network, plan_arcs
 from pipeline.planning.objectives import LEXIMIN_INTERIOR_MIN_PAIRS
@@ -1093,10 +1101,12 @@ def _best_candidate(scorer: PlanScorer, cands: list[tuple[np.ndarray, str]], st:
 
 
 def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _State,
-             master: PathMaster | None = None) -> tuple[np.ndarray, str, dict[str, Any]]:
+             master: PathMaster | None = None, bound: float = float("inf")) -> tuple[np.ndarray, str, dict[str, Any]]:
     """Covering repair while some servable pair is a structural zero, the support swaps
     (:func:`_support_swaps`: onto paths the LP wants more of), then the local search
-    (re-plan one UAV against the others) until the planning time is used up."""
+    (re-plan one UAV against the others) until the planning time is used up; when it ends
+    at a local optimum with time left and more than :data:`RESTART_MIN_GAP` below
+    ``bound``, restarts from kicked plans (:func:`~pipeline.planning.local_search.restart_search`)."""
     info: dict[str, Any] = {}
     best = start
     if best.zeros > 0:
@@ -1124,8 +1134,20 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
         info["local_search"] = srep.as_dict()
         if srep.accepted:
             how += f" + local search ({srep.accepted} of {srep.tried} moves kept)"
+        best = srep.best
+        if srep.stale and np.isfinite(bound) and bound > 0 and 1.0 - best.t / bound > RESTART_MIN_GAP:
+            arcs, best, rinfo = restart_search(scorer, arcs, best, deadline=deadline)
+            info["restarts"] = rinfo
+            st.history.append({"stage": "restarts", **rinfo, "t": best.t})
+            if rinfo["kept"]:
+                how += f" + restarts ({rinfo['kept']} of {rinfo['restarts']} kept)"
     st.mark("local_search", t)
     return arcs, how, info
+
+
+#: the local search restarts from kicked plans (:func:`_improve`) only while its plan is more
+#: than this far below the bound (San Francisco's 0.26 % keeps its time for the leximin levels)
+RESTART_MIN_GAP = 0.05
 
 
 def swap_deadline(now: float, end: float, move_s: float) -> float:
@@ -1481,7 +1503,7 @@ def plan_optimized(
         arcs, how_best, start = _best_candidate(scorer, cands, st, st.known)
         how = f"{how_best} ({how})" if short else how_best
         st.need_allocation(scorer.max_lp_seconds)
-        arcs, how, search = _improve(scorer, arcs, how, start, st, master)
+        arcs, how, search = _improve(scorer, arcs, how, start, st, master, bound=bound)
         search["scorer"] = {"workers": scorer.workers, "batches": scorer.batches, "evaluations": scorer.evaluations,
                             "lp_seconds": scorer.lp_seconds, "max_lp_seconds": scorer.max_lp_seconds,
                             "skipped_zeros": scorer.skipped, "skipped_ceiling": scorer.bounded}
