@@ -36,6 +36,9 @@ network (:mod:`pipeline.planning.network`): any such array is a feasible plan
   Σ over the covered (k,z) of m_w at the beaten plan's duals, an upper bound on eq. (10)
   by weak duality) below its eq. (10).  Such moves are judged without an LP, and the
   batches of :meth:`PlanScorer.score_batch` are filled with moves that need one.
+* **Restarts** (:func:`restart_search`): from a local optimum of one-UAV moves, kick the
+  best plan (half its UAVs re-routed on random values, its unserved pairs covered again)
+  and search again; the better plan is kept (an iterated local search).
 """
 
 from __future__ import annotations

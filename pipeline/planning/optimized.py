@@ -53,7 +53,10 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    local search that re-plans one UAV against the others
    (:mod:`pipeline.planning.local_search`) for the rest of the planning time
    (``search_share`` of the budget is kept for steps 4-5); the swaps and the moves are
-   scored ``workers`` at a time, the best improving one of a batch kept.
+   scored ``workers`` at a time, the best improving one of a batch kept.  Where the local
+   search stops at a local optimum with time left and the plan more than
+   :data:`RESTART_MIN_GAP` below the bound, it restarts from kicked plans
+   (:func:`~pipeline.planning.local_search.restart_search`).
 6. After the last step with a servable pair, the tail hovers and goes home
    (:func:`~pipeline.planning.rounding.tail_plan`); the allocation is
    :func:`~pipeline.planning.exact.final_allocation` for the build's objective, started
