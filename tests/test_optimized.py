@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from instances import RADIOS, checker_problems, contract_violations, late, reference_objective, small
 
-from pipeline.planning import optimized
+from pipeline.planning import full_milp, optimized
 from pipeline.planning.exact import plan_exact
 from pipeline.planning.instance import Instance
 from pipeline.planning.metrics import strategy_metrics
@@ -113,6 +113,7 @@ def test_an_unknown_bound_is_nan_with_a_reason_and_no_metric_row(monkeypatch):
     # (the stay floor's U(α, w), a bound candidate since session 8, is computed inside
     # _lp_bound since session 18: none here either)
     monkeypatch.setattr(optimized, "_lp_bound", lambda master, st, **kw: (None, float("inf"), False))
+    monkeypatch.setattr(full_milp, "MAX_COLUMNS", 0)  # nor the whole MILP's (tests/test_full_milp.py)
     inst = small(2)
     res = plan_optimized(inst, time_limit_s=10)
     assert np.isnan(res.upper_bound) and np.isnan(res.gap) and "no certified bound" in res.bound_reason

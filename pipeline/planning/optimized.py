@@ -56,7 +56,11 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    scored ``workers`` at a time, the best improving one of a batch kept.  Where the local
    search stops at a local optimum with time left and the plan more than
    :data:`RESTART_MIN_GAP` below the bound, it restarts from kicked plans
-   (:func:`~pipeline.planning.local_search.restart_search`).
+   (:func:`~pipeline.planning.local_search.restart_search`); then, where the whole
+   problem's flow MILP is small (:func:`_full_milp`, :mod:`pipeline.planning.full_milp`:
+   small instances, whose LP can lie 7-23 % above the integer optimum), that MILP from
+   the plan with the time left (its dual bound is valid for every plan and replaces a
+   higher bound).
 6. After the last step with a servable pair, the tail hovers and goes home
    (:func:`~pipeline.planning.rounding.tail_plan`); the allocation is
    :func:`~pipeline.planning.exact.final_allocation` for the build's objective, started
@@ -79,7 +83,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.planning import highs, primal
+from pipeline.planning import full_milp, highs, primal
 from pipeline.planning.background_search import BackgroundSearch
 from pipeline.planning.bound_polish import BoundPolish, DualPoint, better_point, polish_steps, polish_trace
 from pipeline.planning.coverage_dual import CoverageMaster, alpha_for_weights, candidate_weights
@@ -1144,9 +1148,46 @@ def _improve(scorer: PlanScorer, arcs: np.ndarray, how: str, start: Score, st: _
             st.history.append({"stage": "restarts", **rinfo, "t": best.t})
             if rinfo["kept"]:
                 how += f" + restarts ({rinfo['kept']} of {rinfo['restarts']} kept)"
+        if srep.stale:  # the restarts end after RESTARTS_FRUITLESS in a row: the rest to the MILP
+            arcs, best, how, bound = _full_milp(scorer, arcs, best, how, st, info, bound=bound, deadline=deadline)
     st.mark("local_search", t)
     return arcs, how, info
 
+
+def _full_milp(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, st: _State, info: dict[str, Any], *,
+               bound: float, deadline: float) -> tuple[np.ndarray, Score, str, float]:
+    """Where the whole problem's flow MILP is small (:func:`~pipeline.planning.full_milp.fits`)
+    and the plan is more than :data:`RESTART_MIN_GAP` below ``bound``: the MILP from the
+    plan until ``deadline``; its plan is kept when it scores better, its dual bound (valid
+    for every plan) replaces a higher ``bound``.  It runs after the restarts, with the
+    time they leave: measured on four 40-area instances (K = 24, D = 4; 60 s budgets,
+    docs/benchmarks.md "The integrality gap, measured"), the MILP first with all the time
+    or half of it never scored higher than after the restarts, and lower on two."""
+    left = deadline - time.perf_counter()
+    far = not np.isfinite(bound) or (bound > 0 and 1.0 - best.t / bound > RESTART_MIN_GAP)
+    if not far or left < FULL_MILP_MIN_S or not full_milp.fits(scorer.inst, scorer.net):
+        return arcs, best, how, bound
+    t = time.perf_counter()
+    fm = full_milp.solve_full_milp(scorer.inst, scorer.net, arcs, time_limit_s=left,
+                                   threads=scorer.threads)
+    st.mark("full_milp", t)
+    row: dict[str, Any] = {"stage": "full-milp", **fm.as_dict(), "kept": False}
+    if fm.arcs is not None:
+        sc = scorer.score(fm.arcs, time_limit_s=max(1.0, deadline - time.perf_counter()))
+        if better(sc, best):
+            arcs, best, row["kept"] = fm.arcs, sc, True
+            how += f" + the flow MILP ({fm.status})"
+    if np.isfinite(fm.dual_bound):  # never below a feasible plan's value
+        milp_bound = max(fm.dual_bound, best.t)
+        bound = milp_bound if not np.isfinite(bound) else min(bound, milp_bound)
+    row["bound"] = bound
+    info["full_milp"] = row
+    st.history.append(row)
+    return arcs, best, how, bound
+
+
+#: :func:`_full_milp` runs with at least this many seconds left to the search's deadline
+FULL_MILP_MIN_S = 2.0
 
 #: the local search restarts from kicked plans (:func:`_improve`) only while its plan is more
 #: than this far below the bound (San Francisco's 0.26 % keeps its time for the leximin levels)
@@ -1507,6 +1548,8 @@ def plan_optimized(
         how = f"{how_best} ({how})" if short else how_best
         st.need_allocation(scorer.max_lp_seconds)
         arcs, how, search = _improve(scorer, arcs, how, start, st, master, bound=bound)
+        if "full_milp" in search:  # the whole problem's MILP bound (never above the one given)
+            bound = float(search["full_milp"]["bound"])
         search["scorer"] = {"workers": scorer.workers, "batches": scorer.batches, "evaluations": scorer.evaluations,
                             "lp_seconds": scorer.lp_seconds, "max_lp_seconds": scorer.max_lp_seconds,
                             "skipped_zeros": scorer.skipped, "skipped_ceiling": scorer.bounded}
