@@ -160,6 +160,8 @@ def test_optimized_opt_in_alpha_bound_is_valid_and_not_above_the_masters(monkeyp
         return out
 
     monkeypatch.setattr(optimized, "relaxation_cg", one_round)
+    # the column generation's bounds only: the whole MILP's (below the LP) is tests/test_full_milp.py's
+    monkeypatch.setattr(optimized.full_milp, "MAX_COLUMNS", 0)
     res = optimized.plan_optimized(inst, time_limit_s=6, alpha_share=0.2)
     rows = [h for h in res.report["history"] if h.get("stage") == "alpha"]
     assert len(rows) == 1 and rows[0]["rounds"] >= 1

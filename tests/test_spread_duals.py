@@ -171,6 +171,7 @@ def test_optimized_with_a_pool_tries_the_spread_w_first_and_stays_valid(monkeypa
     # the stay plan is this instance's optimum: with its columns the first master certifies
     # it and no spread LP is needed (tests/test_open_zones.py)
     monkeypatch.setattr(optimized, "_add_stay_columns", lambda *a: 0)
+    monkeypatch.setattr(optimized.full_milp, "MAX_COLUMNS", 0)  # the column generation's bounds only
     res = optimized.plan_optimized(inst, time_limit_s=8, alpha_share=0.2, spread_share=0.1, share_pool=1,
                                    open_zones=None)
     hist = res.report["history"]
