@@ -31,11 +31,12 @@ from pipeline.planning.flow_model import _window_form, build_model
 from pipeline.planning.instance import COVER, Instance
 from pipeline.planning.network import FlightNetwork, decompose_flow, plan_arcs
 
-#: the flow MILP is tried only up to this many columns (arcs + u + shares + running sums):
+#: the flow MILP is tried only up to this many columns (arcs + u + shares + window sums):
 #: measured on this machine (docs/benchmarks.md "The integrality gap, measured"), 20 areas,
-#: 9 zones, 12 steps: ~4k columns, optimal in 4-13 s; 40 areas, 12 zones, 24 steps:
-#: ~30k columns, no proof in 100 s but better incumbents from the start; the paper's size
-#: (~2M arcs, ~400k shares) is far beyond it
+#: 9 zones, 12 steps: 1.5-2k columns, optimal in 3-23 s; 40 areas, 12 zones, 24 steps:
+#: 8-9k columns, no proof in 60 s but better incumbents than its start on 3 of 5; 120 areas,
+#: 25 zones, 48 steps: 64-66k columns, no root LP in 12 s; the paper's size (``waves:1``:
+#: 1.3M columns) is far beyond it
 MAX_COLUMNS = 60_000
 #: the MILP's relative gap target (HiGHS' mip_rel_gap)
 MIP_GAP = 1e-6
@@ -97,7 +98,7 @@ def solve_full_milp(inst: Instance, net: FlightNetwork, start_arcs: np.ndarray |
         lo, hi = model.cols["arc"]
         flow = np.bincount(np.asarray(start_arcs).ravel(), minlength=hi - lo).astype(np.float64)
         idx = np.arange(lo, hi, dtype=np.int32)
-        started = h.setSolution(len(idx), idx, flow) == highspy_ok()
+        started = h.setSolution(len(idx), idx, flow) == highs.highspy.HighsStatus.kOk
     r = highs.run(h, is_mip=True, size=(int(lp.num_row_), int(lp.num_col_), len(lp.a_matrix_.value_)))
     arcs = None
     if r.x is not None:
@@ -108,8 +109,3 @@ def solve_full_milp(inst: Instance, net: FlightNetwork, start_arcs: np.ndarray |
         seconds=time.perf_counter() - t0, started=started,
         size={"rows": int(lp.num_row_), "cols": int(lp.num_col_), "cover_arcs": int((net.arc_kind == COVER).sum())},
     )
-
-
-def highspy_ok() -> Any:
-    """HiGHS' ``kOk`` status (what ``setSolution`` returns when it takes a start)."""
-    return highs.highspy.HighsStatus.kOk

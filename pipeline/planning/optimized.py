@@ -58,7 +58,7 @@ with λ_p ∈ ℕ the number of UAVs flying path p (block ``convexity_eq1_5``: �
    :data:`RESTART_MIN_GAP` below the bound, it restarts from kicked plans
    (:func:`~pipeline.planning.local_search.restart_search`); then, where the whole
    problem's flow MILP is small (:func:`_full_milp`, :mod:`pipeline.planning.full_milp`:
-   small instances, whose LP can lie 7-23 % above the integer optimum), that MILP from
+   small instances, whose LP can lie 12-30 % above the integer optimum), that MILP from
    the plan with the time left (its dual bound is valid for every plan and replaces a
    higher bound).
 6. After the last step with a servable pair, the tail hovers and goes home
@@ -1160,7 +1160,7 @@ def _full_milp(scorer: PlanScorer, arcs: np.ndarray, best: Score, how: str, st: 
     and the plan is more than :data:`RESTART_MIN_GAP` below ``bound``: the MILP from the
     plan until ``deadline``; its plan is kept when it scores better, its dual bound (valid
     for every plan) replaces a higher ``bound``.  It runs after the restarts, with the
-    time they leave: measured on four 40-area instances (K = 24, D = 4; 60 s budgets,
+    time they leave: measured on three 40-area instances (K = 24, D = 4; 60 s budgets,
     docs/benchmarks.md "The integrality gap, measured"), the MILP first with all the time
     or half of it never scored higher than after the restarts, and lower on two."""
     left = deadline - time.perf_counter()
