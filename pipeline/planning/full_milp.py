@@ -65,7 +65,7 @@ def fits(inst: Instance, net: FlightNetwork, max_columns: int | None = None) -> 
 class FullMilp:
     """One run: ``arcs`` (int (D, K)) the MILP's incumbent (None: it found none),
     ``objective`` its eq. (10), ``dual_bound`` HiGHS' bound on eq. (10) over every plan
-    (nan: none), ``status``, ``seconds``, ``size`` (rows, cols, nnz), ``started`` whether
+    (nan: none), ``status``, ``seconds``, ``size`` (rows, cols, cover arcs), ``started`` whether
     HiGHS took the MIP start."""
 
     arcs: np.ndarray | None
