@@ -380,3 +380,88 @@ def test_a_rounding_with_unserved_pairs_is_compared_repaired_and_thin_repair_run
     st6 = _State(t0=time.perf_counter(), budget=4.0)  # the local search may follow: it never lowers eq. (10)
     out, how6, _ = _improve(scorer6, plain, "x", start, st6)
     assert how6.startswith("x + thin-cover repair") and eq10(inst6, net6, out) >= 0.3857 - 1e-4
+
+
+def _waves_mid(seed: int):
+    return evacuation_waves(seed=seed, n_areas=40, n_zones=12, n_sites=2, steps=24, drones=4, battery_steps=6,
+                            window_steps=6, n_waves=3, spacing_m=800.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_critical_cells_are_those_whose_share_alone_pushes_a_pair_below_eq10(seed):
+    """critical_cells by brute force: zero one share of the scorer's LP solution (the
+    others fixed) and recompute every servable pair's window mean (eqs. 8-9)."""
+    from pipeline.planning.instance import window_counts
+    from pipeline.planning.local_search import critical_cells
+
+    inst = _waves_mid(seed)
+    cut, net, first = scorer_setup(inst)
+    start, _ = repair_cover(cut, net, first, deadline=time.perf_counter() + 30)
+    sc = PlanScorer(cut, net, secondary="none").score(start)
+    crit = critical_cells(cut, sc)
+    assert crit is not None and crit.any() and (crit <= (cover_of(net, start) > 0)).all()
+    lp, x = sc.lp, sc.x
+    lo, hi = lp.cols["s"]
+    mu = np.zeros(cut.N.shape)  # μ(a,k) at the LP's shares (eq. 8)
+    contrib = lp.s_T * x[lo:hi] / cut.N[lp.s_a, lp.s_k]
+    np.add.at(mu, (lp.s_a, lp.s_k), contrib)
+    H = cut.window_steps
+    n = window_counts(cut.N, H)
+    srv = cut.servable()
+    expect = np.zeros_like(crit)
+    for j in np.flatnonzero(contrib > 0):
+        a, k = lp.s_a[j], lp.s_k[j]
+        row = mu[a].copy()
+        row[k] -= contrib[j]
+        ks = [kk for kk in range(k, min(k + H, cut.steps)) if srv[a, kk]]
+        if any(row[max(0, kk - H + 1): kk + 1].sum() / n[a, kk] < sc.t * (1 - 1e-7) - 1e-12 for kk in ks):
+            expect[k, lp.s_z[j]] = True
+    # cells at the threshold within tolerances may go either way; none far from it
+    assert (crit == expect).mean() > 0.99 and (crit & ~expect).sum() + (expect & ~crit).sum() <= 2
+
+
+def test_a_guarded_reroute_keeps_every_critical_cell_the_uav_alone_covers():
+    from pipeline.planning.local_search import critical_cells
+
+    inst = _waves_mid(0)
+    cut, net, first = scorer_setup(inst)
+    start, _ = repair_cover(cut, net, first, deadline=time.perf_counter() + 30)
+    sc = PlanScorer(cut, net, secondary="none").score(start)
+    crit = critical_cells(cut, sc)
+    value = np.random.default_rng(0).random((cut.steps, cut.n_zones))
+    kept_any = False
+    for d in range(cut.drones):
+        others = cover_of(net, np.delete(start, d, axis=0)) > 0
+        mine = crit & ~others & (cover_of(net, start[d]) > 0)
+        guarded = cover_of(net, reroute(net, start, d, value, keep=crit)) > 0
+        free = cover_of(net, reroute(net, start, d, value)) > 0
+        assert (guarded >= mine).all()  # all of them: the old path itself keeps them all
+        kept_any |= bool((mine & ~free).any())
+    assert kept_any  # without the guard some re-route gives one up
+
+
+def test_the_guarded_pass_comes_after_the_plain_local_optimum_and_climbs_out_of_it():
+    """The guarded weighting is the schedule's last: the search with it makes exactly the
+    plain search's moves until that one is stale (deterministic, both far from their
+    deadline), then guarded passes add moves.  On this 120-area instance the plain search
+    keeps none of its 18 moves (each starves some pair the duals do not see); the guarded
+    re-route keeps the cells an area needs and lifts eq. (10) by ~49 % (0.0373 -> 0.0555,
+    session 21).  guard=False leaves those passes out."""
+    inst = evacuation_waves(seed=0, n_areas=120, n_zones=25, n_sites=3, steps=48, drones=6, battery_steps=10,
+                            window_steps=10, n_waves=3, spacing_m=800.0)
+    cut, net, first = scorer_setup(inst)
+    start, _ = repair_cover(cut, net, first, deadline=time.perf_counter() + 30)
+    runs = {}
+    for guard in (False, True):
+        scorer = PlanScorer(cut, net, secondary="none", workers=1)
+        _, rep = local_search(scorer, start, deadline=time.perf_counter() + 300, ranked=True, guard=guard)
+        assert rep.stale  # a local optimum, not the deadline
+        runs[guard] = rep
+    plain, guarded = runs[False], runs[True]
+    assert {h["weights"] for h in plain.history} == {"duals", "worst10", "worst30"}
+    key = [(h["weights"], h["uav"], h["accepted"]) for h in plain.history]
+    first_guarded = next(i for i, h in enumerate(guarded.history) if h["weights"] == "guarded")
+    assert [(h["weights"], h["uav"], h["accepted"]) for h in guarded.history[:first_guarded]] == key
+    assert any(h["accepted"] for h in guarded.history[first_guarded:] if h["weights"] == "guarded")
+    assert guarded.best.zeros == plain.best.zeros == 0
+    assert guarded.best.t > 1.2 * plain.best.t

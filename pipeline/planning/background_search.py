@@ -153,7 +153,11 @@ class BackgroundSearch:
         """The local search from the best plan until the next offer, the stop or the deadline."""
         assert self.best is not None
         arcs, sc, how = self.best
-        out, srep = local_search(self.scorer, arcs, deadline=self.deadline, start=sc, stop=self._interrupted)
+        # without the guarded passes: their moves nearly all need an LP, which would take
+        # the machine from stage 1's masters (waves:1, session 20: guarded moves here
+        # slowed the 6th master past its deadline); the final search runs them
+        out, srep = local_search(self.scorer, arcs, deadline=self.deadline, start=sc, stop=self._interrupted,
+                                 guard=False)
         self.report.moves_tried += srep.tried
         self.report.moves_kept += srep.accepted
         self.report.history.extend(srep.history)

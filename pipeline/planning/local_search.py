@@ -26,8 +26,11 @@ network (:mod:`pipeline.planning.network`): any such array is a feasible plan
   (k,z) is worth at the current allocation's pair duals w of the eq. (9)-(10) rows),
   zero where another UAV already covers (k,z) (u ≤ 1: a second UAV adds no spectrum);
   the move is kept when the score improves.  UAVs are tried in index order, the weights
-  in a fixed schedule (the duals, then the worst 10 % and 30 % of pairs by μ̄), so the
-  search is deterministic; it ends at its deadline or after a pass without a change.
+  in a fixed schedule (the duals, then the worst 10 % and 30 % of pairs by μ̄, then the
+  duals again with a guard: the re-route keeps the cells it alone covers whose spectrum
+  some area needs, :func:`critical_cells`, a first-order test on the plan's shares: the
+  pairs the duals do not see are those a plain move starves), so the search is
+  deterministic; it ends at its deadline or after a pass of every weighting without a change.
   When one LP takes long (the default city: ~16 s per evaluation on this machine),
   every UAV's re-route is priced in the weights first and the moves are evaluated best
   gain first (``ranked``).
@@ -57,7 +60,7 @@ from pipeline.planning import highs
 from pipeline.planning.allocation import SIMPLEX_MAX_SHARES
 from pipeline.planning.allocation_lp import AllocationLp, LpStart, build_allocation_lp
 from pipeline.planning.flow_model import ROW_MAXMIN
-from pipeline.planning.instance import COVER, Instance
+from pipeline.planning.instance import COVER, Instance, window_counts
 from pipeline.planning.lagrangian import capacity_value, normalise_weights, path_cover
 from pipeline.planning.leximin import leximin_shares_warm
 from pipeline.planning.network import FlightNetwork
@@ -449,11 +452,44 @@ def _worst_share_lp(lp, col_lo: np.ndarray):
 # ---------------------------------------------------------------------------------------
 # one UAV against the others
 # ---------------------------------------------------------------------------------------
-def reroute(net: FlightNetwork, arcs: np.ndarray, d: int, value_kz: np.ndarray) -> np.ndarray:
+def critical_cells(inst: Instance, sc: Score) -> np.ndarray | None:
+    """bool (K, Z): the cells whose spectrum some area needs at ``sc``'s LP shares, None
+    without them: a share s(a,k,z) whose μ contribution T(a,z)·s/N(a,k) (eq. 8) exceeds,
+    over the windows (eq. 9) it enters, the least n(a,k')·(μ̄(a,k') − t) of the area's
+    servable pairs (a,k') with k in their window.  Losing such a cell pushes a pair below
+    eq. (10) unless the allocation finds the spectrum elsewhere (a first-order test)."""
+    lp = sc.lp
+    if not isinstance(lp, AllocationLp) or sc.x is None or sc.mubar is None or not len(lp.s_a):
+        return None
+    H = inst.window_steps
+    pa, pk = np.nonzero(inst.servable())
+    if len(pa) != len(sc.mubar):
+        return None
+    room = np.full(inst.N.shape, np.inf)
+    room[pa, pk] = window_counts(inst.N, H)[pa, pk] * np.maximum(sc.mubar - sc.t, 0.0)
+    least = room.copy()  # least[a,k] = min over k' in [k, k+H-1] of room[a,k']
+    for j in range(1, H):
+        least[:, : -j] = np.minimum(least[:, : -j], room[:, j:])
+    lo, hi = lp.cols["s"]
+    mu = lp.s_T * sc.x[lo:hi] / inst.N[lp.s_a, lp.s_k]
+    hit = mu > least[lp.s_a, lp.s_k] * (1.0 + 1e-9) + 1e-15
+    out = np.zeros((inst.steps, inst.n_zones), dtype=bool)
+    out[lp.s_k[hit], lp.s_z[hit]] = True
+    return out
+
+
+def reroute(net: FlightNetwork, arcs: np.ndarray, d: int, value_kz: np.ndarray,
+            keep: np.ndarray | None = None) -> np.ndarray:
     """UAV d's best path from its site (one longest-path pass) when covering (k,z) is
-    worth ``value_kz`` unless another UAV of ``arcs`` covers it (then 0)."""
+    worth ``value_kz`` unless another UAV of ``arcs`` covers it (then 0).  ``keep`` (bool
+    (K, Z), :func:`critical_cells`): the cells among them that d alone covers now are worth
+    more than all the others together, so the new path keeps as many as it can."""
     others = cover_of(net, np.delete(arcs, d, axis=0)) > 0
     v = np.where(others, 0.0, np.maximum(value_kz, 0.0))
+    if keep is not None:
+        mine = keep & ~others & (cover_of(net, arcs[d]) > 0)
+        if mine.any():
+            v = v + np.where(mine, float(v.sum()) + 1.0, 0.0)
     weight = np.where(net.arc_kind == COVER, v[net.arc_k, net.arc_z], 0.0)
     _, path = path_cover(net, weight, start_zone=int(net.start_zone[d]))
     return path
@@ -543,11 +579,11 @@ def repair_cover(inst: Instance, net: FlightNetwork, arcs: np.ndarray, *, deadli
 # the local search
 # ---------------------------------------------------------------------------------------
 def _weights(scorer: PlanScorer, sc: Score, kind: str) -> np.ndarray:
-    """m_w(k,z) for the pair weights of ``kind``: ``duals`` (the score's w), ``worstX``
+    """m_w(k,z) for the pair weights of ``kind``: ``duals`` or ``guarded`` (the score's w), ``worstX``
     (uniform over the X % of servable pairs with the lowest μ̄ at the LP's shares)."""
     inst, srv = scorer.inst, scorer.srv
     w = np.zeros(inst.N.shape)
-    if kind == "duals" and sc.w is not None and sc.w[srv].sum() > 0:
+    if kind in ("duals", "guarded") and sc.w is not None and sc.w[srv].sum() > 0:
         w = sc.w
     elif kind.startswith("worst") and sc.mubar is not None and len(sc.mubar):
         share = float(kind[5:]) / 100.0
@@ -577,7 +613,13 @@ class SearchReport:
                 "accepted": self.accepted, "passes": self.passes, "ranked": self.ranked, "stale": self.stale}
 
 
-SCHEDULE = ("duals", "worst10", "worst30")
+#: the weightings of the passes, in turn.  The guarded one comes last: its moves keep the
+#: cells an area needs, so the cheap screen rarely rejects them and nearly each costs an LP
+#: (``waves:1``, session 20: the guard on the first pass instead, 14 moves in the time of
+#: ~50, plan 0.1430 against 0.1570)
+SCHEDULE = ("duals", "worst10", "worst30", "guarded")
+#: the weight kinds whose re-routes keep the cells an area needs (:func:`critical_cells`)
+GUARDED: tuple[str, ...] = ("guarded",)
 
 
 def _path_value(net: FlightNetwork, path: np.ndarray, v: np.ndarray) -> float:
@@ -585,13 +627,14 @@ def _path_value(net: FlightNetwork, path: np.ndarray, v: np.ndarray) -> float:
     return float(v[net.arc_k[c], net.arc_z[c]].sum())
 
 
-def _ranked_moves(net: FlightNetwork, arcs: np.ndarray, value_kz: np.ndarray) -> list[tuple[float, int, np.ndarray]]:
-    """Every UAV's re-route for ``value_kz`` (the others fixed) with its gain in those
-    weights over its current path, best gain first (ties: lower UAV index); only
-    changed paths with a positive gain."""
+def _ranked_moves(net: FlightNetwork, arcs: np.ndarray, value_kz: np.ndarray,
+                  keep: np.ndarray | None = None) -> list[tuple[float, int, np.ndarray]]:
+    """Every UAV's re-route for ``value_kz`` (the others fixed; ``keep``: :func:`reroute`'s)
+    with its gain in those weights over its current path, best gain first (ties: lower
+    UAV index); only changed paths with a positive gain."""
     out = []
     for d in range(arcs.shape[0]):
-        path = reroute(net, arcs, d, value_kz)
+        path = reroute(net, arcs, d, value_kz, keep)
         if np.array_equal(path, arcs[d]):
             continue
         v = np.where(cover_of(net, np.delete(arcs, d, axis=0)) > 0, 0.0, np.maximum(value_kz, 0.0))
@@ -645,7 +688,8 @@ def _move_row(kind: str, d: int, sc: Score, ok: bool) -> dict[str, Any]:
 
 
 def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start: Score | None = None,
-                 ranked: bool | None = None, stop: Callable[[], bool] | None = None) -> tuple[np.ndarray, SearchReport]:
+                 ranked: bool | None = None, stop: Callable[[], bool] | None = None,
+                 guard: bool = True) -> tuple[np.ndarray, SearchReport]:
     """Re-plan one UAV against the others until ``deadline`` (module docstring).  The
     result's score is never below ``start``'s (only strictly better moves are kept).
     ``ranked``: when evaluations are dear (default: fewer than 3·D fit before the
@@ -653,7 +697,9 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
     in the order of their gain in those weights (a pass restarts after a kept move);
     else UAVs are tried in index order.  The moves are scored ``scorer.workers`` at a time
     (:func:`try_moves`), all from the same plan; of a batch the best improving one is kept.
-    ``stop``: asked before each batch; True ends the search (its best so far returned)."""
+    ``stop``: asked before each batch; True ends the search (its best so far returned).
+    ``guard``: the :data:`GUARDED` weights' re-routes keep the cells an area needs
+    (:func:`critical_cells`); False: those passes are left out of the schedule."""
     net = scorer.net
     D = arcs.shape[0]
     best_arcs = arcs.copy()
@@ -662,19 +708,22 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
     if ranked is None:
         ranked = (deadline - time.perf_counter()) / max(best.seconds, 1e-3) < 3 * D
     rep.ranked = bool(ranked)
+    schedule = SCHEDULE if guard else tuple(k for k in SCHEDULE if k not in GUARDED)
     stale = 0  # weight kinds in a row that changed nothing
+
     def stopped() -> bool:
         return stop is not None and stop()
 
-    while time.perf_counter() < deadline and stale < len(SCHEDULE) and not stopped():
-        kind = SCHEDULE[rep.passes % len(SCHEDULE)]
+    while time.perf_counter() < deadline and stale < len(schedule) and not stopped():
+        kind = schedule[rep.passes % len(schedule)]
         rep.passes += 1
         improved = False
+        keep = critical_cells(scorer.inst, best) if kind in GUARDED else None
         if ranked:
-            moves = [(d, path) for _, d, path in _ranked_moves(net, best_arcs, _weights(scorer, best, kind))]
+            moves = [(d, path) for _, d, path in _ranked_moves(net, best_arcs, _weights(scorer, best, kind), keep)]
         else:
             value = _weights(scorer, best, kind)
-            moves = [(d, reroute(net, best_arcs, d, value)) for d in range(D)]
+            moves = [(d, reroute(net, best_arcs, d, value, keep)) for d in range(D)]
         moves = [(d, path) for d, path in moves if not np.array_equal(path, best_arcs[d])]
         i = 0
         while i < len(moves):
@@ -708,11 +757,12 @@ def local_search(scorer: PlanScorer, arcs: np.ndarray, *, deadline: float, start
                     break
                 # in index order the next UAVs' re-routes are for the new plan
                 value = _weights(scorer, best, kind)
-                rest = [(d, reroute(net, best_arcs, d, value)) for d, _ in moves[i:]]
+                keep = critical_cells(scorer.inst, best) if kind in GUARDED else None
+                rest = [(d, reroute(net, best_arcs, d, value, keep)) for d, _ in moves[i:]]
                 moves = moves[:i] + [(d, path) for d, path in rest if not np.array_equal(path, best_arcs[d])]
         stale = 0 if improved else stale + 1
     rep.best = best
-    rep.stale = stale >= len(SCHEDULE)
+    rep.stale = stale >= len(schedule)
     return best_arcs, rep
 
 
