@@ -96,12 +96,13 @@ def run_one(case: str, args) -> dict:
         "bound_steps": [h for h in rep["history"] if h.get("stage") in ("alpha", "bound-polish")],
         "stage1_rounds": [(round(h["seconds"], 1), h.get("objective"), h.get("bound")) for h in rep["history"]
                           if h.get("stage") == 1],
-        "integer_phase": [h for h in rep["history"] if h.get("stage") in ("lp-dive", "milp", "dive", "milp-tie-break")],
+        "integer_phase": [h for h in rep["history"] if h.get("stage") in ("lp-dive", "milp", "dive", "milp-tie-break",
+                                                                           "restarts", "full-milp")],
         "repair": rep.get("repair"), "local_search": rep.get("local_search"),
         "support_swaps": rep.get("support_swaps"), "scorer": rep.get("scorer"),
         "background": [h for h in rep["history"] if h.get("stage") in ("background", "background-offer")],
-        "moves": [{k: h.get(k) for k in ("uav", "t", "seconds", "accepted", "ceiling")} for h in rep["history"]
-                  if h.get("stage") == "local-search"],
+        "moves": [{k: h.get(k) for k in ("weights", "uav", "t", "seconds", "accepted", "ceiling")}
+                  for h in rep["history"] if h.get("stage") == "local-search"],
         "levels": len(res.levels or []),
         "allocation_start": rep.get("allocation_start"), "allocation_status": rep.get("allocation_status"),
         "level_table": [{k: lv.get(k) for k in ("level", "value", "bound", "gap", "bound_seconds",
