@@ -152,6 +152,31 @@ def test_the_thread_during_the_allocation_needs_two_workers_and_a_gap():
     assert optimized._finish_polish(None, st, 1.5) == 1.5
 
 
+def test_the_time_the_planning_leaves_goes_to_the_polish_where_the_gap_is_wide():
+    """_polish_rest: only with a polish share, a start point, a plan more than
+    POLISH_MIN_GAP below the bound and POLISH_REST_MIN_S left; then it polishes (to the
+    deadline less a second, or until its steps run out) and returns a smaller bound that
+    is still valid."""
+    inst, net, opt = _case(0)
+    start = _start(inst, net)
+    st = _state(budget=optimized.POLISH_REST_MIN_S + 3.0)
+    assert optimized._polish_rest(inst, net, st, start.bound, 0.5 * opt) == start.bound  # no start point
+    st.keep_dual(start.bound, start.alpha, start.w)
+    assert optimized._polish_rest(inst, net, st, start.bound, 0.5 * opt) == start.bound  # no polish share
+    st.polish_rest = True
+    close = start.bound * (1 - 0.5 * optimized.POLISH_MIN_GAP)
+    assert optimized._polish_rest(inst, net, st, start.bound, close) == start.bound  # the plan is close
+    assert not [h for h in st.history if h["stage"] == "bound-polish"]
+    b = optimized._polish_rest(inst, net, st, start.bound, 0.5 * opt)
+    assert opt - 1e-7 <= b < start.bound
+    row = [h for h in st.history if h["stage"] == "bound-polish"][-1]
+    assert row["when"] == "after the allocation" and row["bound"] == b and row["evaluations"] > 1
+    short = _state(budget=optimized.POLISH_REST_MIN_S)  # under POLISH_REST_MIN_S left (a second is kept)
+    short.polish_rest = True
+    short.keep_dual(start.bound, start.alpha, start.w)
+    assert optimized._polish_rest(inst, net, short, start.bound, 0.5 * opt) == start.bound
+
+
 @pytest.mark.parametrize("workers", [1, 2])
 def test_plan_optimized_polishes_only_with_a_share_and_stays_valid(workers, monkeypatch):
     """End to end on a small instance whose stage 1 is cut short: with a polish share the

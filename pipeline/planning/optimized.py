@@ -214,6 +214,7 @@ class _State:
     dual: DualPoint | None = None  # the (α, w) with the smallest U(α, w) so far (the bound's polish starts there)
     floor: StayFloor | None = None  # the stay plan's LP (its pair duals w are a bound candidate: _floor_bounds)
     polish_thread: bool = False  # the polish goes on in a thread during the final allocation (two workers, a share)
+    polish_rest: bool = False  # the time the planning leaves goes to the polish (a polish share)
 
     def polish_seconds(self, share: float) -> float:
         """The polish's time after stage 1: ``share`` of the budget, less the allocation's
@@ -618,6 +619,33 @@ def _finish_polish(polish: BoundPolish | None, st: _State, bound: float) -> floa
     st.history.append({"stage": "bound-polish", "when": "during the final allocation", "start": polish.start_bound,
                        "bound": res.bound, "evaluations": res.evaluations, "seconds": res.seconds,
                        "trace": polish_trace(res)})
+    return min(bound, float(res.bound))
+
+
+#: the time left after the allocation below which no polish is started (one U evaluation
+#: at the paper's size takes 0.03-0.1 s, the polish's stall test wants tens of them)
+POLISH_REST_MIN_S = 5.0
+
+
+def _polish_rest(cut: Instance, net: Any, st: _State, bound: float, t_plan: float) -> float:
+    """The bound polished with the time the planning did not use (in this thread, to the
+    deadline less a second), where ``st.polish_rest`` (a polish share), the allocation
+    reported one leximin level (no level bound wants the time), at least
+    :data:`POLISH_REST_MIN_S` are left and the plan is more than :data:`POLISH_MIN_GAP`
+    below the bound: ``late-decay:1`` (session 21) ended at 551 s of 600 with a gap of
+    76 %, its next move's LP (~130 s) not fitting.  The smaller bound."""
+    start = st.dual
+    left = st.total_left() - 1.0
+    if (not st.polish_rest or start is None or left < POLISH_REST_MIN_S or not np.isfinite(bound) or bound <= 0
+            or 1.0 - max(t_plan, 0.0) / bound <= POLISH_MIN_GAP):
+        return bound
+    t = time.perf_counter()
+    res = polish_steps(cut, net, start, target=max(t_plan, 0.0), time_limit_s=left)
+    st.keep_dual(res.bound, res.alpha, res.w)
+    st.history.append({"stage": "bound-polish", "when": "after the allocation", "start": start.bound,
+                       "bound": res.bound, "evaluations": res.evaluations, "seconds": res.seconds,
+                       "trace": polish_trace(res)})
+    st.mark("bound_polish", t)
     return min(bound, float(res.bound))
 
 
@@ -1499,6 +1527,7 @@ def plan_optimized(
     st.need_allocation(floor.seconds)
     scorer = PlanScorer(cut, net, secondary=secondary, threads=threads, workers=workers)
     st.polish_thread = scorer.workers >= 2 and polish_share > 0
+    st.polish_rest = polish_share > 0
     stay_cand = _floor_candidate(scorer, floor, st)
     short = bool(cut.servable().any()) and stay_cand is not None and _short_limit(st, floor)
     master: PathMaster | None = None
@@ -1571,6 +1600,8 @@ def plan_optimized(
     if not is_stay:
         alloc, how = _keep_scored(instance, scorer, arcs, alloc, how, objective)
     plan, alloc, how = _keep_floor(instance, plan, alloc, floor, how, objective)
+    if master is not None and len(getattr(alloc, "levels", None) or []) <= 1:  # no level bound wants the rest
+        bound = _polish_rest(cut, net, st, bound, float(alloc.objective))
     t = time.perf_counter()  # a certified bound for every leximin level, with the time left
     levels = certify_levels(cut, net, alloc, level1_bound=bound, time_limit_s=st.total_left(), master=master, plan=plan)
     st.mark("level_bounds", t)
