@@ -166,6 +166,7 @@ def test_the_time_the_planning_leaves_goes_to_the_polish_where_the_gap_is_wide()
     st.polish_rest = True
     close = start.bound * (1 - 0.5 * optimized.POLISH_MIN_GAP)
     assert optimized._polish_rest(inst, net, st, start.bound, close) == start.bound  # the plan is close
+    assert optimized._polish_rest(inst, net, st, start.bound, float("nan")) == start.bound  # eq. (10) NaN
     assert not [h for h in st.history if h["stage"] == "bound-polish"]
     b = optimized._polish_rest(inst, net, st, start.bound, 0.5 * opt)
     assert opt - 1e-7 <= b < start.bound

@@ -637,7 +637,7 @@ def _polish_rest(cut: Instance, net: Any, st: _State, bound: float, t_plan: floa
     start = st.dual
     left = st.total_left() - 1.0
     if (not st.polish_rest or start is None or left < POLISH_REST_MIN_S or not np.isfinite(bound) or bound <= 0
-            or 1.0 - max(t_plan, 0.0) / bound <= POLISH_MIN_GAP):
+            or not np.isfinite(t_plan) or 1.0 - max(t_plan, 0.0) / bound <= POLISH_MIN_GAP):
         return bound
     t = time.perf_counter()
     res = polish_steps(cut, net, start, target=max(t_plan, 0.0), time_limit_s=left)
