@@ -589,10 +589,18 @@ def _polish_bound(master: PathMaster, r: Any, st: _State, seconds: float, bound:
     start = st.dual
     if start is None or seconds <= 0 or not np.isfinite(bound) or bound <= 0 or 1.0 - lp / bound <= POLISH_MIN_GAP:
         return float("inf")
+    return _run_polish(master.instance, master.net, st, start, target=lp, seconds=min(seconds, st.left()),
+                       when="after stage 1")
+
+
+def _run_polish(cut: Instance, net: Any, st: _State, start: DualPoint, *, target: float, seconds: float,
+                when: str) -> float:
+    """:func:`~pipeline.planning.bound_polish.polish_steps` from ``start`` in this thread
+    for ``seconds``; its point kept (``st.keep_dual``), its history row (``when``); its bound."""
     t = time.perf_counter()
-    res = polish_steps(master.instance, master.net, start, target=lp, time_limit_s=min(seconds, st.left()))
+    res = polish_steps(cut, net, start, target=target, time_limit_s=seconds)
     st.keep_dual(res.bound, res.alpha, res.w)
-    st.history.append({"stage": "bound-polish", "when": "after stage 1", "start": start.bound, "bound": res.bound,
+    st.history.append({"stage": "bound-polish", "when": when, "start": start.bound, "bound": res.bound,
                        "evaluations": res.evaluations, "seconds": res.seconds, "trace": polish_trace(res)})
     st.mark("bound_polish", t)
     return float(res.bound)
@@ -639,14 +647,8 @@ def _polish_rest(cut: Instance, net: Any, st: _State, bound: float, t_plan: floa
     if (not st.polish_rest or start is None or left < POLISH_REST_MIN_S or not np.isfinite(bound) or bound <= 0
             or not np.isfinite(t_plan) or 1.0 - max(t_plan, 0.0) / bound <= POLISH_MIN_GAP):
         return bound
-    t = time.perf_counter()
-    res = polish_steps(cut, net, start, target=max(t_plan, 0.0), time_limit_s=left)
-    st.keep_dual(res.bound, res.alpha, res.w)
-    st.history.append({"stage": "bound-polish", "when": "after the allocation", "start": start.bound,
-                       "bound": res.bound, "evaluations": res.evaluations, "seconds": res.seconds,
-                       "trace": polish_trace(res)})
-    st.mark("bound_polish", t)
-    return min(bound, float(res.bound))
+    return min(bound, _run_polish(cut, net, st, start, target=max(t_plan, 0.0), seconds=left,
+                                  when="after the allocation"))
 
 
 def _floor_bounds(master: PathMaster, st: _State) -> float:
